@@ -1,0 +1,2 @@
+//! One module per `cell` subcommand.
+pub mod eval;

@@ -1,0 +1,29 @@
+//! `cell`: the packing-cell controller binary.
+//!
+//! Every subcommand lives in its own module under `src/cmd/`; this file only parses the command
+//! line and dispatches.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "cell", version = concat!(env!("CARGO_PKG_VERSION"), " (", env!("CELL_GIT_REV"), ")"), about = "Robotic packing cell controller")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Evaluate packing policies over a benchmark dataset.
+    Eval(cmd::eval::EvalArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Eval(args) => cmd::eval::run(args),
+    }
+}
