@@ -1,1 +1,3 @@
 //! drivers crate.
+
+pub mod rtde;
