@@ -1,1 +1,20 @@
-//! planner crate.
+//! The packing world of the cell: bin, heightmap, placed-item registry, feasibility rules,
+//! datasets, heuristic policies, the pack-and-unpack MDP and PUN.
+//!
+//! Nothing here knows about robots: everything is in integer grid units.
+
+pub mod bin;
+pub mod dataset;
+pub mod episode;
+pub mod feasibility;
+pub mod geometry;
+pub mod heightmap;
+pub mod heuristics;
+pub mod metrics;
+pub mod policy;
+
+pub use bin::{Bin, BinError, PlacedItem};
+pub use feasibility::{FeasibilityMask, Rule};
+pub use geometry::{BinDims, Item, Orientation, Placement};
+pub use heightmap::{CellMask, Heightmap};
+pub use policy::{PackContext, Policy};

@@ -1,13 +1,197 @@
-//! `cell eval`: policies over benchmark sequences.
-use clap::Args;
+//! `cell eval`: packing policies over benchmark sequences, in parallel and deterministically.
 
-#[derive(Args, Debug)]
+use anyhow::{bail, Context};
+use clap::Args;
+use planner::dataset::{self, DatasetKind, Sequence};
+use planner::episode::{run_pack_only, PackSettings};
+use planner::heuristics;
+use planner::metrics::{EpisodeResult, Summary};
+use planner::{BinDims, Rule};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+#[derive(Args, Debug, Clone)]
 pub struct EvalArgs {
-    /// Comma-separated policy names.
-    #[arg(long, default_value = "first-fit")]
+    /// Comma-separated policy names (random, first-fit, floor, column, dbl, hm, corner-point,
+    /// extreme-point, ems).
+    #[arg(long, default_value = "first-fit,floor,column,dbl,hm")]
     pub policy: String,
+    /// data1 | data2 | data3 | rs | PATH to a dataset file.
+    #[arg(long, default_value = "data2")]
+    pub dataset: String,
+    /// Number of sequences (the standard test set is the first 2000).
+    #[arg(long, default_value_t = 2000)]
+    pub limit: usize,
+    /// Seed for generated sequences and random policies.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Feasibility rule: code | paper | support:<threshold>.
+    #[arg(long, default_value = "code")]
+    pub rule: String,
+    /// Allow the horizontal swap of items.
+    #[arg(long)]
+    pub rotation: bool,
+    /// One JSON object per policy and line instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Generate the sequences even if the released file exists.
+    #[arg(long)]
+    pub generated: bool,
+}
+
+/// The sequences a `--dataset` value names, and the dataset's display name.
+pub fn load_sequences(
+    spec: &str,
+    limit: usize,
+    seed: u64,
+    dims: BinDims,
+    rotation: bool,
+    force_generated: bool,
+) -> anyhow::Result<(String, Option<DatasetKind>, Vec<Sequence>)> {
+    if let Some(kind) = DatasetKind::parse(spec) {
+        let file = (!force_generated)
+            .then(|| kind.released_file().zip(dataset::shared_datasets_dir()))
+            .flatten()
+            .map(|(f, dir)| dir.join(f))
+            .filter(|p| p.exists() && dims == BinDims::STANDARD);
+        let seqs = match file {
+            Some(path) => {
+                let mut s = dataset::load(&path, dims, rotation)?;
+                s.truncate(limit);
+                s
+            }
+            None => {
+                if kind.released_file().is_some() {
+                    log::info!(
+                        "{}: released file not found, generating sequences",
+                        kind.name()
+                    );
+                }
+                dataset::generate_many(kind, dims, seed, limit)
+            }
+        };
+        return Ok((kind.name().to_string(), Some(kind), seqs));
+    }
+    let path = std::path::Path::new(spec);
+    if !path.exists() {
+        bail!("--dataset {spec:?}: not data1|data2|data3|rs and no such file");
+    }
+    let mut s = dataset::load(path, dims, rotation).with_context(|| format!("loading {spec}"))?;
+    s.truncate(limit);
+    Ok((spec.to_string(), None, s))
+}
+
+/// PUN paper Table 1 (Uti on DATA-1 / DATA-2 / DATA-3), where the paper has the heuristic.
+fn paper_figure(policy: &str, kind: Option<DatasetKind>) -> Option<f64> {
+    let col = match kind? {
+        DatasetKind::Data1 => 0,
+        DatasetKind::Data2 => 1,
+        DatasetKind::Data3 => 2,
+        DatasetKind::Rs => return None,
+    };
+    let row: [f64; 3] = match policy {
+        "random" => [0.363, 0.348, 0.366],
+        "column" => [0.629, 0.566, 0.571],
+        "floor" => [0.634, 0.557, 0.568],
+        "first-fit" => [0.611, 0.571, 0.572],
+        "corner-point" => [0.662, 0.654, 0.641],
+        "extreme-point" => [0.667, 0.584, 0.586],
+        "ems" => [0.669, 0.652, 0.649],
+        "pun" => [0.855, 0.826, 0.830],
+        _ => return None,
+    };
+    Some(row[col])
+}
+
+/// Runs `policy` over every sequence on all cores; results are in sequence order whatever the
+/// thread count, and random policies are seeded per sequence.
+pub fn evaluate(
+    name: &str,
+    seqs: &[Sequence],
+    settings: PackSettings,
+    seed: u64,
+    min_side: u8,
+    progress: &AtomicUsize,
+) -> anyhow::Result<Vec<EpisodeResult>> {
+    if heuristics::by_name(name, 0, 1).is_none() {
+        bail!(
+            "unknown policy {name:?}; known: {}",
+            heuristics::NAMES.join(", ")
+        );
+    }
+    let total = seqs.len();
+    Ok(seqs
+        .par_iter()
+        .enumerate()
+        .map(|(k, seq)| {
+            let mut policy = heuristics::by_name(name, seed.wrapping_add(k as u64), min_side)
+                .expect("policy name checked above");
+            let (r, _) = run_pack_only(policy.as_mut(), seq, settings);
+            let done = progress.fetch_add(1, Ordering::Relaxed) + 1;
+            if total >= 1000 && done % (total / 4).max(1) == 0 {
+                eprintln!("  {name}: {done}/{total} sequences");
+            }
+            r
+        })
+        .collect())
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    anyhow::bail!("eval of {} not implemented yet", args.policy)
+    let rule: Rule = args.rule.parse()?;
+    let settings = PackSettings {
+        dims: BinDims::STANDARD,
+        rule,
+        rotation: args.rotation,
+    };
+    let (ds_name, kind, seqs) = load_sequences(
+        &args.dataset,
+        args.limit,
+        args.seed,
+        settings.dims,
+        args.rotation,
+        args.generated,
+    )?;
+    let min_side = seqs
+        .iter()
+        .flatten()
+        .map(|i| i.min_side())
+        .min()
+        .unwrap_or(1);
+    if !args.json {
+        println!(
+            "dataset {ds_name}: {} sequences, rule {rule}, rotation {}",
+            seqs.len(),
+            if args.rotation { "on" } else { "off" }
+        );
+        println!(
+            "{:<14} {:>6} {:>6} {:>6}   {:>9}",
+            "policy", "Uti", "Num", "Sta", "paper Uti"
+        );
+    }
+    for name in args
+        .policy
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+    {
+        let progress = AtomicUsize::new(0);
+        let results = evaluate(name, &seqs, settings, args.seed, min_side, &progress)?;
+        let s = Summary::of(&results);
+        if args.json {
+            let obj = serde_json::json!({
+                "policy": name, "dataset": ds_name, "n": s.n,
+                "uti": s.uti, "num": s.num, "sta": s.sta,
+            });
+            println!("{obj}");
+        } else {
+            let paper = paper_figure(name, kind)
+                .map(|v| format!("{v:.3}"))
+                .unwrap_or_else(|| "-".into());
+            println!(
+                "{:<14} {:>6.3} {:>6.2} {:>6.3}   {:>9}",
+                name, s.uti, s.num, s.sta, paper
+            );
+        }
+    }
+    Ok(())
 }

@@ -1,0 +1,259 @@
+//! Feasibility (stability) rules and feasibility masks over all positions of one item.
+//!
+//! Every rule first requires the footprint inside the bin and `z0 + h ≤ H`, where `z0` is the
+//! landing height (max of the heightmap under the footprint). Then, with `r` the share of
+//! footprint cells whose height equals `z0` (the supported area):
+//!
+//! * [`Rule::Code`] — as in the released code of Zhao et al. (AAAI 2021): of the four footprint
+//!   corner cells let `rm` be their max and `sc` how many equal `rm`; infeasible if `sc < 3`;
+//!   feasible iff `r > 0.95`, or (`rm = z0`, `sc = 3`, `r > 0.85`), or (`rm = z0`, `sc = 4`,
+//!   `r > 0.50`).
+//! * [`Rule::Paper`] — as stated in that paper's text: feasible iff `r > 0.95`, or (three
+//!   corners at `z0` and `r > 0.80`), or (four corners at `z0` and `r > 0.60`).
+//! * [`Rule::Support`] — support area only: feasible iff `r ≥ threshold`.
+
+use crate::geometry::{BinDims, Item, Orientation};
+use crate::heightmap::{CellMask, Heightmap};
+use std::str::FromStr;
+
+/// A stability rule, selectable by name: `code`, `paper` or `support:<threshold>`.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub enum Rule {
+    #[default]
+    Code,
+    Paper,
+    Support(f32),
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum RuleParseError {
+    #[error("unknown feasibility rule {0:?}: expected code, paper or support:<0..1>")]
+    Unknown(String),
+    #[error("support threshold {0:?} is not a number in [0, 1]")]
+    BadThreshold(String),
+}
+
+impl FromStr for Rule {
+    type Err = RuleParseError;
+    fn from_str(s: &str) -> Result<Rule, RuleParseError> {
+        match s {
+            "code" => Ok(Rule::Code),
+            "paper" => Ok(Rule::Paper),
+            _ => match s.strip_prefix("support:") {
+                Some(t) => match t.parse::<f32>() {
+                    Ok(v) if (0.0..=1.0).contains(&v) => Ok(Rule::Support(v)),
+                    _ => Err(RuleParseError::BadThreshold(t.to_string())),
+                },
+                None => Err(RuleParseError::Unknown(s.to_string())),
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for Rule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Rule::Code => write!(f, "code"),
+            Rule::Paper => write!(f, "paper"),
+            Rule::Support(t) => write!(f, "support:{t}"),
+        }
+    }
+}
+
+/// The quantities a rule looks at for one footprint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Support {
+    /// Landing height.
+    pub z0: u8,
+    /// Footprint cells at height `z0`.
+    pub at_z0: u16,
+    /// Footprint area.
+    pub area: u16,
+    /// Max of the four corner cells.
+    pub corner_max: u8,
+    /// Corners equal to `corner_max`.
+    pub corners_at_max: u8,
+    /// Corners equal to `z0`.
+    pub corners_at_z0: u8,
+}
+
+impl Support {
+    /// Measures the footprint of an `l × w` item with its corner at (x, y); the footprint must
+    /// lie inside the heightmap.
+    pub fn measure(hm: &Heightmap, x: usize, y: usize, l: usize, w: usize) -> Support {
+        let z0 = hm.max_under(x, y, l, w);
+        let mut at = 0u16;
+        for xi in x..x + l {
+            for yi in y..y + w {
+                at += (hm.get(xi, yi) == z0) as u16;
+            }
+        }
+        let c = [
+            hm.get(x, y),
+            hm.get(x + l - 1, y),
+            hm.get(x, y + w - 1),
+            hm.get(x + l - 1, y + w - 1),
+        ];
+        let cm = c.iter().copied().max().unwrap_or(0);
+        Support {
+            z0,
+            at_z0: at,
+            area: (l * w) as u16,
+            corner_max: cm,
+            corners_at_max: c.iter().filter(|&&v| v == cm).count() as u8,
+            corners_at_z0: c.iter().filter(|&&v| v == z0).count() as u8,
+        }
+    }
+}
+
+impl Rule {
+    /// Whether a footprint with these support figures is stable under the rule (height limit
+    /// and bounds are checked separately).
+    #[inline]
+    pub fn stable(&self, s: &Support) -> bool {
+        // r compared as integers: at/area > t  ⇔  100·at > t·100·area.
+        let r100 = 100 * s.at_z0 as u32;
+        let a = s.area as u32;
+        match *self {
+            Rule::Code => {
+                if s.corners_at_max < 3 {
+                    return false;
+                }
+                r100 > 95 * a
+                    || (s.corner_max == s.z0 && s.corners_at_max == 3 && r100 > 85 * a)
+                    || (s.corner_max == s.z0 && s.corners_at_max == 4 && r100 > 50 * a)
+            }
+            Rule::Paper => {
+                r100 > 95 * a
+                    || (s.corners_at_z0 == 3 && r100 > 80 * a)
+                    || (s.corners_at_z0 == 4 && r100 > 60 * a)
+            }
+            Rule::Support(t) => s.at_z0 as f32 >= t * s.area as f32 - 1e-6,
+        }
+    }
+
+    /// Landing height if the oriented item at (x, y) is feasible, else `None`.
+    pub fn check(&self, hm: &Heightmap, size: Item, x: usize, y: usize) -> Option<u8> {
+        let d = hm.dims();
+        if size.l == 0 || size.w == 0 {
+            return None;
+        }
+        if x + size.l as usize > d.l as usize || y + size.w as usize > d.w as usize {
+            return None;
+        }
+        let s = Support::measure(hm, x, y, size.l as usize, size.w as usize);
+        (s.z0 as u32 + size.h as u32 <= d.h as u32 && self.stable(&s)).then_some(s.z0)
+    }
+}
+
+/// Feasible positions of one item in all allowed orientations, with their landing heights.
+///
+/// Bit `o·MAX_CELLS + x·W + y` is set when orientation `o` at (x, y) is feasible.
+#[derive(Clone)]
+pub struct FeasibilityMask {
+    pub mask: CellMask,
+    /// Landing height per bit (valid where the bit is set).
+    pub z0: [u8; CellMask::CAPACITY],
+}
+
+impl Default for FeasibilityMask {
+    fn default() -> Self {
+        FeasibilityMask {
+            mask: CellMask::new(),
+            z0: [0; CellMask::CAPACITY],
+        }
+    }
+}
+
+/// Offset of orientation `o` in a [`FeasibilityMask`].
+#[inline]
+pub fn action_index(o: Orientation, cell: usize) -> usize {
+    o.index() * crate::geometry::MAX_CELLS + cell
+}
+
+impl FeasibilityMask {
+    /// Fills the mask for `item` on `hm` under `rule`, for the orientations allowed. Allocation
+    /// free; this is the hot path of training.
+    pub fn compute(&mut self, hm: &Heightmap, item: Item, rule: Rule, rotation: bool) {
+        self.mask.clear_all();
+        let d = hm.dims();
+        for (oi, o) in item.orientations(rotation).iter().enumerate() {
+            let Some(size) = *o else { continue };
+            self.compute_orientation(hm, d, size, oi, rule);
+        }
+    }
+
+    fn compute_orientation(
+        &mut self,
+        hm: &Heightmap,
+        d: BinDims,
+        size: Item,
+        oi: usize,
+        rule: Rule,
+    ) {
+        let (l, w) = (size.l as usize, size.w as usize);
+        let (bl, bw) = (d.l as usize, d.w as usize);
+        if l == 0 || w == 0 || l > bl || w > bw || size.h > d.h {
+            return;
+        }
+        let cells = hm.as_slice();
+        // Row maxima over windows of width w: rowmax[x][y] = max(h[x][y..y+w]).
+        let ny = bw - w + 1;
+        let nx = bl - l + 1;
+        let mut rowmax = [0u8; crate::geometry::MAX_CELLS];
+        for x in 0..bl {
+            let row = &cells[x * bw..x * bw + bw];
+            for y in 0..ny {
+                let mut m = 0;
+                for &v in &row[y..y + w] {
+                    m = m.max(v);
+                }
+                rowmax[x * ny + y] = m;
+            }
+        }
+        let hmax = d.h - size.h;
+        let area = (l * w) as u16;
+        let base = oi * crate::geometry::MAX_CELLS;
+        for x in 0..nx {
+            for y in 0..ny {
+                let mut z0 = 0;
+                for xi in x..x + l {
+                    z0 = z0.max(rowmax[xi * ny + y]);
+                }
+                if z0 > hmax {
+                    continue;
+                }
+                let mut at = 0u16;
+                for xi in x..x + l {
+                    for &v in &cells[xi * bw + y..xi * bw + y + w] {
+                        at += (v == z0) as u16;
+                    }
+                }
+                let c = [
+                    cells[x * bw + y],
+                    cells[(x + l - 1) * bw + y],
+                    cells[x * bw + y + w - 1],
+                    cells[(x + l - 1) * bw + y + w - 1],
+                ];
+                let cm = c[0].max(c[1]).max(c[2]).max(c[3]);
+                let s = Support {
+                    z0,
+                    at_z0: at,
+                    area,
+                    corner_max: cm,
+                    corners_at_max: c.iter().filter(|&&v| v == cm).count() as u8,
+                    corners_at_z0: c.iter().filter(|&&v| v == z0).count() as u8,
+                };
+                if rule.stable(&s) {
+                    let i = base + x * bw + y;
+                    self.mask.set(i);
+                    self.z0[i] = z0;
+                }
+            }
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.mask.is_empty()
+    }
+}

@@ -1,0 +1,89 @@
+//! Extreme Point (after Crainic, Perboli and Tadei, 2008), in the heightmap world.
+//!
+//! When a box is placed, its corners (x+l, y, z), (x, y+w, z) and (x, y, z+h) yield extreme
+//! points: each corner itself (its projection along −z is where gravity puts the next item
+//! anyway) and its projections along −x and −y onto the nearest box face or wall. The set grows
+//! incrementally; candidates are its points, the item lands on the heightmap there, and the
+//! feasible candidate with the best DBL score wins.
+
+use crate::bin::Bin;
+use crate::geometry::{Orientation, Placement};
+use crate::heightmap::CellMask;
+use crate::policy::{dbl_score, pick_min, PackContext, Policy};
+
+#[derive(Default)]
+pub struct ExtremePoint {
+    points: CellMask,
+}
+
+impl ExtremePoint {
+    pub fn points(&self) -> &CellMask {
+        &self.points
+    }
+
+    fn add(&mut self, bin: &Bin, x: u8, y: u8) {
+        let d = bin.dims();
+        if x < d.l && y < d.w {
+            self.points.set(d.index(x as usize, y as usize));
+        }
+    }
+}
+
+/// Projects (x, y, z) along −y: the largest box face y-end in front of it, or the wall.
+fn project_y(bin: &Bin, x: u8, y: u8, z: u8) -> u8 {
+    bin.items()
+        .iter()
+        .map(|i| i.placement)
+        .filter(|p| {
+            p.x <= x && x < p.x + p.size.l && p.z <= z && z < p.top() && p.y + p.size.w <= y
+        })
+        .map(|p| p.y + p.size.w)
+        .max()
+        .unwrap_or(0)
+}
+
+/// Projects (x, y, z) along −x.
+fn project_x(bin: &Bin, x: u8, y: u8, z: u8) -> u8 {
+    bin.items()
+        .iter()
+        .map(|i| i.placement)
+        .filter(|p| {
+            p.y <= y && y < p.y + p.size.w && p.z <= z && z < p.top() && p.x + p.size.l <= x
+        })
+        .map(|p| p.x + p.size.l)
+        .max()
+        .unwrap_or(0)
+}
+
+impl Policy for ExtremePoint {
+    fn name(&self) -> &str {
+        "extreme-point"
+    }
+
+    fn reset(&mut self, _bin: &Bin) {
+        self.points.clear_all();
+        self.points.set(0);
+    }
+
+    fn placed(&mut self, bin: &Bin, p: &Placement) {
+        let (x, y, z) = (p.x, p.y, p.z);
+        let (xe, ye, top) = (p.x + p.size.l, p.y + p.size.w, p.top());
+        self.add(bin, xe, y);
+        self.add(bin, xe, project_y(bin, xe, y, z));
+        self.add(bin, x, ye);
+        self.add(bin, project_x(bin, x, ye, z), ye);
+        self.add(bin, x, y);
+        self.add(bin, project_x(bin, x, y, top), y);
+        self.add(bin, x, project_y(bin, x, y, top));
+    }
+
+    fn choose(&mut self, ctx: &PackContext) -> Option<Placement> {
+        let w = ctx.bin.dims().w as usize;
+        let it = self.points.iter().flat_map(|c| {
+            Orientation::ALL
+                .into_iter()
+                .filter_map(move |o| ctx.feasible_at(o, (c / w) as u8, (c % w) as u8))
+        });
+        pick_min(it, dbl_score)
+    }
+}
