@@ -1,1 +1,3 @@
 //! sim_hw crate.
+
+pub mod ur5;
