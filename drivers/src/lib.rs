@@ -1,3 +1,5 @@
 //! drivers crate.
 
+pub mod io;
 pub mod rtde;
+pub mod urscript;

@@ -21,10 +21,22 @@ fn dh(theta: f64, d: f64, a: f64, alpha: f64) -> Matrix4<f64> {
     let (st, ct) = theta.sin_cos();
     let (sa, ca) = alpha.sin_cos();
     Matrix4::new(
-        ct, -st * ca, st * sa, a * ct, //
-        st, ct * ca, -ct * sa, a * st, //
-        0.0, sa, ca, d, //
-        0.0, 0.0, 0.0, 1.0,
+        ct,
+        -st * ca,
+        st * sa,
+        a * ct, //
+        st,
+        ct * ca,
+        -ct * sa,
+        a * st, //
+        0.0,
+        sa,
+        ca,
+        d, //
+        0.0,
+        0.0,
+        0.0,
+        1.0,
     )
 }
 
@@ -96,9 +108,15 @@ pub fn inverse_all(t: &Matrix4<f64>) -> Vec<[f64; 6]> {
                 let (y60x, y60y) = (t[(1, 0)], t[(1, 1)]);
                 ((-x60y * sn1 + y60y * c1) / sn5).atan2((x60x * sn1 - y60x * c1) / sn5)
             };
-            let Some(t01_inv) = link(0, th1).try_inverse() else { continue };
-            let Some(t45_inv) = link(4, th5).try_inverse() else { continue };
-            let Some(t56_inv) = link(5, th6).try_inverse() else { continue };
+            let Some(t01_inv) = link(0, th1).try_inverse() else {
+                continue;
+            };
+            let Some(t45_inv) = link(4, th5).try_inverse() else {
+                continue;
+            };
+            let Some(t56_inv) = link(5, th6).try_inverse() else {
+                continue;
+            };
             let t14 = t01_inv * t * t56_inv * t45_inv;
             let p13 = t14 * Vector4::new(0.0, -D4, 0.0, 1.0);
             let (px, py) = (p13.x, p13.y);
@@ -111,8 +129,12 @@ pub fn inverse_all(t: &Matrix4<f64>) -> Vec<[f64; 6]> {
             for s3 in [1.0, -1.0] {
                 let th3 = s3 * c3.acos();
                 let th2 = -py.atan2(-px) + (A3 * th3.sin() / n2.sqrt()).clamp(-1.0, 1.0).asin();
-                let Some(t12_inv) = link(1, th2).try_inverse() else { continue };
-                let Some(t23_inv) = link(2, th3).try_inverse() else { continue };
+                let Some(t12_inv) = link(1, th2).try_inverse() else {
+                    continue;
+                };
+                let Some(t23_inv) = link(2, th3).try_inverse() else {
+                    continue;
+                };
                 let t34 = t23_inv * t12_inv * t14;
                 let th4 = t34[(1, 0)].atan2(t34[(0, 0)]);
                 let q = [th1, th2, th3, th4, th5, th6].map(wrap);
@@ -140,7 +162,10 @@ pub fn inverse_nearest(t: &Matrix4<f64>, near: &[f64; 6]) -> Option<[f64; 6]> {
 }
 
 fn distance(a: &[f64; 6], b: &[f64; 6]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 #[cfg(test)]

@@ -1,1 +1,3 @@
 pub mod kinematics;
+pub mod motion;
+pub mod robot;

@@ -1,0 +1,387 @@
+//! The host side of the register protocol: a tick-driven state machine.
+//!
+//! Call [`HostProtocol::tick`] once per received RTDE package with the decoded state; it writes
+//! the input-register values for the next input package. It never blocks and never allocates.
+//!
+//! Sequence: wait until the program reports ready, write command, sequence number and
+//! arguments in one package, wait until the acknowledgement equals the sequence number and the
+//! state is done, write command 0, wait until ready. Aborts on a safety stop, the runtime
+//! not playing, or the robot not running.
+
+use crate::rtde::{InputValues, RobotState};
+
+use super::protocol::{self as p, Command, ScriptState};
+
+/// Safety status bits that mean the robot is stopped by safety (protective, safeguard,
+/// emergency, violation, fault, stopped due to safety).
+const STOP_BITS: u32 =
+    (1 << 2) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 10);
+const PROTECTIVE_BIT: u32 = 1 << 2;
+const ROBOT_MODE_RUNNING: i32 = 7;
+const RUNTIME_PLAYING: u32 = 2;
+
+/// A command for the program.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Request {
+    /// Joint move to `q` (rad) at speed `v` (rad/s) and acceleration `a` (rad/s²).
+    MoveJ { q: [f64; 6], v: f64, a: f64 },
+    /// Linear move of the tool to `pose` (x y z m, rotation vector rad) at `v` m/s, `a` m/s².
+    MoveL { pose: [f64; 6], v: f64, a: f64 },
+    /// Stop the current motion with deceleration `a`.
+    Stop { a: f64 },
+    /// Suction on or off.
+    Suction(bool),
+}
+
+impl Request {
+    fn command(&self) -> Command {
+        match self {
+            Request::MoveJ { .. } => Command::MoveJ,
+            Request::MoveL { .. } => Command::MoveL,
+            Request::Stop { .. } => Command::Stop,
+            Request::Suction(_) => Command::Suction,
+        }
+    }
+
+    fn write_args(&self, out: &mut InputValues) {
+        let r = &mut out.double_registers;
+        match *self {
+            Request::MoveJ { q: t, v, a } | Request::MoveL { pose: t, v, a } => {
+                r[p::IN_TARGET..p::IN_TARGET + 6].copy_from_slice(&t);
+                r[p::IN_SPEED] = v;
+                r[p::IN_ACCEL] = a;
+            }
+            Request::Stop { a } => r[p::IN_ACCEL] = a,
+            Request::Suction(on) => r[p::IN_ARG] = if on { 1.0 } else { 0.0 },
+        }
+    }
+}
+
+/// Why a command was abandoned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AbortReason {
+    /// Protective stop (safety status bit 2).
+    ProtectiveStop,
+    /// Any other safety stop; carries the safety status bits.
+    SafetyStop(u32),
+    /// The program is not playing; carries the runtime state.
+    RuntimeNotPlaying(u32),
+    /// The robot is not running; carries the robot mode.
+    RobotNotRunning(i32),
+    /// The program did not answer within the configured number of ticks.
+    Timeout,
+}
+
+/// What one tick reported.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HostEvent {
+    /// No command in progress.
+    Idle,
+    /// A command is in progress.
+    Busy,
+    /// The command finished (reported once).
+    Done,
+    /// The program reported an error code for the command (reported once).
+    Error(i32),
+    /// The command was abandoned (reported once).
+    Aborted(AbortReason),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Idle,
+    /// Waiting for the program to be ready before writing `Request`.
+    WaitReady(Request),
+    /// Command written; waiting for ack == seq and done/error.
+    WaitDone(Request),
+    /// Command 0 written; waiting for ready.
+    Release,
+}
+
+/// The host side of the protocol.
+#[derive(Debug, Clone)]
+pub struct HostProtocol {
+    phase: Phase,
+    seq: i32,
+    heartbeat: i32,
+    ticks_in_phase: u32,
+    timeout_ticks: u32,
+}
+
+/// A request was made while another command was in progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("a command is already in progress")]
+pub struct Busy;
+
+impl HostProtocol {
+    /// A host that gives up on a command after `timeout_ticks` ticks in one phase (0: never).
+    /// `last_seq` is the sequence number last used (or the program's ack after a reconnect),
+    /// so the next command gets a fresh number.
+    pub fn new(last_seq: i32, timeout_ticks: u32) -> Self {
+        HostProtocol {
+            phase: Phase::Idle,
+            seq: last_seq,
+            heartbeat: 0,
+            ticks_in_phase: 0,
+            timeout_ticks,
+        }
+    }
+
+    /// The sequence number of the current (or last) command.
+    pub fn sequence(&self) -> i32 {
+        self.seq
+    }
+
+    /// Whether a command is in progress.
+    pub fn is_busy(&self) -> bool {
+        !matches!(self.phase, Phase::Idle)
+    }
+
+    /// Starts a command; refused while another is in progress.
+    pub fn request(&mut self, r: Request) -> Result<(), Busy> {
+        match self.phase {
+            Phase::Idle => {
+                self.set_phase(Phase::WaitReady(r));
+                Ok(())
+            }
+            _ => Err(Busy),
+        }
+    }
+
+    fn set_phase(&mut self, phase: Phase) {
+        self.phase = phase;
+        self.ticks_in_phase = 0;
+    }
+
+    /// Interlocks that abort a command in progress.
+    fn interlock(s: &RobotState) -> Option<AbortReason> {
+        if s.safety_status_bits & PROTECTIVE_BIT != 0 {
+            Some(AbortReason::ProtectiveStop)
+        } else if s.safety_status_bits & STOP_BITS != 0 {
+            Some(AbortReason::SafetyStop(s.safety_status_bits))
+        } else if s.robot_mode != ROBOT_MODE_RUNNING {
+            Some(AbortReason::RobotNotRunning(s.robot_mode))
+        } else if s.runtime_state != RUNTIME_PLAYING {
+            Some(AbortReason::RuntimeNotPlaying(s.runtime_state))
+        } else {
+            None
+        }
+    }
+
+    /// One step: reads `state`, writes the protocol registers of `out` (command, sequence,
+    /// heartbeat, arguments), reports what happened.
+    pub fn tick(&mut self, state: &RobotState, out: &mut InputValues) -> HostEvent {
+        self.heartbeat = self.heartbeat.wrapping_add(1);
+        out.int_registers[p::IN_HEARTBEAT] = self.heartbeat;
+        out.int_registers[p::IN_SEQUENCE] = self.seq;
+        if matches!(self.phase, Phase::Idle) {
+            out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+            return HostEvent::Idle;
+        }
+        if let Some(reason) = Self::interlock(state) {
+            out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+            self.set_phase(Phase::Idle);
+            return HostEvent::Aborted(reason);
+        }
+        self.ticks_in_phase = self.ticks_in_phase.saturating_add(1);
+        if self.timeout_ticks > 0 && self.ticks_in_phase > self.timeout_ticks {
+            out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+            self.set_phase(Phase::Idle);
+            return HostEvent::Aborted(AbortReason::Timeout);
+        }
+        let script = ScriptState::from_code(state.output_int_register(p::OUT_STATE));
+        let ack = state.output_int_register(p::OUT_ACK);
+        match self.phase {
+            Phase::Idle => HostEvent::Idle,
+            Phase::WaitReady(r) => {
+                if script == ScriptState::Ready {
+                    self.seq = next_seq(self.seq, ack);
+                    out.int_registers[p::IN_COMMAND] = r.command().code();
+                    out.int_registers[p::IN_SEQUENCE] = self.seq;
+                    r.write_args(out);
+                    self.set_phase(Phase::WaitDone(r));
+                } else {
+                    out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+                }
+                HostEvent::Busy
+            }
+            Phase::WaitDone(r) => {
+                out.int_registers[p::IN_COMMAND] = r.command().code();
+                r.write_args(out);
+                if ack != self.seq {
+                    return HostEvent::Busy;
+                }
+                match script {
+                    ScriptState::Done => {
+                        out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+                        self.set_phase(Phase::Release);
+                        HostEvent::Done
+                    }
+                    ScriptState::Error => {
+                        out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+                        self.set_phase(Phase::Release);
+                        HostEvent::Error(state.output_int_register(p::OUT_ERROR))
+                    }
+                    _ => HostEvent::Busy,
+                }
+            }
+            Phase::Release => {
+                out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+                if script == ScriptState::Ready {
+                    self.set_phase(Phase::Idle);
+                    HostEvent::Idle
+                } else {
+                    HostEvent::Busy
+                }
+            }
+        }
+    }
+}
+
+/// The next sequence number: different from the last one and from the program's ack.
+fn next_seq(last: i32, ack: i32) -> i32 {
+    let mut s = last.wrapping_add(1);
+    if s == ack {
+        s = s.wrapping_add(1);
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn running(script: ScriptState, ack: i32) -> RobotState {
+        let mut s = RobotState {
+            robot_mode: ROBOT_MODE_RUNNING,
+            runtime_state: RUNTIME_PLAYING,
+            safety_mode: 1,
+            safety_status_bits: 1,
+            ..Default::default()
+        };
+        s.output_int_registers[p::OUT_STATE - 24] = script.code();
+        s.output_int_registers[p::OUT_ACK - 24] = ack;
+        s
+    }
+
+    #[test]
+    fn full_handshake() {
+        let mut h = HostProtocol::new(0, 0);
+        let mut out = InputValues::default();
+        assert_eq!(
+            h.tick(&running(ScriptState::Ready, 0), &mut out),
+            HostEvent::Idle
+        );
+        let r = Request::MoveJ {
+            q: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            v: 0.5,
+            a: 1.0,
+        };
+        h.request(r).unwrap();
+        assert_eq!(h.request(Request::Suction(true)), Err(Busy));
+        // Not ready yet: nothing commanded.
+        assert_eq!(
+            h.tick(&running(ScriptState::Busy, 0), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(out.int_registers[p::IN_COMMAND], 0);
+        // Ready: command, sequence and arguments in the same package.
+        assert_eq!(
+            h.tick(&running(ScriptState::Ready, 0), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(out.int_registers[p::IN_COMMAND], 1);
+        assert_eq!(out.int_registers[p::IN_SEQUENCE], 1);
+        assert_eq!(
+            &out.double_registers[24..30],
+            &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+        );
+        assert_eq!(out.double_registers[30], 0.5);
+        // Old "done" with a stale ack is not taken for ours.
+        assert_eq!(
+            h.tick(&running(ScriptState::Done, 0), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(
+            h.tick(&running(ScriptState::Busy, 1), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(
+            h.tick(&running(ScriptState::Done, 1), &mut out),
+            HostEvent::Done
+        );
+        assert_eq!(out.int_registers[p::IN_COMMAND], 0);
+        assert!(h.is_busy());
+        assert_eq!(
+            h.tick(&running(ScriptState::Ready, 1), &mut out),
+            HostEvent::Idle
+        );
+        assert!(!h.is_busy());
+        // Heartbeat changes every tick.
+        let hb = out.int_registers[p::IN_HEARTBEAT];
+        h.tick(&running(ScriptState::Ready, 1), &mut out);
+        assert_ne!(out.int_registers[p::IN_HEARTBEAT], hb);
+    }
+
+    #[test]
+    fn program_error_is_reported_with_its_code() {
+        let mut h = HostProtocol::new(5, 0);
+        let mut out = InputValues::default();
+        h.request(Request::Suction(true)).unwrap();
+        h.tick(&running(ScriptState::Ready, 5), &mut out);
+        assert_eq!(out.int_registers[p::IN_SEQUENCE], 6);
+        assert_eq!(out.double_registers[p::IN_ARG], 1.0);
+        let mut s = running(ScriptState::Error, 6);
+        s.output_int_registers[p::OUT_ERROR - 24] = 2;
+        assert_eq!(h.tick(&s, &mut out), HostEvent::Error(2));
+    }
+
+    #[test]
+    fn interlocks_abort() {
+        let cases: [(fn(&mut RobotState), AbortReason); 4] = [
+            (
+                |s| s.safety_status_bits = (1 << 2) | (1 << 10),
+                AbortReason::ProtectiveStop,
+            ),
+            (
+                |s| s.safety_status_bits = 1 << 7,
+                AbortReason::SafetyStop(1 << 7),
+            ),
+            (|s| s.runtime_state = 4, AbortReason::RuntimeNotPlaying(4)),
+            (|s| s.robot_mode = 5, AbortReason::RobotNotRunning(5)),
+        ];
+        for (spoil, reason) in cases {
+            let mut h = HostProtocol::new(0, 0);
+            let mut out = InputValues::default();
+            h.request(Request::MoveL {
+                pose: [0.0; 6],
+                v: 0.1,
+                a: 0.1,
+            })
+            .unwrap();
+            h.tick(&running(ScriptState::Ready, 0), &mut out);
+            let mut s = running(ScriptState::Busy, 1);
+            spoil(&mut s);
+            assert_eq!(h.tick(&s, &mut out), HostEvent::Aborted(reason));
+            assert_eq!(out.int_registers[p::IN_COMMAND], 0);
+            assert!(!h.is_busy());
+        }
+    }
+
+    #[test]
+    fn timeout_counts_ticks() {
+        let mut h = HostProtocol::new(0, 3);
+        let mut out = InputValues::default();
+        h.request(Request::Stop { a: 1.0 }).unwrap();
+        for _ in 0..3 {
+            assert_eq!(
+                h.tick(&running(ScriptState::Busy, 0), &mut out),
+                HostEvent::Busy
+            );
+        }
+        assert_eq!(
+            h.tick(&running(ScriptState::Busy, 0), &mut out),
+            HostEvent::Aborted(AbortReason::Timeout)
+        );
+    }
+}
