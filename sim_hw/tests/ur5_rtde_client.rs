@@ -1,0 +1,344 @@
+//! Our RTDE client, URScript program and host state machine against the simulated UR5.
+
+use std::time::Duration;
+
+use drivers::rtde::{
+    ClientConfig, FieldSpec, FieldType, InputRecipe, InputValues, RobotState, RtdeClient,
+    RtdeError, HOST_INPUT_RECIPE, ROBOT_STATE_RECIPE,
+};
+use drivers::urscript::{
+    send_program, AbortReason, HostEvent, HostProtocol, ProgramParams, Request,
+};
+use sim_hw::ur5::{spawn, Clock, ControllerModel, SimConfig, SimHandle, HOME_Q};
+
+fn sim(clock: Clock, model: ControllerModel) -> SimHandle {
+    spawn(SimConfig {
+        clock,
+        model,
+        powered: true,
+        ..SimConfig::default()
+    })
+    .expect("sim starts")
+}
+
+struct Session {
+    client: RtdeClient,
+    inputs: InputRecipe,
+    state: RobotState,
+    values: InputValues,
+}
+
+fn connect(h: &SimHandle, frequency: f64) -> Session {
+    let mut client = RtdeClient::connect(h.rtde_addr(), &ClientConfig::default()).unwrap();
+    client.negotiate_protocol_version().unwrap();
+    let v = client.controller_version().unwrap();
+    assert_eq!(v, h.model().version());
+    assert_eq!(
+        client
+            .setup_outputs(frequency, &ROBOT_STATE_RECIPE)
+            .unwrap(),
+        1
+    );
+    let inputs = client.setup_inputs(&HOST_INPUT_RECIPE).unwrap();
+    assert_eq!(inputs.recipe_id(), 1);
+    client.start().unwrap();
+    Session {
+        client,
+        inputs,
+        state: RobotState::default(),
+        values: InputValues::default(),
+    }
+}
+
+impl Session {
+    /// One lockstep cycle: receive a package, run the host machine, answer with inputs.
+    fn cycle(&mut self, host: &mut HostProtocol) -> HostEvent {
+        self.client.receive_state(&mut self.state).unwrap();
+        let ev = host.tick(&self.state, &mut self.values);
+        self.client.send_inputs(&self.inputs, &self.values).unwrap();
+        ev
+    }
+
+    /// Runs cycles until the host reports something other than Busy (or `max` cycles).
+    fn run(&mut self, host: &mut HostProtocol, max: u32) -> (HostEvent, u32) {
+        for k in 0..max {
+            let ev = self.cycle(host);
+            if ev != HostEvent::Busy {
+                return (ev, k);
+            }
+        }
+        panic!("no outcome within {max} cycles");
+    }
+}
+
+/// Sends our program and cycles until the sim reports it running.
+fn start_program(h: &SimHandle, s: &mut Session, host: &mut HostProtocol) {
+    let params = ProgramParams {
+        watchdog_hz: 5.0,
+        ..ProgramParams::default()
+    };
+    send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
+    for _ in 0..10_000 {
+        s.cycle(host);
+        if s.state.runtime_state == 2 && s.state.output_int_register(24) == 1 {
+            return;
+        }
+        // The script port works asynchronously: give it wall time without breaking lockstep.
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    panic!("program did not start");
+}
+
+#[test]
+fn lockstep_streams_ten_seconds_at_500_hz_without_a_missed_package() {
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    let mut host = HostProtocol::new(0, 0);
+    let mut missed = 0u64;
+    let mut last = None::<f64>;
+    let n = 5000;
+    for _ in 0..n {
+        s.cycle(&mut host);
+        if let Some(prev) = last {
+            let gap = ((s.state.timestamp - prev) / 0.002).round() as i64;
+            missed += (gap - 1).max(0) as u64;
+        }
+        last = Some(s.state.timestamp);
+    }
+    println!("lockstep: {n} packages, {missed} missed");
+    assert_eq!(missed, 0);
+    // Package k carries time k periods: exactly 10 s of virtual time after 5000 packages.
+    assert!(
+        (s.state.timestamp - 4999.0 * 0.002).abs() < 1e-9,
+        "{}",
+        s.state.timestamp
+    );
+    assert_eq!(s.state.robot_mode, 7);
+    assert_eq!(s.state.safety_mode, 1);
+    assert_eq!(s.state.actual_q, HOME_Q);
+}
+
+#[test]
+fn real_time_streams_ten_seconds_and_counts_missed_packages() {
+    let h = sim(Clock::RealTime, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    let mut received = 0u64;
+    let mut first = None;
+    let start = std::time::Instant::now();
+    while start.elapsed() < Duration::from_secs(10) {
+        s.client.receive_state(&mut s.state).unwrap();
+        received += 1;
+        first.get_or_insert(s.state.timestamp);
+    }
+    let span = ((s.state.timestamp - first.unwrap()) / 0.002).round() as u64 + 1;
+    let missed = span - received;
+    println!("real time: {received} packages received over {span} ticks, {missed} missed");
+    // Every tick of the span was either received or missed, and TCP loses nothing.
+    assert_eq!(missed, 0);
+    assert!(received > 100);
+}
+
+#[test]
+fn cb3_streams_at_125_hz_and_refuses_500() {
+    let h = sim(Clock::Lockstep, ControllerModel::Cb3);
+    let mut c = RtdeClient::connect(h.rtde_addr(), &ClientConfig::default()).unwrap();
+    c.negotiate_protocol_version().unwrap();
+    assert_eq!(c.controller_version().unwrap().major, 3);
+    assert!(matches!(
+        c.setup_outputs(500.0, &ROBOT_STATE_RECIPE),
+        Err(RtdeError::SetupRefused)
+    ));
+    let mut s = connect(&h, 125.0);
+    let mut host = HostProtocol::new(0, 0);
+    s.cycle(&mut host);
+    let t0 = s.state.timestamp;
+    s.cycle(&mut host);
+    assert!((s.state.timestamp - t0 - 0.008).abs() < 1e-12);
+}
+
+#[test]
+fn not_found_and_in_use_are_typed_errors() {
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let _first = connect(&h, 500.0);
+    let mut c = RtdeClient::connect(h.rtde_addr(), &ClientConfig::default()).unwrap();
+    c.negotiate_protocol_version().unwrap();
+    let bad = [
+        FieldSpec::new("timestamp", FieldType::Double),
+        FieldSpec::new("no_such_field", FieldType::Double),
+    ];
+    assert!(
+        matches!(c.setup_outputs(500.0, &bad), Err(RtdeError::NotFound(n)) if n == "no_such_field")
+    );
+    let wrong = [FieldSpec::new("robot_mode", FieldType::Uint32)];
+    assert!(matches!(
+        c.setup_outputs(500.0, &wrong),
+        Err(RtdeError::TypeMismatch { .. })
+    ));
+    assert!(matches!(
+        c.setup_inputs(&HOST_INPUT_RECIPE),
+        Err(RtdeError::InUse(n)) if n == "input_int_register_24"
+    ));
+    // A free register works, numbered 1 on this connection.
+    let free = [FieldSpec::new("input_int_register_40", FieldType::Int32)];
+    assert_eq!(c.setup_inputs(&free).unwrap().recipe_id(), 1);
+}
+
+#[test]
+fn movej_and_movel_through_our_program_reach_their_targets() {
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    let mut host = HostProtocol::new(0, 20_000);
+    start_program(&h, &mut s, &mut host);
+
+    let target = [0.4, -1.3, 1.2, -1.5, -1.57, 0.3];
+    host.request(Request::MoveJ {
+        q: target,
+        v: 1.0,
+        a: 2.0,
+    })
+    .unwrap();
+    let (ev, ticks) = s.run(&mut host, 20_000);
+    assert_eq!(ev, HostEvent::Done);
+    assert!(ticks > 100, "a real move takes time: {ticks}");
+    let st = h.state();
+    for i in 0..6 {
+        assert!((st.q[i] - target[i]).abs() < 1e-9, "joint {i}: {:?}", st.q);
+        assert!((s.state.actual_q[i] - target[i]).abs() < 1e-9);
+    }
+
+    let mut pose = s.state.actual_tcp_pose;
+    pose[0] += 0.08;
+    pose[2] -= 0.05;
+    // Release phase back to ready, then the linear move.
+    while host.is_busy() {
+        s.cycle(&mut host);
+    }
+    host.request(Request::MoveL {
+        pose,
+        v: 0.2,
+        a: 1.0,
+    })
+    .unwrap();
+    let (ev, _) = s.run(&mut host, 20_000);
+    assert_eq!(ev, HostEvent::Done);
+    let st = h.state();
+    for i in 0..3 {
+        assert!(
+            (st.tcp_pose[i] - pose[i]).abs() < 1e-6,
+            "{:?} vs {pose:?}",
+            st.tcp_pose
+        );
+    }
+
+    while host.is_busy() {
+        s.cycle(&mut host);
+    }
+    host.request(Request::Suction(true)).unwrap();
+    h.set_item_under_cup(true);
+    assert_eq!(s.run(&mut host, 1000).0, HostEvent::Done);
+    s.cycle(&mut host);
+    assert!(s.state.digital_output(0), "suction output on");
+    assert!(
+        s.state.digital_input(0),
+        "vacuum follows suction with an item under the cup"
+    );
+}
+
+#[test]
+fn protective_stop_mid_move_is_seen_by_the_host() {
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    let mut host = HostProtocol::new(0, 0);
+    start_program(&h, &mut s, &mut host);
+    host.request(Request::MoveJ {
+        q: [1.0, -1.0, 1.0, -1.0, -1.0, 1.0],
+        v: 0.5,
+        a: 1.0,
+    })
+    .unwrap();
+    for _ in 0..200 {
+        assert_eq!(s.cycle(&mut host), HostEvent::Busy);
+    }
+    assert!(h.state().moving);
+    h.protective_stop();
+    let (ev, ticks) = s.run(&mut host, 10);
+    assert_eq!(ev, HostEvent::Aborted(AbortReason::ProtectiveStop));
+    assert!(ticks <= 1);
+    assert!(!h.state().moving);
+    assert_eq!(s.state.safety_mode, 3);
+}
+
+#[test]
+fn target_outside_limits_protective_stops_and_reports_error() {
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    let mut host = HostProtocol::new(0, 0);
+    start_program(&h, &mut s, &mut host);
+    let mut pose = s.state.actual_tcp_pose;
+    pose[2] = -0.3; // below the table
+    host.request(Request::MoveL {
+        pose,
+        v: 0.2,
+        a: 1.0,
+    })
+    .unwrap();
+    let (ev, _) = s.run(&mut host, 100);
+    assert_eq!(ev, HostEvent::Aborted(AbortReason::ProtectiveStop));
+    assert_eq!(h.state().safety_mode, 3);
+}
+
+#[test]
+fn dropped_connection_is_reported() {
+    let h = sim(Clock::RealTime, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    s.client.receive_state(&mut s.state).unwrap();
+    h.drop_rtde_connections();
+    let err = loop {
+        match s.client.receive_state(&mut s.state) {
+            Ok(()) => continue,
+            Err(e) => break e,
+        }
+    };
+    assert!(matches!(err, RtdeError::Disconnected), "{err:?}");
+    assert!(matches!(
+        s.client.receive_state(&mut s.state),
+        Err(RtdeError::Disconnected)
+    ));
+}
+
+#[test]
+fn stalled_packages_time_out_then_resume() {
+    let h = sim(Clock::RealTime, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    s.client.receive_state(&mut s.state).unwrap();
+    s.client
+        .set_read_timeout(Duration::from_millis(50))
+        .unwrap();
+    h.stall_packets(u64::MAX);
+    // Drain what was already sent, then the stall shows as a timeout.
+    let err = loop {
+        match s.client.receive_state(&mut s.state) {
+            Ok(()) => continue,
+            Err(e) => break e,
+        }
+    };
+    assert!(matches!(err, RtdeError::Timeout), "{err:?}");
+    h.stall_packets(0);
+    s.client.set_read_timeout(Duration::from_secs(2)).unwrap();
+    let before = s.state.timestamp;
+    s.client.receive_state(&mut s.state).unwrap();
+    assert!(s.state.timestamp > before);
+    assert!(h.state().packages_withheld > 0);
+}
+
+#[test]
+fn watchdog_stops_the_program_when_heartbeats_stop() {
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    let mut host = HostProtocol::new(0, 0);
+    start_program(&h, &mut s, &mut host);
+    // No input packages: step the sim directly past 1/5 s.
+    h.step(150);
+    assert_eq!(h.state().runtime_state, 1);
+    assert_eq!(h.state().watchdog_trips, 1);
+}
