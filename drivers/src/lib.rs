@@ -1,5 +1,6 @@
 //! drivers crate.
 
+pub mod dashboard;
 pub mod io;
 pub mod rtde;
 pub mod urscript;

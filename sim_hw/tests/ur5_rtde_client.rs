@@ -342,3 +342,42 @@ fn watchdog_stops_the_program_when_heartbeats_stop() {
     assert_eq!(h.state().runtime_state, 1);
     assert_eq!(h.state().watchdog_trips, 1);
 }
+
+#[test]
+fn dashboard_client_powers_up_and_recovers_from_a_protective_stop() {
+    use drivers::dashboard::{
+        DashboardClient, DashboardError, ProgramState, RobotMode, SafetyStatus,
+    };
+    let h = spawn(SimConfig {
+        clock: Clock::Lockstep,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let mut d = DashboardClient::connect(h.dashboard_addr(), Duration::from_secs(2)).unwrap();
+    assert_eq!(d.robot_mode().unwrap(), RobotMode::PowerOff);
+    d.power_on().unwrap();
+    assert_eq!(d.robot_mode().unwrap(), RobotMode::Idle);
+    d.brake_release().unwrap();
+    assert_eq!(d.robot_mode().unwrap(), RobotMode::Running);
+    assert_eq!(d.safety_status().unwrap(), SafetyStatus::Normal);
+    assert_eq!(d.polyscope_version().unwrap().major, 5);
+    d.load("cell.urp").unwrap();
+    assert_eq!(
+        d.program_state().unwrap(),
+        (ProgramState::Stopped, "cell.urp".to_owned())
+    );
+    h.protective_stop();
+    assert_eq!(d.safety_status().unwrap(), SafetyStatus::ProtectiveStop);
+    assert!(matches!(
+        d.unlock_protective_stop(),
+        Err(DashboardError::Refused { .. })
+    ));
+    h.step(5 * 500 + 1);
+    d.unlock_protective_stop().unwrap();
+    d.close_safety_popup().unwrap();
+    assert_eq!(d.safety_status().unwrap(), SafetyStatus::Normal);
+    d.play().unwrap();
+    d.stop().unwrap();
+    let reply = d.send("make coffee").unwrap();
+    assert_eq!(reply, "could not understand: 'make coffee'");
+}
