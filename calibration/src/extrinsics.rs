@@ -49,7 +49,7 @@ pub fn solve_rigid(from: &[Point3<f64>], to: &[Point3<f64>]) -> Result<RigidFit,
     };
     let mut s = svd.singular_values.as_slice().to_vec();
     s.sort_by(|a, b| b.total_cmp(a));
-    if !(s[0] > 0.0) || s[1] / s[0] < DEGENERACY_RATIO {
+    if s[0].is_nan() || s[0] <= 0.0 || s[1] / s[0] < DEGENERACY_RATIO {
         return Err(CalibError::Degenerate(format!(
             "singular values {:.3e}, {:.3e}, {:.3e}",
             s[0], s[1], s[2]

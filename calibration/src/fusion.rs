@@ -10,9 +10,13 @@
 //! A point counts for a cell only when it lies in the cell's *core*, the cell shrunk by
 //! `cell_margin` (a fraction of the cell edge) on every side: points near cell borders are the
 //! ones corrupted by box side walls, flying pixels and calibration error. The core's points are
-//! binned into a height histogram of `bins_per_unit` bins per grid unit, and the cell's height
-//! is the `percentile` of that histogram — a robust upper statistic: a few flying pixels or
-//! specks above the surface do not raise it, while a surface covering most of the core does.
+//! binned into a height histogram of `bins_per_unit` bins per grid unit. The cell's height is
+//! its *highest dense layer*: scanning down from the top, the first window of `window_units`
+//! that holds at least `support_fraction` of the core's points (and `min_points`) is the top
+//! surface, and the median of the fullest window just below that crossing is its height. Flying
+//! pixels are spread over many heights and never make a dense layer, so they do not raise a
+//! cell; a surface covering a quarter of the core does, so a partly covered cell reads the
+//! higher surface (the safe side). The median makes the estimate unbiased under depth noise.
 //!
 //! A cell with fewer than `min_points` core points (occluded pits, holes) is flagged `invalid`
 //! with height 0, never guessed.
@@ -74,8 +78,10 @@ pub enum FusionError {
 /// Tuning of the fusion (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusionParams {
-    /// Rank of the per-cell statistic, in (0, 1].
-    pub percentile: f32,
+    /// Share of a cell's core points a layer needs to count as a surface, in (0, 1].
+    pub support_fraction: f32,
+    /// Height of the window that gathers one surface's points, grid units, in (0, 1].
+    pub window_units: f32,
     /// Fewest core points for a valid cell.
     pub min_points: u32,
     /// Border of a cell excluded from its core, as a fraction of the cell edge, in [0, 0.45].
@@ -89,7 +95,8 @@ pub struct FusionParams {
 impl Default for FusionParams {
     fn default() -> Self {
         FusionParams {
-            percentile: 0.75,
+            support_fraction: 0.25,
+            window_units: 0.5,
             min_points: 12,
             cell_margin: 0.2,
             height_tolerance: 0.15,
@@ -173,6 +180,7 @@ pub struct HeightmapFusion {
     bins_per_cell: usize,
     histogram: Vec<u32>,
     counts: Vec<u32>,
+    measured: Vec<f32>,
     heightmap: BinHeightmap,
 }
 
@@ -236,6 +244,7 @@ impl HeightmapFusion {
             bins_per_cell,
             histogram: vec![0; l * w * bins_per_cell],
             counts: vec![0; l * w],
+            measured: vec![f32::NAN; l * w],
             heightmap: BinHeightmap::new(l, w),
         })
     }
@@ -271,6 +280,11 @@ impl HeightmapFusion {
     /// Number of core points of cell `(x, y)` in the last frame.
     pub fn point_count(&self, x: usize, y: usize) -> u32 {
         self.counts[x * self.width_cells + y]
+    }
+
+    /// The unrounded statistic of each cell in the last frame, grid units (NaN where invalid).
+    pub fn measured_heights(&self) -> &[f32] {
+        &self.measured
     }
 
     /// Fuses one frame; allocates nothing. The result stays valid until the next call.
@@ -325,7 +339,7 @@ impl HeightmapFusion {
                 continue;
             }
             let b = (z * ray.a[2] + tz + FLOOR_SLACK) * bpu;
-            if !(b >= 0.0) {
+            if b.is_nan() || b < 0.0 {
                 continue;
             }
             let cell = ix * wc + iy;
@@ -339,26 +353,28 @@ impl HeightmapFusion {
         let nb = self.bins_per_cell;
         let bpu = f32::from(self.params.bins_per_unit);
         let max_height = (self.height_cells + 1) as f32;
+        let win = ((self.params.window_units * bpu).round() as usize).clamp(1, nb);
+        let frac = self.params.support_fraction;
+        let min_points = self.params.min_points;
+        let support = |n: u32| ((frac * n as f32).ceil() as u32).max(min_points);
         for cell in 0..self.counts.len() {
             let n = self.counts[cell];
             if n < self.params.min_points {
                 self.heightmap.heights[cell] = 0;
                 self.heightmap.invalid[cell] = true;
+                self.measured[cell] = f32::NAN;
                 continue;
             }
-            // Smallest bin whose cumulative count reaches the percentile rank.
-            let rank = ((self.params.percentile * n as f32).ceil() as u32).clamp(1, n);
             let hist = &self.histogram[cell * nb..(cell + 1) * nb];
-            let mut acc = 0;
-            let mut bin = nb - 1;
-            for (i, c) in hist.iter().enumerate() {
-                acc += c;
-                if acc >= rank {
-                    bin = i;
-                    break;
-                }
-            }
+            let bin = densest_top_layer(hist, win, support(n));
+            let Some(bin) = bin else {
+                self.heightmap.heights[cell] = 0;
+                self.heightmap.invalid[cell] = true;
+                self.measured[cell] = f32::NAN;
+                continue;
+            };
             let h = (bin as f32 + 0.5) / bpu - FLOOR_SLACK;
+            self.measured[cell] = h;
             let rounded = (h - self.params.height_tolerance)
                 .ceil()
                 .clamp(0.0, max_height);
@@ -368,6 +384,44 @@ impl HeightmapFusion {
     }
 }
 
+/// The highest dense layer of a height histogram: scanning windows of `win` bins from the top,
+/// the first holding at least `need` points marks the top surface; the fullest window within
+/// one window width below it is the surface's cluster, and its median bin is returned.
+fn densest_top_layer(hist: &[u32], win: usize, need: u32) -> Option<usize> {
+    let nb = hist.len();
+    let mut sum: u32 = hist[nb - win..].iter().sum();
+    let mut start = nb - win;
+    let first = loop {
+        if sum >= need {
+            break start;
+        }
+        if start == 0 {
+            return None;
+        }
+        start -= 1;
+        sum = sum + hist[start] - hist[start + win];
+    };
+    let (mut best, mut best_sum) = (first, sum);
+    let lowest = first.saturating_sub(win);
+    while start > lowest {
+        start -= 1;
+        sum = sum + hist[start] - hist[start + win];
+        if sum > best_sum {
+            best = start;
+            best_sum = sum;
+        }
+    }
+    let half = best_sum.div_ceil(2);
+    let mut acc = 0;
+    for (i, c) in hist[best..best + win].iter().enumerate() {
+        acc += c;
+        if acc >= half {
+            return Some(best + i);
+        }
+    }
+    Some(best + win - 1)
+}
+
 fn check_params(p: &FusionParams) -> Result<(), FusionError> {
     let bad = |name, reason: &str| {
         Err(FusionError::Param {
@@ -375,8 +429,11 @@ fn check_params(p: &FusionParams) -> Result<(), FusionError> {
             reason: reason.to_string(),
         })
     };
-    if !(p.percentile > 0.0 && p.percentile <= 1.0) {
-        return bad("percentile", "must be in (0, 1]");
+    if !(p.support_fraction > 0.0 && p.support_fraction <= 1.0) {
+        return bad("support_fraction", "must be in (0, 1]");
+    }
+    if !(p.window_units > 0.0 && p.window_units <= 1.0) {
+        return bad("window_units", "must be in (0, 1]");
     }
     if !(0.0..=0.45).contains(&p.cell_margin) {
         return bad("cell_margin", "must be in [0, 0.45]");
@@ -575,7 +632,7 @@ mod tests {
         };
         assert!(matches!(f.fuse(&frame), Err(FusionError::DepthUnits(_))));
         let bad = FusionParams {
-            percentile: 0.0,
+            support_fraction: 0.0,
             ..FusionParams::default()
         };
         assert!(HeightmapFusion::new(&k, &cam, [10, 10, 10], 0.05, bad).is_err());

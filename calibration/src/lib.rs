@@ -15,6 +15,7 @@ pub mod camera;
 pub mod depth_dump;
 pub mod error;
 pub mod extrinsics;
+pub mod fiducial;
 pub mod file;
 pub mod fusion;
 pub mod hull;

@@ -50,7 +50,7 @@ pub fn fit_plane(points: &[Point3<f64>], up: &Vector3<f64>) -> Result<PlaneFit, 
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
     let (small, mid) = (eig.eigenvalues[order[0]], eig.eigenvalues[order[1]]);
-    if !(mid > 0.0) || small / mid > 0.5 {
+    if mid.is_nan() || mid <= 0.0 || small / mid > 0.5 {
         return Err(CalibError::Degenerate(format!(
             "points do not span a plane (eigenvalues {small:.3e}, {mid:.3e})"
         )));

@@ -1,3 +1,4 @@
 //! sim_hw crate.
 
+pub mod camera;
 pub mod ur5;
