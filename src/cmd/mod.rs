@@ -1,7 +1,3 @@
 //! One module per `cell` subcommand.
-pub mod calibrate;
 pub mod eval;
-pub mod heightmap;
-pub mod pun_eval;
-pub mod train;
 pub mod sim_ur5;
