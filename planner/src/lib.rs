@@ -10,6 +10,7 @@ pub mod feasibility;
 pub mod geometry;
 pub mod heightmap;
 pub mod heuristics;
+pub mod mdp;
 pub mod metrics;
 pub mod policy;
 

@@ -69,9 +69,8 @@ pub trait Policy: Send {
     /// policies rebuild their state from the remaining items.
     fn removed(&mut self, bin: &Bin) {
         self.reset(bin);
-        let items: Vec<Placement> = bin.items().iter().map(|it| it.placement).collect();
-        for p in &items {
-            self.placed(bin, p);
+        for it in bin.items() {
+            self.placed(bin, &it.placement);
         }
     }
 }

@@ -5,6 +5,7 @@ use clap::Args;
 use planner::dataset::{self, DatasetKind, Sequence};
 use planner::episode::{run_pack_only, PackSettings};
 use planner::heuristics;
+use planner::mdp::{run_episode, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
 use planner::metrics::{EpisodeResult, Summary};
 use planner::{BinDims, Rule};
 use rayon::prelude::*;
@@ -37,6 +38,12 @@ pub struct EvalArgs {
     /// Generate the sequences even if the released file exists.
     #[arg(long)]
     pub generated: bool,
+    /// Buffer capacity B for unpacked items (0: pack only).
+    #[arg(long, default_value_t = 0)]
+    pub buffer: usize,
+    /// Unpacking rule of the heuristic agents: none | random | greedy.
+    #[arg(long, default_value = "none")]
+    pub unpack: String,
 }
 
 /// The sequences a `--dataset` value names, and the dataset's display name.
@@ -103,14 +110,26 @@ fn paper_figure(policy: &str, kind: Option<DatasetKind>) -> Option<f64> {
     Some(row[col])
 }
 
+/// How every sequence of an evaluation is played.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalSettings {
+    pub pack: PackSettings,
+    pub buffer: usize,
+    pub unpack: UnpackRule,
+    pub seed: u64,
+    pub min_side: u8,
+}
+
 /// Runs `policy` over every sequence on all cores; results are in sequence order whatever the
-/// thread count, and random policies are seeded per sequence.
+/// thread count, and random choices are seeded per sequence.
+///
+/// With `buffer = 0` and no unpacking this is the pack-only episode of the foundation; otherwise
+/// the heuristic packs and the unpacking rule acts in the pack-and-unpack MDP (physics masks
+/// only, so the heuristic sees every feasible placement).
 pub fn evaluate(
     name: &str,
     seqs: &[Sequence],
-    settings: PackSettings,
-    seed: u64,
-    min_side: u8,
+    s: EvalSettings,
     progress: &AtomicUsize,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
     if heuristics::by_name(name, 0, 1).is_none() {
@@ -120,24 +139,45 @@ pub fn evaluate(
         );
     }
     let total = seqs.len();
+    let cfg = EnvConfig {
+        dims: s.pack.dims,
+        rule: s.pack.rule,
+        rotation: s.pack.rotation,
+        buffer: s.buffer,
+        heuristic_masks: false,
+        min_item_side: s.min_side,
+        ..EnvConfig::default()
+    };
     Ok(seqs
         .par_iter()
         .enumerate()
-        .map(|(k, seq)| {
-            let mut policy = heuristics::by_name(name, seed.wrapping_add(k as u64), min_side)
-                .expect("policy name checked above");
-            let (r, _) = run_pack_only(policy.as_mut(), seq, settings);
-            let done = progress.fetch_add(1, Ordering::Relaxed) + 1;
-            if total >= 1000 && done % (total / 4).max(1) == 0 {
-                eprintln!("  {name}: {done}/{total} sequences");
-            }
-            r
-        })
+        .map_init(
+            || PackUnpackEnv::new(cfg),
+            |env, (k, seq)| {
+                let seed = s.seed.wrapping_add(k as u64);
+                let policy =
+                    heuristics::by_name(name, seed, s.min_side).expect("policy name checked above");
+                let r = if s.buffer == 0 && s.unpack == UnpackRule::None {
+                    let mut policy = policy;
+                    run_pack_only(policy.as_mut(), seq, s.pack).0
+                } else {
+                    env.reset(seq.clone());
+                    let mut agent = HeuristicAgent::new(policy, s.unpack, seed);
+                    run_episode(env, &mut agent)
+                };
+                let done = progress.fetch_add(1, Ordering::Relaxed) + 1;
+                if total >= 1000 && done % (total / 4).max(1) == 0 {
+                    eprintln!("  {name}: {done}/{total} sequences");
+                }
+                r
+            },
+        )
         .collect())
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let rule: Rule = args.rule.parse()?;
+    let unpack: UnpackRule = args.unpack.parse().map_err(anyhow::Error::msg)?;
     let settings = PackSettings {
         dims: BinDims::STANDARD,
         rule,
@@ -159,13 +199,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .unwrap_or(1);
     if !args.json {
         println!(
-            "dataset {ds_name}: {} sequences, rule {rule}, rotation {}",
+            "dataset {ds_name}: {} sequences, rule {rule}, rotation {}, buffer {}, unpack {}",
             seqs.len(),
-            if args.rotation { "on" } else { "off" }
+            if args.rotation { "on" } else { "off" },
+            args.buffer,
+            args.unpack
         );
         println!(
-            "{:<14} {:>6} {:>6} {:>6}   {:>9}",
-            "policy", "Uti", "Num", "Sta", "paper Uti"
+            "{:<14} {:>6} {:>6} {:>6} {:>8}   {:>9}",
+            "policy", "Uti", "Num", "Sta", "unpacks", "paper Uti"
         );
     }
     for name in args
@@ -175,12 +217,20 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .filter(|s| !s.is_empty())
     {
         let progress = AtomicUsize::new(0);
-        let results = evaluate(name, &seqs, settings, args.seed, min_side, &progress)?;
+        let es = EvalSettings {
+            pack: settings,
+            buffer: args.buffer,
+            unpack,
+            seed: args.seed,
+            min_side,
+        };
+        let results = evaluate(name, &seqs, es, &progress)?;
         let s = Summary::of(&results);
         if args.json {
             let obj = serde_json::json!({
                 "policy": name, "dataset": ds_name, "n": s.n,
                 "uti": s.uti, "num": s.num, "sta": s.sta,
+                "buffer": args.buffer, "unpack": args.unpack, "unpacks": s.unpacks,
             });
             println!("{obj}");
         } else {
@@ -188,8 +238,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 .map(|v| format!("{v:.3}"))
                 .unwrap_or_else(|| "-".into());
             println!(
-                "{:<14} {:>6.3} {:>6.2} {:>6.3}   {:>9}",
-                name, s.uti, s.num, s.sta, paper
+                "{:<14} {:>6.3} {:>6.2} {:>6.3} {:>8.2}   {:>9}",
+                name, s.uti, s.num, s.sta, s.unpacks, paper
             );
         }
     }

@@ -1,0 +1,515 @@
+//! The pack-and-unpack MDP of PUN (paper §3.1): the bin, the current item, a first-in last-out
+//! buffer of at most `B` unpacked items, and the position in the conveyor sequence.
+//!
+//! * `Pack(x, y, o)` places the current item with its front-left-bottom corner at (x, y); the
+//!   next current item is the top of the buffer if it is not empty, else the next conveyor item.
+//! * `Unpack(x, y)` removes the uncovered packed item whose corner is at (x, y) and pushes it
+//!   onto the buffer; the current item stays. The heightmap is recomputed from the remaining
+//!   items.
+//! * The episode ends when an unpack would push the buffer past `B` (the masks never offer
+//!   one), when no pack and no unpack action is valid, when the sequence and the buffer are
+//!   exhausted, or after `max_steps` steps (a guard against pack/unpack cycles).
+//!
+//! `B = 0` is the pack-only problem: no unpack action is ever valid.
+
+mod agents;
+mod masks;
+pub mod wasted;
+
+pub use agents::{Agent, HeuristicAgent, UnpackRule};
+pub use masks::HeuristicMasker;
+
+use crate::bin::{Bin, BinError};
+use crate::dataset::Sequence;
+use crate::feasibility::{action_index, FeasibilityMask, Rule};
+use crate::geometry::{BinDims, Item, Orientation, MAX_CELLS};
+use crate::heightmap::CellMask;
+use crate::metrics::EpisodeResult;
+
+/// Largest buffer capacity supported (the paper sweeps up to 14).
+pub const MAX_BUFFER: usize = 16;
+
+/// The reward of a step (paper Table 2 alternatives).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum RewardKind {
+    /// `r_v − α·r_w` after the step, `r_v` the utilization and `r_w` the wasted-space ratio
+    /// ([`wasted`]).
+    #[default]
+    WastedSpace,
+    /// The change of `r_v − α·r_w` over the step (a shaped variant of the same signal).
+    WastedSpaceDelta,
+    /// 1 for a pack, 0.5 for an unpack, 0 for an invalid action.
+    Constant,
+    /// 0 until the end; then the final utilization, assigned to every step by the learner.
+    FinalVolume,
+    /// The number of items in the bin after the step.
+    ItemCount,
+}
+
+impl std::str::FromStr for RewardKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "wasted" => RewardKind::WastedSpace,
+            "wasted-delta" => RewardKind::WastedSpaceDelta,
+            "constant" => RewardKind::Constant,
+            "final-volume" => RewardKind::FinalVolume,
+            "item-count" => RewardKind::ItemCount,
+            _ => {
+                return Err(format!(
+                "unknown reward {s:?}: wasted, wasted-delta, constant, final-volume, item-count"
+            ))
+            }
+        })
+    }
+}
+
+/// Settings of the MDP.
+#[derive(Clone, Copy, Debug)]
+pub struct EnvConfig {
+    pub dims: BinDims,
+    pub rule: Rule,
+    pub rotation: bool,
+    /// Buffer capacity `B` (≤ [`MAX_BUFFER`]).
+    pub buffer: usize,
+    pub reward: RewardKind,
+    /// Weight α of the wasted-space ratio.
+    pub alpha: f32,
+    /// Unpacking heuristic: only items with volume ≤ this are unpack candidates.
+    pub unpack_volume_max: u32,
+    /// Restrict actions by the paper's packing and unpacking heuristics (on top of physics).
+    pub heuristic_masks: bool,
+    /// Smallest item side of the sequences (for the wasted-space measure and EMS).
+    pub min_item_side: u8,
+    /// Step limit per episode, as a multiple of the sequence length (plus a constant 16).
+    pub max_steps_per_item: u32,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            dims: BinDims::STANDARD,
+            rule: Rule::Code,
+            rotation: false,
+            buffer: 0,
+            reward: RewardKind::WastedSpace,
+            alpha: 0.5,
+            unpack_volume_max: 64,
+            heuristic_masks: true,
+            min_item_side: 1,
+            max_steps_per_item: 4,
+        }
+    }
+}
+
+/// An action of the MDP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Action {
+    Pack { x: u8, y: u8, o: Orientation },
+    Unpack { x: u8, y: u8 },
+}
+
+/// What a step returned.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutcome {
+    pub reward: f32,
+    pub done: bool,
+}
+
+/// Why an action was refused.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum EnvError {
+    #[error("the episode is over")]
+    Done,
+    #[error("action {0:?} is not allowed by the masks")]
+    Masked(Action),
+    #[error(transparent)]
+    Bin(#[from] BinError),
+}
+
+/// Where an item of the sequence is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ItemPlace {
+    Bin,
+    Buffer,
+    Current,
+    NotYetSeen,
+    /// The episode ended with it still on the conveyor side of the cell: after the current item.
+    Left,
+}
+
+/// An item with its position in the conveyor sequence.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SeqItem {
+    pub item: Item,
+    pub seq: u32,
+}
+
+/// The environment.
+pub struct PackUnpackEnv {
+    cfg: EnvConfig,
+    seq: Sequence,
+    next: usize,
+    bin: Bin,
+    current: Option<SeqItem>,
+    buffer: heapless::Vec<SeqItem, MAX_BUFFER>,
+    feasible: FeasibilityMask,
+    pack_mask: CellMask,
+    unpack_mask: CellMask,
+    masker: HeuristicMasker,
+    /// Sequence number of the item packed by the previous step (not unpackable right away).
+    last_packed: Option<u32>,
+    steps: u32,
+    unpacks: u32,
+    removals: u32,
+    done: bool,
+    potential: f64,
+}
+
+impl PackUnpackEnv {
+    pub fn new(mut cfg: EnvConfig) -> PackUnpackEnv {
+        cfg.buffer = cfg.buffer.min(MAX_BUFFER);
+        PackUnpackEnv {
+            cfg,
+            seq: Vec::new(),
+            next: 0,
+            bin: Bin::new(cfg.dims),
+            current: None,
+            buffer: heapless::Vec::new(),
+            feasible: FeasibilityMask::default(),
+            pack_mask: CellMask::new(),
+            unpack_mask: CellMask::new(),
+            masker: HeuristicMasker::new(cfg.min_item_side),
+            last_packed: None,
+            steps: 0,
+            unpacks: 0,
+            removals: 0,
+            done: true,
+            potential: 0.0,
+        }
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+
+    /// Starts an episode on a sequence.
+    pub fn reset(&mut self, seq: Sequence) {
+        self.seq = seq;
+        self.reset_same();
+    }
+
+    /// Restarts the episode on the sequence already held.
+    pub fn reset_same(&mut self) {
+        self.next = 0;
+        self.bin.clear();
+        self.buffer.clear();
+        self.masker.reset(&self.bin);
+        self.last_packed = None;
+        self.steps = 0;
+        self.unpacks = 0;
+        self.removals = 0;
+        self.done = false;
+        self.potential = 0.0;
+        self.current = None;
+        self.advance_current();
+        self.refresh();
+    }
+
+    fn advance_current(&mut self) {
+        self.current = match self.buffer.pop() {
+            Some(b) => Some(b),
+            None => {
+                let c = self.seq.get(self.next).map(|&item| SeqItem {
+                    item,
+                    seq: self.next as u32,
+                });
+                if c.is_some() {
+                    self.next += 1;
+                }
+                c
+            }
+        };
+    }
+
+    /// Recomputes the masks and the done flag for the current state.
+    fn refresh(&mut self) {
+        self.pack_mask.clear_all();
+        self.unpack_mask.clear_all();
+        let Some(cur) = self.current else {
+            self.feasible.mask.clear_all();
+            self.done = true;
+            return;
+        };
+        self.feasible.compute(
+            self.bin.heightmap(),
+            cur.item,
+            self.cfg.rule,
+            self.cfg.rotation,
+        );
+        if self.cfg.heuristic_masks {
+            self.masker.pack_mask(
+                &self.bin,
+                cur.item,
+                &self.feasible,
+                self.cfg,
+                &mut self.pack_mask,
+            );
+        } else {
+            self.pack_mask = self.feasible.mask;
+        }
+        if self.buffer.len() < self.cfg.buffer {
+            let d = self.cfg.dims;
+            for (i, it) in self.bin.items().iter().enumerate() {
+                let p = it.placement;
+                let heuristic_ok =
+                    !self.cfg.heuristic_masks || it.item.volume() <= self.cfg.unpack_volume_max;
+                if Some(it.seq) != self.last_packed && heuristic_ok && self.bin.is_uncovered(i) {
+                    self.unpack_mask.set(d.index(p.x as usize, p.y as usize));
+                }
+            }
+        }
+        let limit = self.cfg.max_steps_per_item * self.seq.len() as u32 + 16;
+        if (self.pack_mask.is_empty() && self.unpack_mask.is_empty()) || self.steps >= limit {
+            self.done = true;
+        }
+    }
+
+    fn value_potential(&self) -> f64 {
+        self.bin.utilization()
+            - self.cfg.alpha as f64 * wasted::wasted_ratio(&self.bin, self.cfg.min_item_side)
+    }
+
+    /// Applies an action allowed by the masks.
+    pub fn step(&mut self, a: Action) -> Result<StepOutcome, EnvError> {
+        if self.done {
+            return Err(EnvError::Done);
+        }
+        let d = self.cfg.dims;
+        let packed = match a {
+            Action::Pack { x, y, o } => {
+                let ok = x < d.l
+                    && y < d.w
+                    && self
+                        .pack_mask
+                        .get(action_index(o, d.index(x as usize, y as usize)));
+                let cur = self.current.filter(|_| ok).ok_or(EnvError::Masked(a))?;
+                let size = cur.item.oriented(o);
+                let p = self
+                    .bin
+                    .placement_at(size, o, x, y)
+                    .ok_or(EnvError::Masked(a))?;
+                self.bin.place(cur.item, cur.seq, p)?;
+                self.masker.placed(&self.bin, &p);
+                self.last_packed = Some(cur.seq);
+                self.advance_current();
+                true
+            }
+            Action::Unpack { x, y } => {
+                let ok =
+                    x < d.l && y < d.w && self.unpack_mask.get(d.index(x as usize, y as usize));
+                if !ok {
+                    return Err(EnvError::Masked(a));
+                }
+                let removed = self.bin.remove_at(x, y)?;
+                self.masker.removed(&self.bin);
+                self.removals += 1;
+                self.unpacks += 1;
+                self.last_packed = None;
+                let pushed = SeqItem {
+                    item: removed.item,
+                    seq: removed.seq,
+                };
+                if self.buffer.len() >= self.cfg.buffer || self.buffer.push(pushed).is_err() {
+                    // Cannot happen through the masks; the item is lost to the episode.
+                    self.done = true;
+                }
+                false
+            }
+        };
+        self.steps += 1;
+        self.refresh();
+        let reward = match self.cfg.reward {
+            RewardKind::WastedSpace => self.value_potential(),
+            RewardKind::WastedSpaceDelta => {
+                let v = self.value_potential();
+                let r = v - self.potential;
+                self.potential = v;
+                r
+            }
+            RewardKind::Constant => {
+                if packed {
+                    1.0
+                } else {
+                    0.5
+                }
+            }
+            RewardKind::FinalVolume => {
+                if self.done {
+                    self.bin.utilization()
+                } else {
+                    0.0
+                }
+            }
+            RewardKind::ItemCount => self.bin.items().len() as f64,
+        } as f32;
+        Ok(StepOutcome {
+            reward,
+            done: self.done,
+        })
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    pub fn bin(&self) -> &Bin {
+        &self.bin
+    }
+
+    pub fn current(&self) -> Option<SeqItem> {
+        self.current
+    }
+
+    /// Buffer contents, bottom first (the last element is the next to be repacked).
+    pub fn buffer(&self) -> &[SeqItem] {
+        &self.buffer
+    }
+
+    pub fn sequence(&self) -> &Sequence {
+        &self.seq
+    }
+
+    /// Index of the next conveyor item not yet seen.
+    pub fn next_index(&self) -> usize {
+        self.next
+    }
+
+    /// Physically feasible placements of the current item (no heuristic restriction).
+    pub fn feasible(&self) -> &FeasibilityMask {
+        &self.feasible
+    }
+
+    /// Valid pack actions: bit `o·MAX_CELLS + x·W + y`.
+    pub fn pack_mask(&self) -> &CellMask {
+        &self.pack_mask
+    }
+
+    /// Valid unpack actions: bit `x·W + y` (corner of an unpackable item).
+    pub fn unpack_mask(&self) -> &CellMask {
+        &self.unpack_mask
+    }
+
+    pub fn unpacks(&self) -> u32 {
+        self.unpacks
+    }
+
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// Counts removals from the bin, so incremental policies know to rebuild.
+    pub fn removals(&self) -> u32 {
+        self.removals
+    }
+
+    /// Where item `k` of the sequence is now.
+    pub fn place_of(&self, k: usize) -> ItemPlace {
+        let k32 = k as u32;
+        if self.bin.items().iter().any(|i| i.seq == k32) {
+            ItemPlace::Bin
+        } else if self.buffer.iter().any(|b| b.seq == k32) {
+            ItemPlace::Buffer
+        } else if self.current.map(|c| c.seq) == Some(k32) {
+            ItemPlace::Current
+        } else if k >= self.next {
+            ItemPlace::NotYetSeen
+        } else {
+            ItemPlace::Left
+        }
+    }
+
+    /// Length of the observation vector.
+    pub fn obs_len(&self) -> usize {
+        obs_len(self.cfg.dims, self.cfg.buffer)
+    }
+
+    /// The observation, channel-major: the heightmap / H (L·W values, x·W + y), then the
+    /// current item's l / L, w / W, h / H each broadcast over L·W cells (the paper's
+    /// L × W × 3 item map), then the buffer: for each of the B slots bottom first, its item's
+    /// (l / L, w / W, h / H) or zeros, and finally the buffer fill B_used / B (0 if B = 0).
+    pub fn observe(&self, out: &mut [f32]) {
+        let d = self.cfg.dims;
+        let n = d.cells();
+        let (lf, wf, hf) = (d.l as f32, d.w as f32, d.h as f32);
+        for (o, &v) in out[..n].iter_mut().zip(self.bin.heightmap().as_slice()) {
+            *o = v as f32 / hf;
+        }
+        let cur = self.current.map(|c| c.item).unwrap_or(Item::new(0, 0, 0));
+        out[n..2 * n].fill(cur.l as f32 / lf);
+        out[2 * n..3 * n].fill(cur.w as f32 / wf);
+        out[3 * n..4 * n].fill(cur.h as f32 / hf);
+        let b = &mut out[4 * n..4 * n + 3 * self.cfg.buffer];
+        b.fill(0.0);
+        for (slot, it) in b.chunks_mut(3).zip(self.buffer.iter()) {
+            slot[0] = it.item.l as f32 / lf;
+            slot[1] = it.item.w as f32 / wf;
+            slot[2] = it.item.h as f32 / hf;
+        }
+        out[4 * n + 3 * self.cfg.buffer] = if self.cfg.buffer == 0 {
+            0.0
+        } else {
+            self.buffer.len() as f32 / self.cfg.buffer as f32
+        };
+    }
+
+    /// The result so far (final once done).
+    pub fn result(&self) -> EpisodeResult {
+        EpisodeResult {
+            uti: self.bin.utilization(),
+            num: self.bin.items().len() as u32,
+            unpacks: self.unpacks,
+        }
+    }
+}
+
+/// Observation length for a bin and buffer capacity (see [`PackUnpackEnv::observe`]).
+pub fn obs_len(dims: BinDims, buffer: usize) -> usize {
+    4 * dims.cells() + 3 * buffer + 1
+}
+
+/// Decodes a pack-mask bit into an action.
+pub fn pack_action_of_bit(dims: BinDims, bit: usize) -> Action {
+    let o = if bit >= MAX_CELLS {
+        Orientation::Swapped
+    } else {
+        Orientation::Upright
+    };
+    let c = bit % MAX_CELLS;
+    Action::Pack {
+        x: (c / dims.w as usize) as u8,
+        y: (c % dims.w as usize) as u8,
+        o,
+    }
+}
+
+/// Decodes an unpack-mask bit into an action.
+pub fn unpack_action_of_bit(dims: BinDims, bit: usize) -> Action {
+    Action::Unpack {
+        x: (bit / dims.w as usize) as u8,
+        y: (bit % dims.w as usize) as u8,
+    }
+}
+
+/// Runs an agent through one episode of `env` (already reset).
+pub fn run_episode(env: &mut PackUnpackEnv, agent: &mut dyn Agent) -> EpisodeResult {
+    agent.reset(env);
+    while !env.is_done() {
+        let Some(a) = agent.act(env) else { break };
+        if let Err(e) = env.step(a) {
+            log::warn!("agent {} chose an invalid action: {e}", agent.name());
+            break;
+        }
+    }
+    env.result()
+}

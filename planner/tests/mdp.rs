@@ -1,0 +1,413 @@
+//! The pack-and-unpack MDP: transitions, terminations, masks, the wasted-space measure, and
+//! property tests over random episodes.
+
+use planner::dataset::{generate, DatasetKind};
+use planner::episode::{run_pack_only, PackSettings};
+use planner::heuristics;
+use planner::mdp::wasted::wasted_voxels;
+use planner::mdp::{
+    pack_action_of_bit, run_episode, unpack_action_of_bit, Action, Agent, EnvConfig, EnvError,
+    HeuristicAgent, ItemPlace, PackUnpackEnv, RewardKind, UnpackRule,
+};
+use planner::{Bin, BinDims, Item, Orientation, Rule};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn cfg(buffer: usize) -> EnvConfig {
+    EnvConfig {
+        buffer,
+        ..EnvConfig::default()
+    }
+}
+
+fn pack(x: u8, y: u8) -> Action {
+    Action::Pack {
+        x,
+        y,
+        o: Orientation::Upright,
+    }
+}
+
+#[test]
+fn pack_then_next_item_from_the_conveyor() {
+    let mut env = PackUnpackEnv::new(EnvConfig {
+        heuristic_masks: false,
+        ..cfg(2)
+    });
+    env.reset(vec![
+        Item::new(5, 5, 5),
+        Item::new(2, 2, 2),
+        Item::new(3, 3, 3),
+    ]);
+    assert_eq!(env.current().map(|c| c.seq), Some(0));
+    let out = env.step(pack(0, 0)).expect("valid");
+    assert!(!out.done);
+    assert_eq!(env.current().map(|c| c.seq), Some(1));
+    assert_eq!(env.bin().items().len(), 1);
+    assert_eq!(env.place_of(0), ItemPlace::Bin);
+    assert_eq!(env.place_of(2), ItemPlace::NotYetSeen);
+}
+
+#[test]
+fn unpack_pushes_to_buffer_and_repacks_last_in_first_out() {
+    let mut env = PackUnpackEnv::new(EnvConfig {
+        heuristic_masks: false,
+        ..cfg(2)
+    });
+    env.reset(vec![
+        Item::new(2, 2, 2),
+        Item::new(2, 2, 2),
+        Item::new(5, 5, 5),
+        Item::new(1, 1, 1),
+    ]);
+    env.step(pack(0, 0)).expect("pack 0");
+    env.step(pack(5, 5)).expect("pack 1");
+    // Item 1 was just packed: not unpackable right away; item 0 is.
+    assert!(!env.unpack_mask().get(55));
+    assert!(env.unpack_mask().get(0));
+    env.step(Action::Unpack { x: 0, y: 0 }).expect("unpack 0");
+    assert_eq!(env.current().map(|c| c.seq), Some(2), "current stays");
+    assert_eq!(env.buffer().len(), 1);
+    assert_eq!(env.place_of(0), ItemPlace::Buffer);
+    assert_eq!(env.bin().heightmap().get(0, 0), 0, "heightmap recomputed");
+    env.step(Action::Unpack { x: 5, y: 5 }).expect("unpack 1");
+    assert_eq!(env.buffer().len(), 2);
+    assert!(
+        env.unpack_mask().is_empty(),
+        "buffer full: no unpack offered"
+    );
+    env.step(pack(0, 0)).expect("pack 2");
+    // Last in, first out: item 1 comes back first, then item 0, then the conveyor (item 3).
+    assert_eq!(env.current().map(|c| c.seq), Some(1));
+    env.step(pack(5, 0)).expect("repack 1");
+    assert_eq!(env.current().map(|c| c.seq), Some(0));
+    env.step(pack(5, 5)).expect("repack 0");
+    assert_eq!(env.current().map(|c| c.seq), Some(3));
+    assert_eq!(env.unpacks(), 2);
+}
+
+#[test]
+fn covered_items_cannot_be_unpacked_and_masked_actions_are_refused() {
+    let mut env = PackUnpackEnv::new(EnvConfig {
+        heuristic_masks: false,
+        ..cfg(4)
+    });
+    env.reset(vec![
+        Item::new(3, 3, 2),
+        Item::new(3, 3, 2),
+        Item::new(4, 4, 4),
+        Item::new(1, 1, 1),
+    ]);
+    env.step(pack(0, 0)).expect("base");
+    env.step(pack(0, 0)).expect("on top");
+    env.step(pack(5, 5)).expect("elsewhere");
+    // Corner (0,0) holds two items; the top one (item 1) is unpackable, the one below is not
+    // reachable. Unpacking (0,0) removes item 1.
+    env.step(Action::Unpack { x: 0, y: 0 }).expect("top one");
+    assert_eq!(env.place_of(1), ItemPlace::Buffer);
+    assert_eq!(env.place_of(0), ItemPlace::Bin);
+    assert_eq!(
+        env.step(Action::Unpack { x: 9, y: 9 }),
+        Err(EnvError::Masked(Action::Unpack { x: 9, y: 9 }))
+    );
+    assert!(matches!(env.step(pack(10, 0)), Err(EnvError::Masked(_))));
+}
+
+#[test]
+fn episode_ends_when_nothing_is_valid_and_when_exhausted() {
+    // B = 0: a 10×10×6 item then a 10×10×5 item: the second fits nowhere, no unpack → done.
+    let mut env = PackUnpackEnv::new(cfg(0));
+    env.reset(vec![
+        Item::new(10, 10, 6),
+        Item::new(10, 10, 5),
+        Item::new(1, 1, 1),
+    ]);
+    let out = env.step(pack(0, 0)).expect("fits");
+    assert!(out.done);
+    assert_eq!(env.place_of(1), ItemPlace::Current);
+    assert_eq!(env.step(pack(0, 0)), Err(EnvError::Done));
+    // Exhausted: one item packed, nothing left.
+    let mut env = PackUnpackEnv::new(cfg(3));
+    env.reset(vec![Item::new(1, 1, 1)]);
+    assert!(env.step(pack(0, 0)).expect("fits").done);
+    // With a buffer the stuck item can make room instead.
+    let mut env = PackUnpackEnv::new(EnvConfig {
+        heuristic_masks: false,
+        ..cfg(1)
+    });
+    env.reset(vec![Item::new(10, 10, 6), Item::new(10, 10, 5)]);
+    let out = env.step(pack(0, 0)).expect("fits");
+    assert!(
+        out.done,
+        "item 0 was just packed, so it is not offered for unpacking"
+    );
+}
+
+#[test]
+fn step_limit_ends_pack_unpack_cycles() {
+    let mut env = PackUnpackEnv::new(EnvConfig {
+        heuristic_masks: false,
+        max_steps_per_item: 1,
+        ..cfg(1)
+    });
+    // 6 high: items cannot stack, so every pack goes to the floor.
+    env.reset(vec![Item::new(2, 2, 6); 3]);
+    env.step(pack(0, 0)).expect("0");
+    let mut steps = 1;
+    // Alternate unpack of the older item and pack of the current one until the limit.
+    while !env.is_done() && steps < 100 {
+        let a = env
+            .unpack_mask()
+            .first()
+            .map(|b| unpack_action_of_bit(env.config().dims, b))
+            .or_else(|| {
+                env.pack_mask()
+                    .first()
+                    .map(|b| pack_action_of_bit(env.config().dims, b))
+            });
+        let Some(a) = a else { break };
+        env.step(a).expect("masked action");
+        steps += 1;
+    }
+    // Pack and unpack could go on forever; the limit is 1 step per item × 3 items + 16.
+    assert!(env.is_done());
+    assert_eq!(env.steps(), 3 + 16);
+    assert!(env.unpacks() > 5);
+}
+
+#[test]
+fn wasted_space_on_hand_made_scenes() {
+    let d = BinDims::STANDARD;
+    // Empty bin: nothing wasted.
+    assert_eq!(wasted_voxels(&Bin::new(d), 1), 0);
+    // Fig. 4 kind of scene: a 4×4×4 bridge over a 4×2×2 post leaves 4×2×2 = 16 voxels trapped.
+    let mut bin = Bin::new(d);
+    let post = bin
+        .placement_at(Item::new(4, 2, 2), Orientation::Upright, 0, 0)
+        .expect("in");
+    bin.place(Item::new(4, 2, 2), 0, post).expect("place");
+    // Hand-build the bridge resting on the post at z = 2 (a paper-rule-style overhang).
+    let bridge = bin
+        .placement_at(Item::new(4, 4, 4), Orientation::Upright, 0, 0)
+        .expect("in");
+    assert_eq!(bridge.z, 2);
+    bin.place(Item::new(4, 4, 4), 1, bridge).expect("place");
+    assert_eq!(wasted_voxels(&bin, 1), 16);
+    // A 1-wide slot beside walls is wasted when the smallest side is 2: fill all but a 1×10
+    // strip at x = 9 to height 5. With s = 2 the strip's free voxels up to the neighbours'
+    // height 5 are wasted (10 cells × 5), with s = 1 nothing is.
+    let mut bin = Bin::new(d);
+    for (k, y) in [0u8, 5].iter().enumerate() {
+        let p = bin
+            .placement_at(Item::new(9, 5, 5), Orientation::Upright, 0, *y)
+            .expect("in");
+        bin.place(Item::new(9, 5, 5), k as u32, p).expect("place");
+    }
+    assert_eq!(wasted_voxels(&bin, 1), 0);
+    assert_eq!(wasted_voxels(&bin, 2), 50);
+    // A slab under the lid thinner than the smallest side: fill to height 9 everywhere; with
+    // s = 2 the last layer (100 voxels) is wasted; with s = 1 it is not.
+    let mut bin = Bin::new(d);
+    let p = bin
+        .placement_at(Item::new(10, 10, 9), Orientation::Upright, 0, 0)
+        .expect("in");
+    bin.place(Item::new(10, 10, 9), 0, p).expect("place");
+    assert_eq!(wasted_voxels(&bin, 1), 0);
+    assert_eq!(wasted_voxels(&bin, 2), 100);
+}
+
+#[test]
+fn reward_variants() {
+    let seq = vec![Item::new(5, 5, 5), Item::new(5, 5, 5)];
+    let rewards = |kind| {
+        let mut env = PackUnpackEnv::new(EnvConfig {
+            reward: kind,
+            heuristic_masks: false,
+            ..cfg(1)
+        });
+        env.reset(seq.clone());
+        let a = env.step(pack(0, 0)).expect("a").reward;
+        let b = env.step(pack(5, 0)).expect("b");
+        (a, b.reward, b.done)
+    };
+    let (a, b, done) = rewards(RewardKind::WastedSpace);
+    assert!((a - 0.125).abs() < 1e-6 && (b - 0.25).abs() < 1e-6 && done);
+    let (a, b, _) = rewards(RewardKind::WastedSpaceDelta);
+    assert!((a - 0.125).abs() < 1e-6 && (b - 0.125).abs() < 1e-6);
+    assert_eq!(rewards(RewardKind::Constant), (1.0, 1.0, true));
+    let (a, b, _) = rewards(RewardKind::FinalVolume);
+    assert!(a == 0.0 && (b - 0.25).abs() < 1e-6);
+    assert_eq!(rewards(RewardKind::ItemCount), (1.0, 2.0, true));
+}
+
+#[test]
+fn observation_layout() {
+    let mut env = PackUnpackEnv::new(EnvConfig {
+        heuristic_masks: false,
+        ..cfg(2)
+    });
+    env.reset(vec![
+        Item::new(2, 3, 4),
+        Item::new(5, 4, 3),
+        Item::new(1, 1, 1),
+    ]);
+    env.step(pack(0, 0)).expect("pack");
+    env.step(Action::Unpack { x: 0, y: 0 }).ok();
+    let mut obs = vec![0.0; env.obs_len()];
+    assert_eq!(obs.len(), 4 * 100 + 3 * 2 + 1);
+    env.observe(&mut obs);
+    assert_eq!(obs[0], 0.4, "item 0 is 4 high at cell (0,0)");
+    assert_eq!(obs[100], 0.5, "current item l = 5 of 10");
+    assert_eq!(obs[250], 0.4);
+    assert_eq!(obs[399], 0.3);
+    // Item 0 was just packed and is not unpackable: the buffer is empty.
+    assert_eq!(&obs[400..], &[0.0; 7]);
+}
+
+#[test]
+fn heuristic_pack_mask_is_the_union_of_four_choices_within_physics() {
+    for seed in 0..20 {
+        let mut env = PackUnpackEnv::new(cfg(4));
+        env.reset(generate(DatasetKind::Data1, BinDims::STANDARD, seed));
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        while !env.is_done() {
+            let m = env.pack_mask();
+            assert!(m.count() <= 4);
+            for b in m.iter() {
+                assert!(env.feasible().mask.get(b), "heuristic mask outside physics");
+            }
+            assert_eq!(m.is_empty(), env.feasible().is_empty());
+            let a = m.iter().nth(rng.random_range(0..m.count().max(1)));
+            let Some(b) = a else { break };
+            env.step(pack_action_of_bit(env.config().dims, b))
+                .expect("masked");
+        }
+    }
+}
+
+#[test]
+fn buffer_zero_reproduces_pack_only_exactly() {
+    for kind in [
+        DatasetKind::Data1,
+        DatasetKind::Data2,
+        DatasetKind::Data3,
+        DatasetKind::Rs,
+    ] {
+        for name in heuristics::NAMES {
+            for seed in 0..15 {
+                let seq = generate(kind, BinDims::STANDARD, seed);
+                let mut p = heuristics::by_name(name, seed, kind.min_side()).expect("known");
+                let (want, bin) = run_pack_only(p.as_mut(), &seq, PackSettings::default());
+                for rule in [UnpackRule::None, UnpackRule::Greedy, UnpackRule::Random] {
+                    let mut env = PackUnpackEnv::new(EnvConfig {
+                        heuristic_masks: false,
+                        min_item_side: kind.min_side(),
+                        ..cfg(0)
+                    });
+                    env.reset(seq.clone());
+                    let policy = heuristics::by_name(name, seed, kind.min_side()).expect("known");
+                    let mut agent = HeuristicAgent::new(policy, rule, seed);
+                    let got = run_episode(&mut env, &mut agent);
+                    assert_eq!(got, want, "{kind:?} {name} {rule:?} seed {seed}");
+                    assert_eq!(env.bin().items(), bin.items());
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn greedy_unpacking_helps_on_average() {
+    let mut base = 0.0;
+    let mut greedy = 0.0;
+    for seed in 0..100 {
+        let seq = generate(DatasetKind::Data1, BinDims::STANDARD, seed);
+        for (rule, acc) in [
+            (UnpackRule::None, &mut base),
+            (UnpackRule::Greedy, &mut greedy),
+        ] {
+            let mut env = PackUnpackEnv::new(EnvConfig {
+                heuristic_masks: false,
+                ..cfg(8)
+            });
+            env.reset(seq.clone());
+            let mut agent =
+                HeuristicAgent::new(heuristics::by_name("first-fit", 0, 1).expect("ff"), rule, 0);
+            *acc += run_episode(&mut env, &mut agent).uti;
+        }
+    }
+    assert!(
+        greedy > base + 1.0,
+        "greedy {greedy} vs pack-only {base} over 100 sequences"
+    );
+}
+
+/// A random agent over the masks (both branches) for the properties.
+struct MaskedRandom(ChaCha8Rng);
+impl Agent for MaskedRandom {
+    fn name(&self) -> &str {
+        "masked-random"
+    }
+    fn act(&mut self, env: &PackUnpackEnv) -> Option<Action> {
+        let d = env.config().dims;
+        let (p, u) = (env.pack_mask().count(), env.unpack_mask().count());
+        if p + u == 0 {
+            return None;
+        }
+        let k = self.0.random_range(0..p + u);
+        Some(if k < p {
+            pack_action_of_bit(d, env.pack_mask().iter().nth(k)?)
+        } else {
+            unpack_action_of_bit(d, env.unpack_mask().iter().nth(k - p)?)
+        })
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    #[test]
+    fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4) {
+        let kind = [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3, DatasetKind::Rs][kind_i];
+        let rule = [Rule::Code, Rule::Paper, Rule::Support(0.6)][rule_i];
+        let seq = generate(kind, BinDims::STANDARD, seed);
+        let mut env = PackUnpackEnv::new(EnvConfig { buffer, rule, heuristic_masks: masks, min_item_side: kind.min_side(), ..EnvConfig::default() });
+        env.reset(seq.clone());
+        let mut agent = MaskedRandom(ChaCha8Rng::seed_from_u64(seed));
+        let mut placed_ok: Vec<bool> = Vec::new();
+        while !env.is_done() {
+            let Some(a) = agent.act(&env) else { break };
+            if let Action::Pack { x, y, o } = a {
+                let cur = env.current().expect("current").item;
+                let size = cur.oriented(o);
+                placed_ok.push(rule.check(env.bin().heightmap(), size, x as usize, y as usize).is_some());
+            }
+            let before = env.bin().items().len();
+            env.step(a).expect("masked actions are valid");
+            // Every item is in exactly one place.
+            for k in 0..seq.len() {
+                let places = [
+                    env.bin().items().iter().filter(|i| i.seq == k as u32).count(),
+                    env.buffer().iter().filter(|i| i.seq == k as u32).count(),
+                    (env.current().map(|c| c.seq) == Some(k as u32)) as usize,
+                ];
+                let seen = k < env.next_index();
+                prop_assert_eq!(places.iter().sum::<usize>(), seen as usize, "item {} in {:?}", k, places);
+            }
+            prop_assert!(env.buffer().len() <= buffer);
+            prop_assert_eq!(env.bin().heightmap(), &env.bin().recomputed_heightmap());
+            let items = env.bin().items();
+            for (i, a) in items.iter().enumerate() {
+                prop_assert!(a.placement.z == 0 || env.bin().supports_of(i).next().is_some(), "item rests on nothing");
+                for b in &items[i + 1..] {
+                    prop_assert!(!a.placement.overlaps(&b.placement));
+                }
+            }
+            if matches!(a, Action::Unpack { .. }) {
+                prop_assert_eq!(env.bin().items().len() + 1, before);
+            }
+        }
+        prop_assert!(placed_ok.iter().all(|&ok| ok), "a packed item broke the rule");
+    }
+}
