@@ -147,7 +147,7 @@ impl CalibrationFile {
     /// Validates, then serialises to TOML.
     pub fn to_toml_string(&self) -> Result<String, CalibError> {
         self.validate()?;
-        toml::to_string_pretty(self).map_err(|e| CalibError::Parse(e.to_string()))
+        toml::to_string(self).map_err(|e| CalibError::Parse(e.to_string()))
     }
 
     /// Validates, then writes the file.

@@ -12,6 +12,8 @@
 
 pub mod bin_frame;
 pub mod camera;
+pub mod check;
+pub mod correspondences;
 pub mod depth_dump;
 pub mod error;
 pub mod extrinsics;
