@@ -1,0 +1,93 @@
+//! `cell eval` end to end: JSON lines, determinism whatever the thread count, clear errors.
+
+use std::process::Command;
+
+fn eval(args: &[&str], threads: &str) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .arg("eval")
+        .args(args)
+        .env("RAYON_NUM_THREADS", threads)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("cell runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn json_lines_have_the_documented_fields_and_ignore_thread_count() {
+    let args = [
+        "--policy",
+        "random,first-fit,ems",
+        "--dataset",
+        "data1",
+        "--limit",
+        "60",
+        "--seed",
+        "5",
+        "--buffer",
+        "4",
+        "--unpack",
+        "random",
+        "--json",
+    ];
+    let (ok1, one, err) = eval(&args, "1");
+    assert!(ok1, "{err}");
+    let (ok2, two, _) = eval(&args, "2");
+    assert!(ok2);
+    assert_eq!(one, two, "results depend on the thread count");
+    let lines: Vec<serde_json::Value> = one
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON object per line"))
+        .collect();
+    assert_eq!(lines.len(), 3);
+    for (v, name) in lines.iter().zip(["random", "first-fit", "ems"]) {
+        assert_eq!(v["policy"], name);
+        assert_eq!(v["dataset"], "data1");
+        assert_eq!(v["n"], 60);
+        let uti = v["uti"].as_f64().expect("uti");
+        assert!((0.1..=1.0).contains(&uti), "{v}");
+        assert!(v["num"].as_f64().expect("num") > 1.0);
+        assert!(v["sta"].as_f64().expect("sta") > 0.0);
+    }
+}
+
+#[test]
+fn table_names_the_paper_figure() {
+    let (ok, out, err) = eval(
+        &["--policy", "floor", "--dataset", "data2", "--limit", "20"],
+        "2",
+    );
+    assert!(ok, "{err}");
+    assert!(out.contains("floor"), "{out}");
+    assert!(
+        out.contains("0.557"),
+        "paper Table 1 DATA-2 floor figure missing: {out}"
+    );
+}
+
+#[test]
+fn bad_arguments_are_clear_errors() {
+    let (ok, _, err) = eval(
+        &["--policy", "best-fit", "--dataset", "data1", "--limit", "2"],
+        "1",
+    );
+    assert!(!ok);
+    assert!(err.contains("unknown policy \"best-fit\""), "{err}");
+    let (ok, _, err) = eval(&["--dataset", "/nonexistent/file.txt"], "1");
+    assert!(!ok);
+    assert!(err.contains("no such file"), "{err}");
+    let (ok, _, err) = eval(&["--rule", "loose", "--limit", "2"], "1");
+    assert!(!ok);
+    assert!(err.contains("unknown feasibility rule"), "{err}");
+    let dir = std::env::temp_dir().join(format!("cell-eval-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let f = dir.join("big.txt");
+    std::fs::write(&f, "2,2,2\n3,3,3 12,1,1\n").expect("write");
+    let (ok, _, err) = eval(&["--dataset", f.to_str().expect("utf8")], "1");
+    assert!(!ok);
+    assert!(err.contains("big.txt:2: item 2"), "{err}");
+}
