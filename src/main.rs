@@ -18,6 +18,10 @@ struct Cli {
 enum Command {
     /// Evaluate packing policies over a benchmark dataset.
     Eval(cmd::eval::EvalArgs),
+    /// Calibrate cameras and the bin frame (extrinsics, bin-frame, check, --sim-auto N).
+    Calibrate(cmd::calibrate::CalibrateArgs),
+    /// Print the bin heightmap of a depth recording.
+    Heightmap(cmd::heightmap::HeightmapArgs),
     /// Run a simulated UR5 controller (RTDE, dashboard, script port) on loopback.
     SimUr5(cmd::sim_ur5::SimUr5Args),
 }
@@ -27,6 +31,8 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Calibrate(args) => cmd::calibrate::run(args),
+        Command::Heightmap(args) => cmd::heightmap::run(args),
         Command::SimUr5(args) => cmd::sim_ur5::run(args),
     }
 }

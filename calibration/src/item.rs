@@ -4,12 +4,14 @@
 //! measuring zone are the item. Its top is found robustly (the `top_percentile` of the item's
 //! heights, then the median of the points within `top_band_m` of it: the top face), and the
 //! footprint is the minimum-area rectangle around the top face's points (convex hull + rotating
-//! calipers), widened by one pixel pitch at the top's distance because pixel samples lie inside
-//! the true outline by half a pitch on each side. Sizes are rounded up to grid units with a
+//! calipers) for the orientation, with extents measured as trimmed quantiles along its axes
+//! (`trim_fraction` of the points at each end ignored, so stray rim points do not widen it),
+//! widened by one pixel pitch at the top's distance because pixel samples lie inside the true
+//! outline by half a pitch on each side. Sizes are rounded up to grid units with a
 //! tolerance: `ceil(size / unit − size_tolerance)` (default 0.1 units, 5 mm at 5 cm cells).
 //!
-//! An item that reaches the image border or the edge of the measuring zone, has too few
-//! points, or does not fit the bin in either horizontal orientation is an error, never a guess.
+//! An item that reaches the image border or the edge of the measuring zone (at least
+//! `edge_points` points there), has too few points, or does not fit the bin in either horizontal orientation is an error, never a guess.
 //! Per-frame work allocates nothing: every buffer is sized at construction.
 
 use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
@@ -31,21 +33,27 @@ pub struct ItemParams {
     pub top_band_m: f32,
     /// Fewest top-face points for a measurement.
     pub min_points: usize,
+    /// Share of the top points ignored at each end when measuring the extents.
+    pub trim_fraction: f32,
     /// Rounding tolerance in grid units.
     pub size_tolerance: f32,
     /// Item points closer than this to the edge of the measuring zone mean it may be cut off.
     pub edge_margin_m: f32,
+    /// That many such points (or on the image border) make the item cut off; fewer are noise.
+    pub edge_points: usize,
 }
 
 impl Default for ItemParams {
     fn default() -> Self {
         ItemParams {
-            min_height_m: 0.01,
+            min_height_m: 0.02,
             top_percentile: 0.9,
             top_band_m: 0.0075,
             min_points: 50,
+            trim_fraction: 0.003,
             size_tolerance: 0.1,
             edge_margin_m: 0.01,
+            edge_points: 8,
         }
     }
 }
@@ -120,6 +128,7 @@ pub struct ItemMeasurer {
     rays: Vec<Ray>,
     xy: Vec<[f32; 2]>,
     z: Vec<f32>,
+    at_edge: Vec<bool>,
     scratch: Vec<f32>,
     hull: Vec<[f32; 2]>,
 }
@@ -180,6 +189,7 @@ impl ItemMeasurer {
             rays,
             xy: Vec::with_capacity(n),
             z: Vec::with_capacity(n),
+            at_edge: Vec::with_capacity(n),
             scratch: Vec::with_capacity(n),
             hull: Vec::with_capacity(n + 1),
         }
@@ -217,10 +227,10 @@ impl ItemMeasurer {
         let p = self.params;
         self.xy.clear();
         self.z.clear();
+        self.at_edge.clear();
         let [tx, ty, tz] = self.t;
         let [hx, hy] = self.half_zone;
         let (ex, ey) = (hx - p.edge_margin_m, hy - p.edge_margin_m);
-        let mut cut_off = false;
         for ray in &self.rays {
             let raw = frame.pixels[ray.index as usize];
             if raw == 0 {
@@ -231,17 +241,14 @@ impl ItemMeasurer {
             if h < p.min_height_m || x.abs() > hx || y.abs() > hy {
                 continue;
             }
-            if ray.border || x.abs() > ex || y.abs() > ey {
-                cut_off = true;
-            }
+            self.at_edge
+                .push(ray.border || x.abs() > ex || y.abs() > ey);
             self.xy.push([x, y]);
             self.z.push(h);
         }
-        if self.z.is_empty() {
+        // A few specks above the belt (noise, flying pixels) are not an item.
+        if self.z.len() < p.min_points {
             return Err(ItemError::NoItem);
-        }
-        if cut_off {
-            return Err(ItemError::OutOfView);
         }
         // First estimate of the top, then the top face as the points near it.
         self.scratch.clear();
@@ -251,15 +258,22 @@ impl ItemMeasurer {
         let (_, first, _) = self.scratch.select_nth_unstable_by(k, f32::total_cmp);
         let first = *first;
         let mut w = 0;
+        let mut edge = 0;
         self.scratch.clear();
         for i in 0..self.z.len() {
             if (self.z[i] - first).abs() <= p.top_band_m {
+                edge += usize::from(self.at_edge[i]);
                 self.xy[w] = self.xy[i];
                 self.scratch.push(self.z[i]);
                 w += 1;
             }
         }
         self.xy.truncate(w);
+        // The top face reaching the border of the view or of the zone: the item may be cut
+        // off (flying pixels below the top may reach there without meaning anything).
+        if edge >= p.edge_points {
+            return Err(ItemError::OutOfView);
+        }
         if w < p.min_points {
             return Err(ItemError::TooFewPoints(w));
         }
@@ -270,8 +284,39 @@ impl ItemMeasurer {
         let Some(rect) = min_area_rect(&self.hull) else {
             return Err(ItemError::TooFewPoints(w));
         };
+        // The hull fixes the orientation; the extents along its axes are trimmed quantiles of
+        // the top points (a few stray points at the rim must not widen the item), widened by
+        // one pixel pitch for the half pitch that pixel samples lie inside the outline.
         let pitch = (tz - top).max(0.0) / self.fx;
-        let (mut l, mut wd, mut yaw) = (rect.size[0], rect.size[1], rect.angle);
+        let (s, c) = rect.angle.sin_cos();
+        let axes = [[c, s], [-s, c]];
+        let mut lo_hi = [[0.0f32; 2]; 2];
+        for (k, a) in axes.iter().enumerate() {
+            self.scratch.clear();
+            self.scratch
+                .extend(self.xy.iter().map(|q| q[0] * a[0] + q[1] * a[1]));
+            let n = self.scratch.len();
+            let cut = ((n as f32 * p.trim_fraction) as usize).min(n / 4);
+            let lo = *self.scratch.select_nth_unstable_by(cut, f32::total_cmp).1;
+            let hi = *self
+                .scratch
+                .select_nth_unstable_by(n - 1 - cut, f32::total_cmp)
+                .1;
+            lo_hi[k] = [lo, hi];
+        }
+        let mid = [
+            (lo_hi[0][0] + lo_hi[0][1]) / 2.0,
+            (lo_hi[1][0] + lo_hi[1][1]) / 2.0,
+        ];
+        let centre = [
+            axes[0][0] * mid[0] + axes[1][0] * mid[1],
+            axes[0][1] * mid[0] + axes[1][1] * mid[1],
+        ];
+        let (mut l, mut wd, mut yaw) = (
+            lo_hi[0][1] - lo_hi[0][0],
+            lo_hi[1][1] - lo_hi[1][0],
+            rect.angle,
+        );
         if wd > l {
             std::mem::swap(&mut l, &mut wd);
             yaw += std::f32::consts::FRAC_PI_2;
@@ -293,11 +338,7 @@ impl ItemMeasurer {
             });
         }
         let local = Isometry3::from_parts(
-            Translation3::new(
-                f64::from(rect.centre[0]),
-                f64::from(rect.centre[1]),
-                f64::from(top),
-            ),
+            Translation3::new(f64::from(centre[0]), f64::from(centre[1]), f64::from(top)),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
         );
         Ok(ItemMeasurement {

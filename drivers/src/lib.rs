@@ -2,5 +2,7 @@
 
 pub mod dashboard;
 pub mod io;
+#[cfg(feature = "realsense")]
+pub mod realsense;
 pub mod rtde;
 pub mod urscript;

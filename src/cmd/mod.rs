@@ -1,3 +1,5 @@
 //! One module per `cell` subcommand.
+pub mod calibrate;
 pub mod eval;
+pub mod heightmap;
 pub mod sim_ur5;
