@@ -1,0 +1,227 @@
+//! What one control step consumes and produces. Every type is `Copy` and fixed-size.
+
+use planner::geometry::{Item, MAX_CELLS};
+
+/// What the robot link reported about the command in progress (from the register protocol).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum LinkEvent {
+    #[default]
+    Idle,
+    Busy,
+    Done,
+    /// The program reported an error code.
+    Error(i32),
+    /// The host protocol abandoned the command (safety stop, program not playing, timeout).
+    Aborted,
+}
+
+impl LinkEvent {
+    pub fn code(self) -> (u8, i32) {
+        match self {
+            LinkEvent::Idle => (0, 0),
+            LinkEvent::Busy => (1, 0),
+            LinkEvent::Done => (2, 0),
+            LinkEvent::Error(e) => (3, e),
+            LinkEvent::Aborted => (4, 0),
+        }
+    }
+    pub fn from_code(c: u8, arg: i32) -> Option<LinkEvent> {
+        Some(match c {
+            0 => LinkEvent::Idle,
+            1 => LinkEvent::Busy,
+            2 => LinkEvent::Done,
+            3 => LinkEvent::Error(arg),
+            4 => LinkEvent::Aborted,
+            _ => return None,
+        })
+    }
+}
+
+/// The robot's state as one RTDE packet gave it, plus the link's health.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct RobotInputs {
+    /// The link is connected.
+    pub link_up: bool,
+    /// A packet arrived for this tick.
+    pub fresh: bool,
+    /// Controller time of the packet (s).
+    pub timestamp: f64,
+    pub tcp_pose: [f64; 6],
+    pub robot_mode: i32,
+    pub safety_mode: i32,
+    pub safety_status_bits: u32,
+    pub runtime_state: u32,
+    pub vacuum: bool,
+    pub photo_eye: bool,
+    pub link: LinkEvent,
+}
+
+pub const ROBOT_MODE_RUNNING: i32 = 7;
+pub const SAFETY_NORMAL: i32 = 1;
+pub const SAFETY_PROTECTIVE: i32 = 3;
+pub const SAFETY_SYSTEM_ESTOP: i32 = 6;
+pub const SAFETY_ROBOT_ESTOP: i32 = 7;
+pub const RUNTIME_PLAYING: u32 = 2;
+
+/// The conveyor camera's measurement of the item at the pick position (grid units, rounded up).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ItemObs {
+    pub frame: u32,
+    pub item: Item,
+}
+
+/// The bin camera's heightmap (grid units), row-major over the bin's L×W cells.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BinObs {
+    pub frame: u32,
+    /// Tick at which the frame was captured.
+    pub captured: u64,
+    /// Cells the camera could not see (holes); more than a quarter of the bin is refused.
+    pub holes: u16,
+    pub heights: [u8; MAX_CELLS],
+}
+
+/// Operator and cell-level signals.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct CellSignals {
+    /// The operator acknowledged a safe stop and asks to resume.
+    pub resume: bool,
+    /// An empty bin is in place (after an exchange request).
+    pub bin_ready: bool,
+    /// Stop requested (SIGTERM): finish the current move, then stop.
+    pub shutdown: bool,
+}
+
+/// Everything a control step consumes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Inputs {
+    pub tick: u64,
+    pub robot: RobotInputs,
+    pub signals: CellSignals,
+    /// A new conveyor-camera measurement, when one arrived this tick.
+    pub item: Option<ItemObs>,
+    /// A new bin-camera frame, when one arrived this tick.
+    pub bin: Option<BinObs>,
+    /// The planner's answer, when one arrived this tick.
+    pub decision: Option<Decision>,
+}
+
+impl Inputs {
+    pub fn idle(tick: u64) -> Inputs {
+        Inputs {
+            tick,
+            robot: RobotInputs::default(),
+            signals: CellSignals::default(),
+            item: None,
+            bin: None,
+            decision: None,
+        }
+    }
+}
+
+/// A motion command for the robot program.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MotionCommand {
+    MoveL { pose: [f64; 6], v: f64, a: f64 },
+    Stop { a: f64 },
+}
+
+/// A question for the planner thread.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlanRequest {
+    /// Start bin number `bin` (an empty bin is in place).
+    NewBin { id: u32, bin: u32 },
+    /// The next action after `step` decisions of this bin were carried out (asking again
+    /// with the same `step` gets the same answer).
+    Decide { id: u32, bin: u32, step: u32 },
+}
+
+impl PlanRequest {
+    pub fn id(&self) -> u32 {
+        match *self {
+            PlanRequest::NewBin { id, .. } | PlanRequest::Decide { id, .. } => id,
+        }
+    }
+}
+
+/// Where an item goes or comes from in the bin, in grid units.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BinSpot {
+    pub x: u8,
+    pub y: u8,
+    pub z: u8,
+    /// Sides as it lies in the bin.
+    pub size: Item,
+    pub swapped: bool,
+}
+
+impl Default for BinSpot {
+    fn default() -> Self {
+        BinSpot {
+            x: 0,
+            y: 0,
+            z: 0,
+            size: NO_ITEM,
+            swapped: false,
+        }
+    }
+}
+
+/// The zero-sized placeholder item.
+pub const NO_ITEM: Item = Item { l: 0, w: 0, h: 0 };
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DecisionKind {
+    /// A new bin was started with `items` items on the conveyor manifest.
+    BinStarted { items: u16 },
+    /// Pack item `seq` at `spot`.
+    Pack,
+    /// Take item `seq` from `spot` to the buffer.
+    Unpack,
+    /// Nothing more fits: exchange the bin.
+    BinFull,
+    /// No more bins to pack.
+    Finished,
+}
+
+/// The planner's answer (fixed size).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Decision {
+    pub id: u32,
+    pub kind: DecisionKind,
+    pub seq: u32,
+    /// The item's sides as it arrived.
+    pub item: Item,
+    pub spot: BinSpot,
+}
+
+impl Outputs {
+    pub fn none() -> Outputs {
+        Outputs {
+            command: None,
+            suction: false,
+            conveyor: false,
+            exchange_request: false,
+            stop_program: false,
+            heartbeat: false,
+            plan: None,
+        }
+    }
+}
+
+/// Everything a control step produces.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outputs {
+    /// A new motion command, issued this tick.
+    pub command: Option<MotionCommand>,
+    pub suction: bool,
+    pub conveyor: bool,
+    /// Asks the operator (or the cell) to exchange the full bin.
+    pub exchange_request: bool,
+    /// Stop the robot program (shutdown).
+    pub stop_program: bool,
+    /// Feed the robot-side watchdog this tick.
+    pub heartbeat: bool,
+    /// A question for the planner, asked this tick.
+    pub plan: Option<PlanRequest>,
+}

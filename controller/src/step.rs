@@ -1,0 +1,875 @@
+//! The control step and the task sequencer.
+//!
+//! [`Controller::step`] is called once per RTDE packet. It reads no clock (time is the tick
+//! count), draws no randomness, takes no lock and allocates nothing: the state is a fixed-size
+//! struct set up by [`Controller::new`].
+
+use crate::config::ControllerConfig;
+use crate::interlock::Interlock;
+use crate::io::*;
+use crate::ledger::{ItemLocation, Ledger};
+use planner::geometry::MAX_CELLS;
+
+/// What the sequencer is doing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Waiting for the robot: running, safety normal, program playing, fresh data.
+    Startup,
+    /// Asked the planner for a new bin.
+    NewBin,
+    /// Waiting for a fresh bin frame to confirm the bin's contents.
+    Observe,
+    /// Asked the planner for the next action.
+    Decide,
+    /// Conveyor running until the photo-eye sees an item, then measuring it.
+    Fetch,
+    /// Executing a pick-and-place task.
+    Move,
+    /// The bin is full: moving leftovers to the reject lane.
+    Clear,
+    /// Waiting for the bin exchange.
+    Exchange,
+    /// Safe stop; see [`Controller::interlock`].
+    Stopped,
+    /// Every bin done (or shut down).
+    Finished,
+}
+
+impl Phase {
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+}
+
+/// What a task does with its item.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TaskKind {
+    Pack,
+    Unpack,
+    Reject,
+}
+
+/// A pick-and-place of one item.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Task {
+    pub kind: TaskKind,
+    pub seq: u32,
+    pub item_h: u8,
+    /// Tool position at the pick (top face centre) and its yaw (swapped or not).
+    pub from: [f64; 3],
+    pub from_swapped: bool,
+    pub to: [f64; 3],
+    pub to_swapped: bool,
+    /// Where the ledger puts the item after release.
+    pub dest: ItemLocation,
+    pub transit_z: f64,
+}
+
+/// Steps of a task.
+pub const W_ABOVE_FROM: u8 = 0;
+pub const W_AT_FROM: u8 = 1;
+pub const W_GRIP: u8 = 2;
+pub const W_LIFT: u8 = 3;
+pub const W_ABOVE_TO: u8 = 4;
+pub const W_AT_TO: u8 = 5;
+pub const W_RELEASE: u8 = 6;
+pub const W_RETREAT: u8 = 7;
+pub const W_DONE: u8 = 8;
+
+/// One finished bin.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct BinReport {
+    pub bin: u32,
+    pub uti: f64,
+    pub items: u16,
+    pub unpacks: u32,
+    pub faults: u32,
+    pub ticks: u64,
+}
+
+/// The controller state.
+#[derive(Clone, Debug)]
+pub struct Controller {
+    cfg: ControllerConfig,
+    pub phase: Phase,
+    pub interlock: Option<Interlock>,
+    /// Phase to go back to after a documented recovery.
+    resume_phase: Phase,
+    pub tick: u64,
+    ticks_in_phase: u32,
+    // Robot link
+    last_ts: Option<f64>,
+    missed: u32,
+    // Planner
+    next_request: u32,
+    pending: Option<PlanRequest>,
+    decision: Option<Decision>,
+    /// The bin's contents no longer agree with the planner's model: close the bin.
+    diverged: bool,
+    // Perception
+    latest_bin: Option<BinObs>,
+    observe_since: u64,
+    latest_item: Option<ItemObs>,
+    item_arrived: bool,
+    expected: [u8; MAX_CELLS],
+    // Task
+    pub task: Option<Task>,
+    pub waypoint: u8,
+    awaiting: bool,
+    gripped: bool,
+    // Outputs held from tick to tick
+    suction: bool,
+    conveyor: bool,
+    exchange: bool,
+    stop_program: bool,
+    shutdown: bool,
+    // Bookkeeping
+    pub ledger: Ledger,
+    pub bin_index: u32,
+    bins_started: u32,
+    decisions_done: u32,
+    bin_items: u16,
+    bin_started_tick: u64,
+    unpacks: u32,
+    faults: u32,
+    pub bins_done: u32,
+    pub last_report: BinReport,
+    pub trips: u32,
+    /// The safe stops so far: (tick, reason); the first 32 are kept.
+    pub trip_log: heapless::Vec<(u64, Interlock), 32>,
+}
+
+impl Controller {
+    /// A controller for a validated config.
+    pub fn new(cfg: ControllerConfig) -> Controller {
+        Controller {
+            cfg,
+            phase: Phase::Startup,
+            interlock: None,
+            resume_phase: Phase::Startup,
+            tick: 0,
+            ticks_in_phase: 0,
+            last_ts: None,
+            missed: 0,
+            next_request: 1,
+            pending: None,
+            decision: None,
+            diverged: false,
+            latest_bin: None,
+            observe_since: 0,
+            latest_item: None,
+            item_arrived: false,
+            expected: [0; MAX_CELLS],
+            task: None,
+            waypoint: 0,
+            awaiting: false,
+            gripped: false,
+            suction: false,
+            conveyor: false,
+            exchange: false,
+            stop_program: false,
+            shutdown: false,
+            ledger: Ledger::new(),
+            bin_index: 0,
+            bins_started: 0,
+            decisions_done: 0,
+            bin_items: 0,
+            bin_started_tick: 0,
+            unpacks: 0,
+            faults: 0,
+            bins_done: 0,
+            last_report: BinReport::default(),
+            trips: 0,
+            trip_log: heapless::Vec::new(),
+        }
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// Consecutive missed packets as the watchdog counts them.
+    pub fn missed_packets(&self) -> u32 {
+        self.missed
+    }
+
+    fn set_phase(&mut self, p: Phase) {
+        self.phase = p;
+        self.ticks_in_phase = 0;
+    }
+
+    /// One control step.
+    pub fn step(&mut self, inp: &Inputs) -> Outputs {
+        let mut out = Outputs::none();
+        self.tick = inp.tick;
+        self.ticks_in_phase = self.ticks_in_phase.saturating_add(1);
+        if let Some(b) = inp.bin {
+            self.latest_bin = Some(b);
+        }
+        if let Some(i) = inp.item {
+            if self.item_arrived {
+                self.latest_item = Some(i);
+            }
+        }
+        if let (Some(d), Some(p)) = (inp.decision, self.pending) {
+            if d.id == p.id() {
+                self.decision = Some(d);
+                self.pending = None;
+            }
+        }
+        let watchdog = self.update_watchdog(&inp.robot);
+        out.heartbeat = inp.tick % self.cfg.heartbeat_ticks as u64 == 0;
+        if inp.signals.shutdown {
+            self.shutdown = true;
+        }
+        let active = !matches!(
+            self.phase,
+            Phase::Startup | Phase::Stopped | Phase::Finished
+        );
+        if active {
+            if let Some(r) = watchdog.or_else(|| self.check(&inp.robot)) {
+                self.trip(r, &mut out);
+            }
+        }
+        match self.phase {
+            Phase::Startup => {
+                if robot_ok(&inp.robot) {
+                    self.request_new_bin(&mut out);
+                }
+            }
+            Phase::NewBin => self.on_new_bin(&mut out),
+            Phase::Observe => self.on_observe(&mut out),
+            Phase::Decide => self.on_decide(&mut out),
+            Phase::Fetch => self.on_fetch(inp, &mut out),
+            Phase::Move => self.on_move(inp, &mut out),
+            Phase::Clear => self.on_clear(&mut out),
+            Phase::Exchange => {
+                if inp.signals.bin_ready {
+                    self.exchange = false;
+                    self.request_new_bin(&mut out);
+                }
+            }
+            Phase::Stopped => self.on_stopped(inp),
+            Phase::Finished => {}
+        }
+        if self.shutdown && !matches!(self.phase, Phase::Stopped | Phase::Finished) {
+            // Finish the move under way, then stop.
+            let mid_move = self.phase == Phase::Move && self.awaiting;
+            if !mid_move {
+                self.trip(Interlock::Shutdown, &mut out);
+            }
+        }
+        if self.phase != Phase::Move || self.shutdown {
+            if let Some(e) = self.ledger_problem() {
+                self.trip(e, &mut out);
+            }
+        }
+        out.suction = self.suction;
+        out.conveyor = self.conveyor;
+        out.exchange_request = self.exchange;
+        out.stop_program = self.stop_program;
+        out
+    }
+
+    fn ledger_problem(&self) -> Option<Interlock> {
+        (!self.ledger.consistent()).then_some(Interlock::LedgerInconsistent)
+    }
+
+    fn update_watchdog(&mut self, r: &RobotInputs) -> Option<Interlock> {
+        if !r.fresh {
+            self.missed = self.missed.saturating_add(1);
+        } else {
+            let gap = match self.last_ts {
+                Some(prev) => ((r.timestamp - prev) / self.cfg.period_s).round() as i64 - 1,
+                None => 0,
+            };
+            self.last_ts = Some(r.timestamp);
+            // Packets we were told about neither by a tick nor by their data count too.
+            self.missed = if gap > self.missed as i64 {
+                gap.min(u32::MAX as i64) as u32
+            } else {
+                0
+            };
+            if self.missed < self.cfg.watchdog_packets {
+                self.missed = 0;
+            }
+        }
+        (self.missed >= self.cfg.watchdog_packets).then_some(Interlock::RtdeWatchdog)
+    }
+
+    /// The per-tick interlocks on the robot's state.
+    fn check(&self, r: &RobotInputs) -> Option<Interlock> {
+        if !r.link_up {
+            return Some(Interlock::RtdeDisconnected);
+        }
+        if !r.fresh {
+            return None;
+        }
+        match r.safety_mode {
+            SAFETY_NORMAL => {}
+            SAFETY_PROTECTIVE => return Some(Interlock::ProtectiveStop),
+            SAFETY_SYSTEM_ESTOP | SAFETY_ROBOT_ESTOP => return Some(Interlock::EmergencyStop),
+            _ => return Some(Interlock::SafetyStop),
+        }
+        if r.robot_mode != ROBOT_MODE_RUNNING {
+            return Some(Interlock::RobotNotRunning);
+        }
+        if r.runtime_state != RUNTIME_PLAYING {
+            return Some(Interlock::ProgramNotPlaying);
+        }
+        if self.gripped && !r.vacuum {
+            return Some(Interlock::VacuumLost);
+        }
+        None
+    }
+
+    /// Safe stop: abort the motion, stop the conveyor, keep holding what is held.
+    fn trip(&mut self, reason: Interlock, out: &mut Outputs) {
+        if self.phase == Phase::Stopped {
+            return;
+        }
+        log::debug!("tick {}: safe stop, {reason}", self.tick);
+        self.trips += 1;
+        let _ = self.trip_log.push((self.tick, reason));
+        self.faults += 1;
+        if self.phase == Phase::Move && self.awaiting {
+            out.command = Some(MotionCommand::Stop {
+                a: self.cfg.max_accel,
+            });
+        }
+        self.awaiting = false;
+        self.conveyor = false;
+        if reason == Interlock::VacuumLost {
+            // The item fell: the operator moves it to the reject lane before resuming, and the
+            // planner's model of this bin no longer holds.
+            if let Some(seq) = self.ledger.in_gripper() {
+                self.ledger.move_to(seq, ItemLocation::Reject);
+            }
+            self.gripped = false;
+            self.suction = false;
+            self.diverged = true;
+            if self.phase == Phase::Move {
+                self.task = None;
+            }
+        }
+        let from = self.phase;
+        self.resume_phase = match from {
+            Phase::Move if self.task.is_some() => Phase::Move,
+            Phase::Move => Phase::Observe,
+            Phase::Startup => Phase::Startup,
+            p => p,
+        };
+        if reason == Interlock::Shutdown {
+            self.stop_program = true;
+        }
+        self.interlock = Some(reason);
+        self.set_phase(Phase::Stopped);
+    }
+
+    /// Documented recovery: the operator clears the cause and asks to resume once the robot is
+    /// running, safety normal, program playing and the link fresh. A stop that leaves the bin
+    /// uncertain first has the bin camera look again.
+    fn on_stopped(&mut self, inp: &Inputs) {
+        let Some(reason) = self.interlock else {
+            return;
+        };
+        if reason == Interlock::Shutdown {
+            self.set_phase(Phase::Finished);
+            return;
+        }
+        if !(inp.signals.resume && robot_ok(&inp.robot) && self.missed == 0) {
+            return;
+        }
+        if reason == Interlock::LedgerInconsistent && !self.ledger.consistent() {
+            return;
+        }
+        self.interlock = None;
+        self.pending = None;
+        self.decision = None;
+        let back = self.resume_phase;
+        match back {
+            Phase::Move => {
+                // Restart the interrupted step: from the top if nothing is held, else lift.
+                if self.gripped {
+                    if self.waypoint < W_LIFT {
+                        self.waypoint = W_LIFT;
+                    }
+                } else if self.waypoint <= W_GRIP {
+                    self.waypoint = W_ABOVE_FROM;
+                    self.suction = false;
+                }
+                self.awaiting = false;
+            }
+            Phase::Fetch => {
+                self.item_arrived = false;
+                self.latest_item = None;
+            }
+            _ => {}
+        }
+        if reason.bin_uncertain() || reason == Interlock::StaleCamera {
+            self.start_observe();
+            if back != Phase::Move {
+                self.resume_phase = match back {
+                    Phase::NewBin | Phase::Exchange | Phase::Startup => back,
+                    _ => Phase::Decide,
+                };
+            }
+            // After observing, `on_observe` continues with `resume_phase`.
+            return;
+        }
+        self.set_phase(back);
+    }
+}
+
+fn robot_ok(r: &RobotInputs) -> bool {
+    r.link_up
+        && r.fresh
+        && r.robot_mode == ROBOT_MODE_RUNNING
+        && r.safety_mode == SAFETY_NORMAL
+        && r.runtime_state == RUNTIME_PLAYING
+}
+
+impl Controller {
+    fn ask(&mut self, out: &mut Outputs, make: impl FnOnce(u32) -> PlanRequest) {
+        if self.pending.is_none() && self.decision.is_none() {
+            let r = make(self.next_request);
+            self.next_request = self.next_request.wrapping_add(1);
+            self.pending = Some(r);
+            self.ticks_in_phase = 0;
+            out.plan = Some(r);
+        }
+    }
+
+    fn planner_overdue(&mut self, out: &mut Outputs) -> bool {
+        if self.pending.is_some() && self.ticks_in_phase >= self.cfg.planner_timeout_ticks {
+            self.trip(Interlock::PlannerTimeout, out);
+            return true;
+        }
+        false
+    }
+
+    fn request_new_bin(&mut self, out: &mut Outputs) {
+        self.set_phase(Phase::NewBin);
+        self.pending = None;
+        self.decision = None;
+        let bin = self.bins_started;
+        self.ask(out, |id| PlanRequest::NewBin { id, bin });
+    }
+
+    fn on_new_bin(&mut self, out: &mut Outputs) {
+        let bin = self.bins_started;
+        self.ask(out, |id| PlanRequest::NewBin { id, bin });
+        let Some(d) = self.decision.take() else {
+            self.planner_overdue(out);
+            return;
+        };
+        match d.kind {
+            DecisionKind::BinStarted { items } => {
+                let dims = self.cfg.geometry.bin;
+                self.ledger.start_bin(
+                    items as usize,
+                    dims.l as u32 * dims.w as u32 * dims.h as u32,
+                );
+                self.bin_index = self.bins_started;
+                self.bins_started += 1;
+                self.bin_items = items;
+                self.decisions_done = 0;
+                self.unpacks = 0;
+                self.faults = 0;
+                self.diverged = false;
+                self.bin_started_tick = self.tick;
+                self.resume_phase = Phase::Decide;
+                self.start_observe();
+            }
+            DecisionKind::Finished => self.set_phase(Phase::Finished),
+            _ => {}
+        }
+    }
+
+    fn start_observe(&mut self) {
+        self.observe_since = self.tick;
+        self.set_phase(Phase::Observe);
+    }
+
+    /// The bin camera confirms the expected heightmap, or the bin is closed.
+    fn on_observe(&mut self, out: &mut Outputs) {
+        let fresh = self
+            .latest_bin
+            .filter(|b| b.captured >= self.observe_since)
+            .filter(|b| {
+                self.tick.saturating_sub(b.captured) <= self.cfg.camera_max_age_ticks as u64
+            });
+        let Some(frame) = fresh else {
+            if self.ticks_in_phase >= self.cfg.camera_timeout_ticks {
+                self.trip(Interlock::StaleCamera, out);
+            }
+            return;
+        };
+        let d = self.cfg.geometry.bin;
+        let n = d.l as usize * d.w as usize;
+        if frame.holes as usize * 4 > n {
+            self.trip(Interlock::CameraHoles, out);
+            return;
+        }
+        self.ledger.expected_heights(d.l, d.w, &mut self.expected);
+        let tol = self.cfg.height_tolerance;
+        let matches = frame.heights[..n]
+            .iter()
+            .zip(&self.expected[..n])
+            .all(|(&a, &b)| a.abs_diff(b) <= tol);
+        if !matches {
+            log::debug!(
+                "tick {}: bin differs from the expected heightmap",
+                self.tick
+            );
+            self.faults += 1;
+            self.diverged = true;
+        }
+        let next = self.resume_phase;
+        self.resume_phase = Phase::Decide;
+        match next {
+            Phase::Move if self.task.is_some() => self.set_phase(Phase::Move),
+            Phase::NewBin => self.request_new_bin(out),
+            Phase::Exchange => self.set_phase(Phase::Exchange),
+            _ if self.diverged => self.start_clear(),
+            _ => {
+                self.set_phase(Phase::Decide);
+                self.on_decide(out);
+            }
+        }
+    }
+
+    fn on_decide(&mut self, out: &mut Outputs) {
+        let (bin, step) = (self.bin_index, self.decisions_done);
+        self.ask(out, |id| PlanRequest::Decide { id, bin, step });
+        let Some(d) = self.decision.take() else {
+            self.planner_overdue(out);
+            return;
+        };
+        match d.kind {
+            DecisionKind::Pack => match self.ledger.location(d.seq) {
+                Some(ItemLocation::NotDelivered) => {
+                    self.decision = Some(d);
+                    self.item_arrived = false;
+                    self.latest_item = None;
+                    self.set_phase(Phase::Fetch);
+                }
+                Some(ItemLocation::AtPick) => {
+                    self.decisions_done += 1;
+                    let t = self.pack_task(&d, self.conveyor_top(d.item.h), false);
+                    self.start_task(t);
+                }
+                Some(ItemLocation::Buffer(k)) if k + 1 == self.ledger.buffer_len() => {
+                    self.decisions_done += 1;
+                    let t = self.pack_task(&d, self.slot_top(k, d.item.h), false);
+                    self.start_task(t);
+                }
+                _ => self.trip(Interlock::LedgerInconsistent, out),
+            },
+            DecisionKind::Unpack => {
+                let slot = self.ledger.buffer_len();
+                let in_bin = matches!(self.ledger.location(d.seq), Some(ItemLocation::Bin(_)));
+                if !in_bin || slot as usize >= self.cfg.buffer {
+                    self.trip(Interlock::LedgerInconsistent, out);
+                    return;
+                }
+                self.decisions_done += 1;
+                self.unpacks += 1;
+                let s = d.spot;
+                let t = Task {
+                    kind: TaskKind::Unpack,
+                    seq: d.seq,
+                    item_h: s.size.h,
+                    from: self.bin_top(&s),
+                    from_swapped: s.swapped,
+                    to: self.slot_top(slot, s.size.h),
+                    to_swapped: false,
+                    dest: ItemLocation::Buffer(slot),
+                    transit_z: 0.0,
+                };
+                self.start_task(t);
+            }
+            DecisionKind::BinFull | DecisionKind::Finished => self.start_clear(),
+            DecisionKind::BinStarted { .. } => {}
+        }
+    }
+
+    fn on_fetch(&mut self, inp: &Inputs, out: &mut Outputs) {
+        let Some(d) = self.decision else {
+            self.set_phase(Phase::Decide);
+            return;
+        };
+        if !self.item_arrived {
+            if inp.robot.photo_eye {
+                self.conveyor = false;
+                self.item_arrived = true;
+                self.ledger.move_to(d.seq, ItemLocation::AtPick);
+                self.ticks_in_phase = 0;
+            } else {
+                self.conveyor = true;
+                if self.ticks_in_phase >= self.cfg.conveyor_timeout_ticks {
+                    self.trip(Interlock::ConveyorEmpty, out);
+                }
+            }
+            return;
+        }
+        let Some(m) = self.latest_item else {
+            if self.ticks_in_phase >= self.cfg.camera_timeout_ticks {
+                self.trip(Interlock::StaleCamera, out);
+            }
+            return;
+        };
+        if m.item != d.item {
+            self.trip(Interlock::ItemMismatch, out);
+            return;
+        }
+        self.ledger.set_item(d.seq, m.item);
+        self.decision = None;
+        self.decisions_done += 1;
+        let t = self.pack_task(&d, self.conveyor_top(d.item.h), false);
+        self.start_task(t);
+    }
+
+    fn conveyor_top(&self, h: u8) -> [f64; 3] {
+        let p = self.cfg.geometry.conveyor_pick;
+        [p[0], p[1], p[2] + h as f64 * self.cfg.geometry.grid_m]
+    }
+
+    fn slot_top(&self, k: u8, h: u8) -> [f64; 3] {
+        let g = &self.cfg.geometry;
+        let p = g
+            .buffer_slots
+            .get(k as usize)
+            .copied()
+            .unwrap_or([f64::NAN; 3]);
+        [p[0], p[1], p[2] + h as f64 * g.grid_m]
+    }
+
+    fn bin_top(&self, s: &BinSpot) -> [f64; 3] {
+        self.cfg.geometry.bin_point(
+            s.x as f64 + s.size.l as f64 / 2.0,
+            s.y as f64 + s.size.w as f64 / 2.0,
+            s.z as f64 + s.size.h as f64,
+        )
+    }
+
+    fn pack_task(&self, d: &Decision, from: [f64; 3], from_swapped: bool) -> Task {
+        Task {
+            kind: TaskKind::Pack,
+            seq: d.seq,
+            item_h: d.item.h,
+            from,
+            from_swapped,
+            to: self.bin_top(&d.spot),
+            to_swapped: d.spot.swapped,
+            dest: ItemLocation::Bin(d.spot),
+            transit_z: 0.0,
+        }
+    }
+
+    /// Transit height: above the rim, the tallest stack and every buffered item, plus the
+    /// carried item and the clearance.
+    fn transit_z(&self, carried_h: u8) -> f64 {
+        let g = &self.cfg.geometry;
+        let d = g.bin;
+        let mut hm = [0u8; MAX_CELLS];
+        self.ledger.expected_heights(d.l, d.w, &mut hm);
+        let n = d.l as usize * d.w as usize;
+        let tallest = hm[..n].iter().copied().max().unwrap_or(0);
+        let mut top = (g.bin_origin[2] + g.rim_m).max(g.bin_origin[2] + tallest as f64 * g.grid_m);
+        for (k, slot) in g.buffer_slots.iter().enumerate() {
+            if let Some(seq) = self.ledger.in_slot(k as u8) {
+                let h = self.ledger.get(seq).map_or(0, |e| e.item.h);
+                top = top.max(slot[2] + h as f64 * g.grid_m);
+            }
+        }
+        for e in self.ledger.entries() {
+            if e.location == ItemLocation::AtPick {
+                top = top.max(g.conveyor_pick[2] + e.item.h as f64 * g.grid_m);
+            }
+        }
+        top + carried_h as f64 * g.grid_m + g.clearance_m
+    }
+
+    fn start_task(&mut self, mut t: Task) {
+        t.transit_z = self.transit_z(t.item_h);
+        self.task = Some(t);
+        self.waypoint = W_ABOVE_FROM;
+        self.awaiting = false;
+        self.set_phase(Phase::Move);
+    }
+
+    fn pose(&self, p: [f64; 3], swapped: bool) -> [f64; 6] {
+        let g = &self.cfg.geometry;
+        let r = if swapped {
+            g.tool_down_swapped
+        } else {
+            g.tool_down
+        };
+        [p[0], p[1], p[2], r[0], r[1], r[2]]
+    }
+
+    /// Checks a target against the zones and limits; trips if it fails.
+    fn issue_move(&mut self, pose: [f64; 6], out: &mut Outputs) {
+        let (v, a) = (self.cfg.speed, self.cfg.accel);
+        let p = [pose[0], pose[1], pose[2]];
+        if !pose.iter().all(|x| x.is_finite())
+            || !self.cfg.geometry.zones.iter().any(|z| z.contains(&p))
+        {
+            self.trip(Interlock::TargetOutsideZone, out);
+            return;
+        }
+        if v > self.cfg.max_speed || a > self.cfg.max_accel {
+            self.trip(Interlock::SpeedLimit, out);
+            return;
+        }
+        out.command = Some(MotionCommand::MoveL { pose, v, a });
+        self.awaiting = true;
+        self.ticks_in_phase = 0;
+    }
+
+    fn on_move(&mut self, inp: &Inputs, out: &mut Outputs) {
+        let Some(t) = self.task else {
+            self.set_phase(Phase::Decide);
+            return;
+        };
+        let ev = inp.robot.link;
+        if self.awaiting {
+            match ev {
+                LinkEvent::Done => {
+                    self.awaiting = false;
+                    self.waypoint += 1;
+                    self.ticks_in_phase = 0;
+                }
+                LinkEvent::Error(_) | LinkEvent::Aborted => {
+                    self.trip(Interlock::ProgramError, out);
+                    return;
+                }
+                _ => {
+                    if self.ticks_in_phase >= self.cfg.move_timeout_ticks {
+                        self.trip(Interlock::MoveTimeout, out);
+                    }
+                    return;
+                }
+            }
+            if self.shutdown {
+                return;
+            }
+        }
+        let above_from = [t.from[0], t.from[1], t.transit_z];
+        let above_to = [t.to[0], t.to[1], t.transit_z];
+        match self.waypoint {
+            W_ABOVE_FROM => self.issue_move(self.pose(above_from, t.from_swapped), out),
+            W_AT_FROM => self.issue_move(self.pose(t.from, t.from_swapped), out),
+            W_GRIP => {
+                self.suction = true;
+                if inp.robot.vacuum {
+                    self.gripped = true;
+                    self.ledger.move_to(t.seq, ItemLocation::Gripper);
+                    self.waypoint = W_LIFT;
+                    self.ticks_in_phase = 0;
+                    self.issue_move(self.pose(above_from, t.from_swapped), out);
+                } else if self.ticks_in_phase >= self.cfg.grip_timeout_ticks {
+                    self.suction = false;
+                    self.trip(Interlock::GripFailed, out);
+                }
+            }
+            W_LIFT => self.issue_move(self.pose(above_from, t.from_swapped), out),
+            W_ABOVE_TO => self.issue_move(self.pose(above_to, t.to_swapped), out),
+            W_AT_TO => self.issue_move(self.pose(t.to, t.to_swapped), out),
+            W_RELEASE => {
+                if self.suction {
+                    self.suction = false;
+                    self.gripped = false;
+                    self.ledger.move_to(t.seq, t.dest);
+                    self.ticks_in_phase = 0;
+                } else if self.ticks_in_phase >= self.cfg.release_ticks && !inp.robot.vacuum {
+                    self.waypoint = W_RETREAT;
+                    self.issue_move(self.pose(above_to, t.to_swapped), out);
+                } else if self.ticks_in_phase >= self.cfg.grip_timeout_ticks {
+                    self.trip(Interlock::VacuumLost, out);
+                }
+            }
+            _ => {
+                // Done: the bin camera confirms the result (the reject lane is not watched).
+                self.task = None;
+                self.waypoint = W_DONE;
+                match t.kind {
+                    TaskKind::Reject => self.on_clear(out),
+                    _ => {
+                        self.resume_phase = Phase::Decide;
+                        self.start_observe();
+                    }
+                }
+            }
+        }
+    }
+
+    fn start_clear(&mut self) {
+        self.set_phase(Phase::Clear);
+    }
+
+    /// Bin full: leftovers (the item at pick, then the buffer from the top) go to the reject
+    /// lane, then the bin is exchanged.
+    fn on_clear(&mut self, out: &mut Outputs) {
+        let g = &self.cfg.geometry;
+        let reject = g.reject;
+        let grid = g.grid_m;
+        let next = self
+            .ledger
+            .entries()
+            .iter()
+            .position(|e| e.location == ItemLocation::AtPick)
+            .map(|i| (i as u32, self.conveyor_top(self.ledger.entries()[i].item.h)))
+            .or_else(|| {
+                let n = self.ledger.buffer_len();
+                let k = n.checked_sub(1)?;
+                let seq = self.ledger.in_slot(k)?;
+                let h = self.ledger.get(seq)?.item.h;
+                Some((seq, self.slot_top(k, h)))
+            });
+        match next {
+            Some((seq, from)) => {
+                let h = self.ledger.get(seq).map_or(0, |e| e.item.h);
+                let t = Task {
+                    kind: TaskKind::Reject,
+                    seq,
+                    item_h: h,
+                    from,
+                    from_swapped: false,
+                    to: [reject[0], reject[1], reject[2] + h as f64 * grid],
+                    to_swapped: false,
+                    dest: ItemLocation::Reject,
+                    transit_z: 0.0,
+                };
+                self.start_task(t);
+            }
+            None => {
+                let c = self.ledger.census();
+                self.last_report = BinReport {
+                    bin: self.bin_index,
+                    uti: self.ledger.utilization(),
+                    items: c.bin,
+                    unpacks: self.unpacks,
+                    faults: self.faults,
+                    ticks: self.tick - self.bin_started_tick,
+                };
+                self.bins_done += 1;
+                self.ledger.close_bin();
+                self.exchange = true;
+                self.set_phase(Phase::Exchange);
+                let _ = out;
+            }
+        }
+    }
+
+    /// Number of items on this bin's manifest.
+    pub fn bin_items(&self) -> u16 {
+        self.bin_items
+    }
+
+    /// Decisions carried out in this bin.
+    pub fn decisions_done(&self) -> u32 {
+        self.decisions_done
+    }
+}

@@ -1,0 +1,377 @@
+//! The control step in virtual time against stepped mock hardware: exact tick counts for the
+//! watchdog, the heartbeat and the move timeout; every robot interlock trips a safe stop with
+//! its reason code, and the documented recovery resumes.
+
+use controller::config::ControllerConfig;
+use controller::io::*;
+use controller::{Controller, Interlock, ItemLocation, Phase};
+use planner::geometry::{BinDims, Item, MAX_CELLS};
+
+struct Harness {
+    c: Controller,
+    tick: u64,
+    robot: RobotInputs,
+    outs: Vec<Outputs>,
+}
+
+fn ok_robot() -> RobotInputs {
+    RobotInputs {
+        link_up: true,
+        fresh: true,
+        timestamp: 0.0,
+        tcp_pose: [0.4, 0.0, 0.4, std::f64::consts::PI, 0.0, 0.0],
+        robot_mode: ROBOT_MODE_RUNNING,
+        safety_mode: SAFETY_NORMAL,
+        safety_status_bits: 0,
+        runtime_state: RUNTIME_PLAYING,
+        vacuum: false,
+        photo_eye: false,
+        link: LinkEvent::Idle,
+    }
+}
+
+const ITEM: Item = Item { l: 2, w: 3, h: 2 };
+
+impl Harness {
+    fn new() -> Harness {
+        let cfg = ControllerConfig::sim_default(BinDims::STANDARD, 2);
+        cfg.validate().unwrap();
+        Harness {
+            c: Controller::new(cfg),
+            tick: 0,
+            robot: ok_robot(),
+            outs: Vec::new(),
+        }
+    }
+
+    fn step_with(&mut self, f: impl FnOnce(&mut Inputs)) -> Outputs {
+        let mut inp = Inputs::idle(self.tick);
+        self.robot.timestamp = self.tick as f64 * 0.002;
+        inp.robot = self.robot;
+        f(&mut inp);
+        let out = self.c.step(&inp);
+        self.robot.link = LinkEvent::Idle;
+        self.tick += 1;
+        self.outs.push(out);
+        out
+    }
+
+    fn step(&mut self) -> Outputs {
+        self.step_with(|_| {})
+    }
+
+    fn last_plan_id(&self) -> u32 {
+        self.outs
+            .iter()
+            .rev()
+            .find_map(|o| o.plan)
+            .map(|p| p.id())
+            .unwrap()
+    }
+
+    fn answer(&mut self, kind: DecisionKind, seq: u32, spot: BinSpot) -> Outputs {
+        let id = self.last_plan_id();
+        self.step_with(|i| {
+            i.decision = Some(Decision {
+                id,
+                kind,
+                seq,
+                item: ITEM,
+                spot,
+            })
+        })
+    }
+
+    fn frame(&mut self, heights: &[u8]) -> Outputs {
+        let mut h = [0u8; MAX_CELLS];
+        h[..heights.len()].copy_from_slice(heights);
+        let tick = self.tick;
+        self.step_with(|i| {
+            i.bin = Some(BinObs {
+                frame: tick as u32,
+                captured: tick,
+                holes: 0,
+                heights: h,
+            })
+        })
+    }
+
+    /// Startup → new bin (3 items) → observe (empty) → decide → pack decision → fetch item
+    /// → the first move issued.
+    fn to_first_move(&mut self) -> Outputs {
+        self.step();
+        assert_eq!(self.c.phase, Phase::NewBin);
+        self.answer(DecisionKind::BinStarted { items: 3 }, 0, BinSpot::default());
+        assert_eq!(self.c.phase, Phase::Observe);
+        self.frame(&[0; 100]);
+        assert_eq!(self.c.phase, Phase::Decide);
+        let spot = BinSpot {
+            x: 0,
+            y: 0,
+            z: 0,
+            size: ITEM,
+            swapped: false,
+        };
+        self.answer(DecisionKind::Pack, 0, spot);
+        assert_eq!(self.c.phase, Phase::Fetch);
+        let o = self.step();
+        assert!(o.conveyor, "conveyor runs until the photo-eye");
+        self.robot.photo_eye = true;
+        self.step();
+        assert_eq!(self.c.ledger.location(0), Some(ItemLocation::AtPick));
+        self.step_with(|i| {
+            i.item = Some(ItemObs {
+                frame: 1,
+                item: ITEM,
+            })
+        });
+        assert_eq!(self.c.phase, Phase::Move);
+        let o = self.step();
+        assert!(matches!(o.command, Some(MotionCommand::MoveL { .. })));
+        o
+    }
+
+    /// Completes moves until the grip; returns with the item gripped and the lift issued.
+    fn to_carrying(&mut self) {
+        self.to_first_move();
+        self.robot.link = LinkEvent::Done; // above the item
+        let o = self.step();
+        assert!(matches!(o.command, Some(MotionCommand::MoveL { .. })));
+        self.robot.link = LinkEvent::Done; // at the item
+        self.step();
+        let o = self.step();
+        assert!(o.suction);
+        self.robot.vacuum = true;
+        let o = self.step();
+        assert!(
+            matches!(o.command, Some(MotionCommand::MoveL { .. })),
+            "lift"
+        );
+        assert_eq!(self.c.ledger.location(0), Some(ItemLocation::Gripper));
+    }
+}
+
+#[test]
+fn watchdog_trips_after_exactly_the_configured_missed_packets() {
+    let mut h = Harness::new();
+    let n = h.c.config().watchdog_packets;
+    h.to_first_move();
+    h.robot.fresh = false;
+    for k in 1..n {
+        h.step();
+        assert_eq!(h.c.missed_packets(), k);
+        assert_eq!(h.c.phase, Phase::Move, "no trip after {k} missed packets");
+    }
+    let o = h.step();
+    assert_eq!(h.c.interlock, Some(Interlock::RtdeWatchdog));
+    assert_eq!(o.command, Some(MotionCommand::Stop { a: 5.0 }));
+    // A late packet whose timestamp shows the gap also counts.
+    let mut g = Harness::new();
+    g.to_first_move();
+    g.tick += n as u64; // n packets never arrived
+    g.step();
+    assert_eq!(g.c.interlock, Some(Interlock::RtdeWatchdog));
+    let mut g = Harness::new();
+    g.to_first_move();
+    g.tick += n as u64 - 1;
+    g.step();
+    assert_eq!(g.c.interlock, None);
+}
+
+#[test]
+fn heartbeat_has_the_configured_period() {
+    let mut cfg = ControllerConfig::sim_default(BinDims::STANDARD, 0);
+    cfg.heartbeat_ticks = 4;
+    let mut c = Controller::new(cfg);
+    let beats: Vec<u64> = (0..20)
+        .filter(|&t| {
+            let mut i = Inputs::idle(t);
+            i.robot = ok_robot();
+            c.step(&i).heartbeat
+        })
+        .collect();
+    assert_eq!(beats, vec![0, 4, 8, 12, 16]);
+}
+
+#[test]
+fn a_move_that_does_not_finish_trips_its_timeout_at_the_exact_tick() {
+    let mut h = Harness::new();
+    h.to_first_move();
+    let issued = h.tick - 1;
+    let limit = h.c.config().move_timeout_ticks as u64;
+    while h.c.phase == Phase::Move {
+        h.robot.link = LinkEvent::Busy;
+        h.step();
+        assert!(h.tick - 1 <= issued + limit);
+    }
+    assert_eq!(h.tick - 1, issued + limit, "tripped at issue + timeout");
+    assert_eq!(h.c.interlock, Some(Interlock::MoveTimeout));
+}
+
+fn trip_and_recover(
+    set: impl Fn(&mut RobotInputs),
+    clear: impl Fn(&mut RobotInputs),
+    why: Interlock,
+) {
+    let mut h = Harness::new();
+    h.to_carrying();
+    set(&mut h.robot);
+    let o = h.step();
+    assert_eq!(h.c.phase, Phase::Stopped, "{why:?}");
+    assert_eq!(h.c.interlock, Some(why));
+    assert_eq!(why.code(), why as u8);
+    assert!(o.suction, "{why:?}: the carried item is held, not dropped");
+    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Gripper));
+    // Resume is refused while the cause persists.
+    h.step_with(|i| i.signals.resume = true);
+    assert_eq!(h.c.phase, Phase::Stopped);
+    clear(&mut h.robot);
+    h.step_with(|i| i.signals.resume = true);
+    assert_ne!(h.c.phase, Phase::Stopped, "{why:?}: recovery resumes");
+    if why.bin_uncertain() {
+        // The bin camera looks again first, then the interrupted move is redone.
+        assert_eq!(h.c.phase, Phase::Observe);
+        h.frame(&[0; 100]);
+        assert_eq!(h.c.phase, Phase::Move);
+        let o = h.step();
+        assert!(
+            matches!(o.command, Some(MotionCommand::MoveL { .. })),
+            "{why:?}"
+        );
+    } else {
+        let o = h.step();
+        assert!(matches!(o.command, Some(MotionCommand::MoveL { .. })));
+    }
+    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Gripper));
+}
+
+#[test]
+fn every_robot_interlock_trips_with_its_reason_and_recovers() {
+    trip_and_recover(
+        |r| r.safety_mode = SAFETY_PROTECTIVE,
+        |r| r.safety_mode = SAFETY_NORMAL,
+        Interlock::ProtectiveStop,
+    );
+    trip_and_recover(
+        |r| r.safety_mode = SAFETY_ROBOT_ESTOP,
+        |r| r.safety_mode = SAFETY_NORMAL,
+        Interlock::EmergencyStop,
+    );
+    trip_and_recover(
+        |r| r.safety_mode = 5,
+        |r| r.safety_mode = SAFETY_NORMAL,
+        Interlock::SafetyStop,
+    );
+    trip_and_recover(
+        |r| r.robot_mode = 5,
+        |r| r.robot_mode = ROBOT_MODE_RUNNING,
+        Interlock::RobotNotRunning,
+    );
+    trip_and_recover(
+        |r| r.runtime_state = 4,
+        |r| r.runtime_state = RUNTIME_PLAYING,
+        Interlock::ProgramNotPlaying,
+    );
+    trip_and_recover(
+        |r| r.link_up = false,
+        |r| r.link_up = true,
+        Interlock::RtdeDisconnected,
+    );
+}
+
+#[test]
+fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
+    let mut h = Harness::new();
+    h.to_carrying();
+    h.robot.vacuum = false;
+    let o = h.step();
+    assert_eq!(h.c.interlock, Some(Interlock::VacuumLost));
+    assert!(!o.suction);
+    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Reject));
+    let c = h.c.ledger.census();
+    assert_eq!(c.total(), 3);
+    // Recovery: look at the bin again; the planner's model is void, the bin is closed.
+    h.step_with(|i| i.signals.resume = true);
+    assert_eq!(h.c.phase, Phase::Observe);
+    h.frame(&[0; 100]);
+    assert!(matches!(h.c.phase, Phase::Clear | Phase::Exchange));
+    for _ in 0..3 {
+        h.step();
+    }
+    assert_eq!(h.c.phase, Phase::Exchange);
+    assert_eq!(h.c.ledger.rejected_total, 1);
+    assert_eq!(h.c.ledger.returned, 2);
+}
+
+#[test]
+fn a_target_outside_the_zones_is_refused_before_it_is_sent() {
+    let mut cfg = ControllerConfig::sim_default(BinDims::STANDARD, 0);
+    cfg.geometry.conveyor_pick = [0.9, 0.9, 0.0];
+    let mut h = Harness::new();
+    h.c = Controller::new(cfg);
+    h.step();
+    h.answer(DecisionKind::BinStarted { items: 3 }, 0, BinSpot::default());
+    h.frame(&[0; 100]);
+    let spot = BinSpot {
+        size: ITEM,
+        ..BinSpot::default()
+    };
+    h.answer(DecisionKind::Pack, 0, spot);
+    h.robot.photo_eye = true;
+    h.step();
+    h.step_with(|i| {
+        i.item = Some(ItemObs {
+            frame: 1,
+            item: ITEM,
+        })
+    });
+    let o = h.step();
+    assert_eq!(h.c.interlock, Some(Interlock::TargetOutsideZone));
+    assert_eq!(o.command, None, "nothing was sent");
+}
+
+#[test]
+fn a_stale_camera_trips_and_a_mismatched_item_is_refused() {
+    let mut h = Harness::new();
+    h.step();
+    h.answer(DecisionKind::BinStarted { items: 3 }, 0, BinSpot::default());
+    let t = h.c.config().camera_timeout_ticks;
+    for _ in 0..t {
+        h.step();
+    }
+    assert_eq!(h.c.interlock, Some(Interlock::StaleCamera));
+    h.step_with(|i| i.signals.resume = true);
+    assert_eq!(h.c.phase, Phase::Observe);
+    h.frame(&[0; 100]);
+    assert_eq!(h.c.phase, Phase::Decide);
+    h.answer(
+        DecisionKind::Pack,
+        0,
+        BinSpot {
+            size: ITEM,
+            ..BinSpot::default()
+        },
+    );
+    h.robot.photo_eye = true;
+    h.step();
+    let wrong = Item { l: 3, w: 3, h: 3 };
+    h.step_with(|i| {
+        i.item = Some(ItemObs {
+            frame: 1,
+            item: wrong,
+        })
+    });
+    assert_eq!(h.c.interlock, Some(Interlock::ItemMismatch));
+    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::AtPick));
+}
+
+#[test]
+fn config_validation_names_the_field() {
+    let mut cfg = ControllerConfig::sim_default(BinDims::STANDARD, 2);
+    cfg.speed = f64::NAN;
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("`speed`"), "{e}");
+    let mut cfg = ControllerConfig::sim_default(BinDims::STANDARD, 9);
+    cfg.geometry.grid_m = 0.03;
+    assert!(cfg.validate().unwrap_err().to_string().contains("`buffer`"));
+}
