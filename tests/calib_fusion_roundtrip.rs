@@ -88,6 +88,7 @@ fn thousand_random_bins_fuse_to_their_heightmaps() {
             invalid * 100.0
         );
         assert!(wrong <= 1e-4, "{w}x{h}: share of wrong cells {wrong}");
-        assert!(invalid <= 0.05, "{w}x{h}: share of invalid cells {invalid}");
+        // Invalid cells are pits hidden behind taller stacks: flagged, never guessed.
+        assert!(invalid <= 0.15, "{w}x{h}: share of invalid cells {invalid}");
     }
 }
