@@ -16,6 +16,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the cell: simulated (--sim) or real (--config cell.toml).
+    Run(cmd::run::RunArgs),
+    /// Re-run a recorded cycle log and check every output.
+    Replay(cmd::replay::ReplayArgs),
+    /// Control-step compute time and simulated throughput.
+    Bench(cmd::bench::BenchArgs),
     /// Evaluate packing policies over a benchmark dataset.
     Eval(cmd::eval::EvalArgs),
     /// Calibrate cameras and the bin frame (extrinsics, bin-frame, check, --sim-auto N).
@@ -30,6 +36,9 @@ fn main() -> anyhow::Result<()> {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Run(args) => cmd::run::run(args),
+        Command::Replay(args) => cmd::replay::run(args),
+        Command::Bench(args) => cmd::bench::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Calibrate(args) => cmd::calibrate::run(args),
         Command::Heightmap(args) => cmd::heightmap::run(args),

@@ -49,20 +49,22 @@ pub struct CellGeometry {
 }
 
 impl CellGeometry {
-    /// The simulated cell: a bin of 3 cm cells in front of the robot (x 0.25…, y centred),
-    /// the conveyor's pick position and the reject lane to its left (+y), four buffer slots
-    /// to its right (−y). Everything stays well inside the UR5's reach.
+    /// The simulated cell, on the UR5's working side (−x, where its home pose faces): a bin
+    /// of 3 cm cells in front (x −0.52…−0.22 for 10 cells, y centred, floor 0.3 m below the
+    /// base so that transit moves stay far from the stretched arm), the conveyor's pick
+    /// position and the reject lane to its +y side, four buffer slots to its −y side; no
+    /// straight move between them passes near the base axis (shoulder singularity).
     pub fn sim_default(bin: BinDims) -> CellGeometry {
         let g = 0.03;
         let size = [bin.l as f64 * g, bin.w as f64 * g, bin.h as f64 * g];
-        let origin = [0.25, -size[1] / 2.0, -0.05];
+        let origin = [-0.22 - size[0], -size[1] / 2.0, -0.30];
         let rim = size[2];
         let top = origin[2] + rim + size[2] + 0.2;
         let slots = vec![
-            [0.12, -0.30, -0.05],
-            [0.28, -0.30, -0.05],
-            [0.12, -0.46, -0.05],
-            [0.28, -0.46, -0.05],
+            [-0.28, -0.30, -0.30],
+            [-0.44, -0.30, -0.30],
+            [-0.28, -0.44, -0.30],
+            [-0.44, -0.44, -0.30],
         ];
         let h = std::f64::consts::FRAC_1_SQRT_2 * std::f64::consts::PI;
         CellGeometry {
@@ -70,8 +72,8 @@ impl CellGeometry {
             bin_origin: origin,
             bin,
             buffer_slots: slots,
-            conveyor_pick: [0.35, 0.36, -0.05],
-            reject: [0.08, 0.40, -0.05],
+            conveyor_pick: [-0.45, 0.36, -0.30],
+            reject: [-0.22, 0.42, -0.30],
             tool_down: [std::f64::consts::PI, 0.0, 0.0],
             tool_down_swapped: [h, h, 0.0],
             clearance_m: 0.05,
@@ -84,23 +86,23 @@ impl CellGeometry {
                 },
                 // Buffer.
                 Zone {
-                    min: [0.0, -0.56, -0.05],
-                    max: [0.40, -0.20, top],
+                    min: [-0.55, -0.55, -0.30],
+                    max: [-0.18, -0.20, top],
                 },
                 // Conveyor pick.
                 Zone {
-                    min: [0.20, 0.22, -0.05],
-                    max: [0.50, 0.50, top],
+                    min: [-0.60, 0.22, -0.30],
+                    max: [-0.30, 0.50, top],
                 },
                 // Reject lane.
                 Zone {
-                    min: [-0.05, 0.30, -0.05],
-                    max: [0.19, 0.50, top],
+                    min: [-0.29, 0.32, -0.30],
+                    max: [-0.10, 0.52, top],
                 },
                 // Transit: above the rim plus a margin, within reach.
                 Zone {
-                    min: [-0.10, -0.60, origin[2] + rim + 0.03],
-                    max: [0.65, 0.60, top],
+                    min: [-0.65, -0.60, origin[2] + rim + 0.03],
+                    max: [0.10, 0.60, top],
                 },
             ],
         }

@@ -166,9 +166,14 @@ impl Ledger {
             .map(|i| i as u32)
     }
 
-    /// Number of occupied buffer slots (slots fill 0, 1, 2, … last in, first out).
+    /// Number of occupied buffer slots.
     pub fn buffer_len(&self) -> u8 {
         self.census().buffer as u8
+    }
+
+    /// The lowest free slot among the first `slots`.
+    pub fn free_slot(&self, slots: u8) -> Option<u8> {
+        (0..slots).find(|&k| self.in_slot(k).is_none())
     }
 
     pub fn census(&self) -> Census {
@@ -216,18 +221,18 @@ impl Ledger {
         }
     }
 
-    /// At most one item in the gripper, at most one at pick, buffer slots distinct and dense.
+    /// At most one item in the gripper, at most one at pick, at most one per buffer slot.
     pub fn consistent(&self) -> bool {
         let c = self.census();
         if c.gripper > 1 || c.at_pick > 1 {
             return false;
         }
-        (0..c.buffer as u8).all(|k| {
+        (0..crate::config::MAX_BUFFER_SLOTS as u8).all(|k| {
             self.entries()
                 .iter()
                 .filter(|e| e.location == ItemLocation::Buffer(k))
                 .count()
-                == 1
+                <= 1
         })
     }
 

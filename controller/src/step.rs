@@ -329,6 +329,7 @@ impl Controller {
             return;
         }
         log::debug!("tick {}: safe stop, {reason}", self.tick);
+        log::trace!("ledger {:?}", self.ledger.entries());
         self.trips += 1;
         let _ = self.trip_log.push((self.tick, reason));
         self.faults += 1;
@@ -519,8 +520,10 @@ impl Controller {
             .all(|(&a, &b)| a.abs_diff(b) <= tol);
         if !matches {
             log::debug!(
-                "tick {}: bin differs from the expected heightmap",
-                self.tick
+                "tick {}: bin differs from the expected heightmap: seen {:?}, expected {:?}",
+                self.tick,
+                &frame.heights[..n],
+                &self.expected[..n]
             );
             self.faults += 1;
             self.diverged = true;
@@ -546,6 +549,7 @@ impl Controller {
             self.planner_overdue(out);
             return;
         };
+        log::trace!("tick {}: decision {:?}", self.tick, d);
         match d.kind {
             DecisionKind::Pack => match self.ledger.location(d.seq) {
                 Some(ItemLocation::NotDelivered) => {
@@ -559,7 +563,7 @@ impl Controller {
                     let t = self.pack_task(&d, self.conveyor_top(d.item.h), false);
                     self.start_task(t);
                 }
-                Some(ItemLocation::Buffer(k)) if k + 1 == self.ledger.buffer_len() => {
+                Some(ItemLocation::Buffer(k)) => {
                     self.decisions_done += 1;
                     let t = self.pack_task(&d, self.slot_top(k, d.item.h), false);
                     self.start_task(t);
@@ -567,12 +571,12 @@ impl Controller {
                 _ => self.trip(Interlock::LedgerInconsistent, out),
             },
             DecisionKind::Unpack => {
-                let slot = self.ledger.buffer_len();
+                let slot = self.ledger.free_slot(self.cfg.buffer as u8);
                 let in_bin = matches!(self.ledger.location(d.seq), Some(ItemLocation::Bin(_)));
-                if !in_bin || slot as usize >= self.cfg.buffer {
+                let Some(slot) = slot.filter(|_| in_bin) else {
                     self.trip(Interlock::LedgerInconsistent, out);
                     return;
-                }
+                };
                 self.decisions_done += 1;
                 self.unpacks += 1;
                 let s = d.spot;
@@ -723,6 +727,12 @@ impl Controller {
             self.trip(Interlock::SpeedLimit, out);
             return;
         }
+        log::trace!(
+            "tick {}: waypoint {} move to {:?}",
+            self.tick,
+            self.waypoint,
+            p
+        );
         out.command = Some(MotionCommand::MoveL { pose, v, a });
         self.awaiting = true;
         self.ticks_in_phase = 0;
@@ -742,6 +752,7 @@ impl Controller {
                     self.ticks_in_phase = 0;
                 }
                 LinkEvent::Error(_) | LinkEvent::Aborted => {
+                    log::debug!("tick {}: link reported {ev:?}", self.tick);
                     self.trip(Interlock::ProgramError, out);
                     return;
                 }
@@ -822,9 +833,9 @@ impl Controller {
             .position(|e| e.location == ItemLocation::AtPick)
             .map(|i| (i as u32, self.conveyor_top(self.ledger.entries()[i].item.h)))
             .or_else(|| {
-                let n = self.ledger.buffer_len();
-                let k = n.checked_sub(1)?;
-                let seq = self.ledger.in_slot(k)?;
+                let (k, seq) = (0..crate::config::MAX_BUFFER_SLOTS as u8)
+                    .rev()
+                    .find_map(|k| self.ledger.in_slot(k).map(|seq| (k, seq)))?;
                 let h = self.ledger.get(seq)?.item.h;
                 Some((seq, self.slot_top(k, h)))
             });

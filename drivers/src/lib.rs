@@ -1,5 +1,6 @@
 //! drivers crate.
 
+pub mod cell_link;
 pub mod dashboard;
 pub mod io;
 #[cfg(feature = "realsense")]

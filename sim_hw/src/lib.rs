@@ -1,4 +1,5 @@
 //! sim_hw crate.
 
 pub mod camera;
+pub mod cell;
 pub mod ur5;

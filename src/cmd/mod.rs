@@ -3,3 +3,6 @@ pub mod calibrate;
 pub mod eval;
 pub mod heightmap;
 pub mod sim_ur5;
+pub mod bench;
+pub mod replay;
+pub mod run;

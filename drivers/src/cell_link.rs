@@ -1,0 +1,189 @@
+//! The controller's hardware traits for a UR robot over RTDE: robot state in, register-protocol
+//! commands, suction and conveyor outputs out. Used by the real cell and the simulated one.
+
+use std::net::SocketAddr;
+
+use controller::hw::{Conveyor, RobotLink, Suction};
+use controller::io::{LinkEvent, MotionCommand, Outputs, RobotInputs};
+
+use crate::io::{set_output, CellInputs, CONVEYOR_OUTPUT, SUCTION_OUTPUT};
+use crate::rtde::{
+    ClientConfig, InputRecipe, InputValues, RobotState, RtdeClient, RtdeError, HOST_INPUT_RECIPE,
+    ROBOT_STATE_RECIPE,
+};
+use crate::urscript::{HostEvent, HostProtocol, Request};
+
+/// A UR robot as the control loop sees it.
+pub struct UrLink {
+    addr: SocketAddr,
+    cfg: ClientConfig,
+    frequency: f64,
+    client: Option<(RtdeClient, InputRecipe)>,
+    state: RobotState,
+    values: InputValues,
+    host: HostProtocol,
+    event: LinkEvent,
+    suction: bool,
+    conveyor: bool,
+    /// Packets known not to come (lockstep simulation of a stall).
+    skip: u64,
+    pub reconnects: u32,
+}
+
+fn open(
+    addr: SocketAddr,
+    cfg: &ClientConfig,
+    frequency: f64,
+) -> Result<(RtdeClient, InputRecipe), RtdeError> {
+    let mut c = RtdeClient::connect(addr, cfg)?;
+    c.negotiate_protocol_version()?;
+    c.controller_version()?;
+    c.setup_outputs(frequency, &ROBOT_STATE_RECIPE)?;
+    let inputs = c.setup_inputs(&HOST_INPUT_RECIPE)?;
+    c.start()?;
+    Ok((c, inputs))
+}
+
+impl UrLink {
+    /// Connects and starts the data stream at `frequency` Hz.
+    pub fn connect(
+        addr: SocketAddr,
+        cfg: ClientConfig,
+        frequency: f64,
+        move_timeout_ticks: u32,
+    ) -> Result<UrLink, RtdeError> {
+        let client = open(addr, &cfg, frequency)?;
+        Ok(UrLink {
+            addr,
+            cfg,
+            frequency,
+            client: Some(client),
+            state: RobotState::default(),
+            values: InputValues::default(),
+            host: HostProtocol::new(0, move_timeout_ticks),
+            event: LinkEvent::Idle,
+            suction: false,
+            conveyor: false,
+            skip: 0,
+            reconnects: 0,
+        })
+    }
+
+    /// The last robot state received.
+    pub fn state(&self) -> &RobotState {
+        &self.state
+    }
+
+    /// The next `n` packets will not come (the lockstep simulator withholds them): do not wait.
+    pub fn skip_packets(&mut self, n: u64) {
+        self.skip = n;
+    }
+
+    /// Commands a joint move to `q` (used instead of a linear move where the caller has solved
+    /// the inverse kinematics itself; the next [`RobotLink::write_command`] sends it).
+    pub fn request_joint_move(&mut self, q: [f64; 6], v: f64, a: f64) {
+        let r = Request::MoveJ { q, v, a };
+        if self.host.request(r).is_err() {
+            self.host = HostProtocol::new(self.host.sequence(), 0);
+            let _ = self.host.request(r);
+        }
+    }
+
+    /// Drops the connection (as a network fault would).
+    pub fn disconnect(&mut self) {
+        if let Some((c, _)) = self.client.take() {
+            c.shutdown();
+        }
+    }
+}
+
+impl RobotLink for UrLink {
+    fn read_state(&mut self, _tick: u64, out: &mut RobotInputs) {
+        if self.client.is_none() {
+            match open(self.addr, &self.cfg, self.frequency) {
+                Ok(c) => {
+                    self.client = Some(c);
+                    self.reconnects += 1;
+                    // A new connection: the program's ack tells where the sequence stands.
+                    self.host = HostProtocol::new(self.host.sequence(), 0);
+                }
+                Err(e) => log::warn!("RTDE reconnect failed: {e}"),
+            }
+        }
+        out.link_up = self.client.is_some();
+        out.fresh = false;
+        if self.skip > 0 {
+            self.skip -= 1;
+        } else if let Some((c, _)) = self.client.as_mut() {
+            match c.receive_state(&mut self.state) {
+                Ok(()) => out.fresh = true,
+                Err(RtdeError::Timeout) => {}
+                Err(e) => {
+                    log::warn!("RTDE link lost: {e}");
+                    self.disconnect();
+                    out.link_up = false;
+                }
+            }
+        }
+        let s = &self.state;
+        let io = CellInputs::from_state(s);
+        out.timestamp = s.timestamp;
+        out.tcp_pose = s.actual_tcp_pose;
+        out.robot_mode = s.robot_mode;
+        out.safety_mode = s.safety_mode;
+        out.safety_status_bits = s.safety_status_bits;
+        out.runtime_state = s.runtime_state;
+        out.vacuum = io.vacuum;
+        out.photo_eye = io.photo_eye;
+        out.link = self.event;
+    }
+
+    fn write_command(&mut self, out: &Outputs) {
+        match out.command {
+            Some(MotionCommand::MoveL { pose, v, a }) => {
+                if self.host.request(Request::MoveL { pose, v, a }).is_err() {
+                    self.host = HostProtocol::new(self.host.sequence(), 0);
+                    let _ = self.host.request(Request::MoveL { pose, v, a });
+                }
+            }
+            Some(MotionCommand::Stop { a }) => {
+                // Abandon whatever is in progress and stop.
+                self.host = HostProtocol::new(self.host.sequence(), 0);
+                let _ = self.host.request(Request::Stop { a });
+            }
+            None => {}
+        }
+        set_output(&mut self.values, SUCTION_OUTPUT, self.suction);
+        set_output(&mut self.values, CONVEYOR_OUTPUT, self.conveyor);
+        let Some((c, recipe)) = self.client.as_mut() else {
+            self.event = LinkEvent::Idle;
+            return;
+        };
+        self.event = match self.host.tick(&self.state, &mut self.values) {
+            HostEvent::Idle => LinkEvent::Idle,
+            HostEvent::Busy => LinkEvent::Busy,
+            HostEvent::Done => LinkEvent::Done,
+            HostEvent::Error(e) => LinkEvent::Error(e),
+            HostEvent::Aborted(_) => LinkEvent::Aborted,
+        };
+        if out.stop_program {
+            self.values.int_registers[24] = 255;
+        }
+        if let Err(e) = c.send_inputs(recipe, &self.values) {
+            log::warn!("RTDE send failed: {e}");
+            self.disconnect();
+        }
+    }
+}
+
+impl Suction for UrLink {
+    fn set_suction(&mut self, on: bool) {
+        self.suction = on;
+    }
+}
+
+impl Conveyor for UrLink {
+    fn set_running(&mut self, on: bool) {
+        self.conveyor = on;
+    }
+}

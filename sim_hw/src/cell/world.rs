@@ -1,0 +1,320 @@
+//! The simulated world of boxes: conveyor, bin, buffer slots, gripper, reject lane.
+
+use controller::config::CellGeometry;
+use nalgebra::{Rotation3, Vector3};
+use planner::dataset::Sequence;
+use planner::geometry::{Item, MAX_CELLS};
+
+/// A box in the bin (grid units).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BinBox {
+    pub x: u8,
+    pub y: u8,
+    pub z: u8,
+    pub size: Item,
+}
+
+/// A bin that left the cell.
+#[derive(Clone, Debug)]
+pub struct FinishedBin {
+    pub index: usize,
+    pub boxes: Vec<BinBox>,
+    pub heights: [u8; MAX_CELLS],
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Held {
+    /// Sides as it lay where it was picked (l along x).
+    item: Item,
+    yaw: f64,
+}
+
+/// Everything physical in the cell apart from the robot.
+pub struct World {
+    g: CellGeometry,
+    manifests: Vec<Sequence>,
+    manifest: usize,
+    next: usize,
+    conveyor_progress: u32,
+    at_pick: Option<Item>,
+    bin: Vec<BinBox>,
+    heights: Vec<u8>,
+    buffer: Vec<Option<Item>>,
+    held: Option<Held>,
+    dropped: Option<Item>,
+    pub rejected: u32,
+    pub dropped_total: u32,
+    pub misplaced: u32,
+    pub finished: Vec<FinishedBin>,
+    spare: Vec<Vec<BinBox>>,
+}
+
+/// Tolerance of "the cup touches the top face" (m).
+const TOUCH: f64 = 0.004;
+
+/// Yaw of the tool (the commanded orientation: the simulated arm's linear moves track
+/// position exactly but not orientation).
+pub fn yaw_of(pose: &[f64; 6]) -> f64 {
+    let r = Rotation3::from_scaled_axis(Vector3::new(pose[3], pose[4], pose[5]));
+    let x = r * Vector3::x();
+    x[1].atan2(x[0])
+}
+
+impl World {
+    pub fn new(g: CellGeometry, manifests: Vec<Sequence>) -> World {
+        let cells = g.bin.l as usize * g.bin.w as usize;
+        let slots = g.buffer_slots.len();
+        let n = manifests.len();
+        World {
+            g,
+            manifests,
+            manifest: 0,
+            next: 0,
+            conveyor_progress: 0,
+            at_pick: None,
+            bin: Vec::with_capacity(MAX_CELLS),
+            heights: vec![0; cells],
+            buffer: vec![None; slots],
+            held: None,
+            dropped: None,
+            rejected: 0,
+            dropped_total: 0,
+            misplaced: 0,
+            finished: Vec::with_capacity(n),
+            spare: (0..n).map(|_| Vec::with_capacity(MAX_CELLS)).collect(),
+        }
+    }
+
+    pub fn heights(&self) -> &[u8] {
+        &self.heights
+    }
+
+    pub fn bin_boxes(&self) -> &[BinBox] {
+        &self.bin
+    }
+
+    pub fn at_pick(&self) -> Option<Item> {
+        self.at_pick
+    }
+
+    pub fn holding(&self) -> bool {
+        self.held.is_some()
+    }
+
+    pub fn buffer(&self) -> &[Option<Item>] {
+        &self.buffer
+    }
+
+    pub fn dropped(&self) -> Option<Item> {
+        self.dropped
+    }
+
+    /// The operator puts a dropped item into the reject lane.
+    pub fn clear_dropped(&mut self) {
+        if self.dropped.take().is_some() {
+            self.rejected += 1;
+        }
+    }
+
+    fn recompute(&mut self) {
+        let w = self.g.bin.w as usize;
+        self.heights.iter_mut().for_each(|h| *h = 0);
+        for b in &self.bin {
+            for x in b.x as usize..(b.x + b.size.l) as usize {
+                for y in b.y as usize..(b.y + b.size.w) as usize {
+                    if let Some(c) = self.heights.get_mut(x * w + y) {
+                        *c = (*c).max(b.z + b.size.h);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The bin cell under a base-frame point, if inside the bin.
+    fn cell_under(&self, p: &[f64]) -> Option<(usize, usize)> {
+        let gx = (p[0] - self.g.bin_origin[0]) / self.g.grid_m;
+        let gy = (p[1] - self.g.bin_origin[1]) / self.g.grid_m;
+        (gx >= 0.0 && gy >= 0.0 && gx < self.g.bin.l as f64 && gy < self.g.bin.w as f64)
+            .then(|| (gx as usize, gy as usize))
+    }
+
+    fn slot_near(&self, p: &[f64]) -> Option<usize> {
+        self.g
+            .buffer_slots
+            .iter()
+            .position(|s| (s[0] - p[0]).abs() < 0.02 && (s[1] - p[1]).abs() < 0.02)
+    }
+
+    fn near(a: &[f64; 3], p: &[f64]) -> bool {
+        (a[0] - p[0]).abs() < 0.02 && (a[1] - p[1]).abs() < 0.02
+    }
+
+    /// What the cup would grip at this pose: (top height in m) of the thing under it.
+    fn surface_under(&self, p: &[f64; 6]) -> Option<f64> {
+        let g = &self.g;
+        if let Some(it) = self.at_pick {
+            if Self::near(&g.conveyor_pick, p) {
+                return Some(g.conveyor_pick[2] + it.h as f64 * g.grid_m);
+            }
+        }
+        if let Some(k) = self.slot_near(p) {
+            if let Some(it) = self.buffer[k] {
+                return Some(g.buffer_slots[k][2] + it.h as f64 * g.grid_m);
+            }
+        }
+        let (x, y) = self.cell_under(p)?;
+        let h = self.heights[x * g.bin.w as usize + y];
+        (h > 0).then(|| g.bin_origin[2] + h as f64 * g.grid_m)
+    }
+
+    /// Whether the cup is on an item (or holds one).
+    pub fn item_under_cup(&self, tcp: &[f64; 6]) -> bool {
+        self.held.is_some()
+            || self
+                .surface_under(tcp)
+                .is_some_and(|z| (tcp[2] - z).abs() < TOUCH)
+    }
+
+    /// One tick of physics after the robot reported its state.
+    pub fn update(
+        &mut self,
+        tcp: &[f64; 6],
+        yaw: f64,
+        suction: bool,
+        vacuum: bool,
+        conveyor: bool,
+        conveyor_ticks: u32,
+    ) {
+        if conveyor && self.at_pick.is_none() {
+            if let Some(seq) = self.manifests.get(self.manifest) {
+                if self.next < seq.len() {
+                    self.conveyor_progress += 1;
+                    if self.conveyor_progress >= conveyor_ticks {
+                        self.at_pick = Some(seq[self.next]);
+                        self.next += 1;
+                        self.conveyor_progress = 0;
+                    }
+                }
+            }
+        }
+        match (self.held, vacuum) {
+            (None, true) => self.grip(tcp, yaw),
+            (Some(h), false) => {
+                self.held = None;
+                if suction {
+                    // Vacuum lost while carrying: it falls.
+                    self.dropped = Some(h.item);
+                    self.dropped_total += 1;
+                } else {
+                    self.release(h, tcp, yaw);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn grip(&mut self, tcp: &[f64; 6], yaw: f64) {
+        let g = &self.g;
+        if let Some(it) = self.at_pick {
+            if Self::near(&g.conveyor_pick, tcp) {
+                self.at_pick = None;
+                self.held = Some(Held { item: it, yaw });
+                return;
+            }
+        }
+        if let Some(k) = self.slot_near(tcp) {
+            if let Some(it) = self.buffer[k].take() {
+                self.held = Some(Held { item: it, yaw });
+                return;
+            }
+        }
+        if let Some((x, y)) = self.cell_under(tcp) {
+            let top = self.heights[x * g.bin.w as usize + y];
+            let found = self.bin.iter().position(|b| {
+                (b.x as usize..(b.x + b.size.l) as usize).contains(&x)
+                    && (b.y as usize..(b.y + b.size.w) as usize).contains(&y)
+                    && b.z + b.size.h == top
+            });
+            if let Some(i) = found {
+                let b = self.bin.swap_remove(i);
+                self.recompute();
+                self.held = Some(Held { item: b.size, yaw });
+            }
+        }
+    }
+
+    fn release(&mut self, h: Held, tcp: &[f64; 6], yaw: f64) {
+        let turn = (yaw - h.yaw).rem_euclid(std::f64::consts::PI);
+        let quarter = (turn - std::f64::consts::FRAC_PI_2).abs() < 0.3;
+        let item = if quarter {
+            Item {
+                l: h.item.w,
+                w: h.item.l,
+                h: h.item.h,
+            }
+        } else {
+            h.item
+        };
+        let g = &self.g;
+        if let Some(k) = self.slot_near(tcp) {
+            if self.buffer[k].is_none() {
+                self.buffer[k] = Some(item);
+                return;
+            }
+        }
+        if Self::near(&g.reject, tcp) {
+            self.rejected += 1;
+            return;
+        }
+        if self.cell_under(tcp).is_some() {
+            let fx = (tcp[0] - g.bin_origin[0]) / g.grid_m - item.l as f64 / 2.0;
+            let fy = (tcp[1] - g.bin_origin[1]) / g.grid_m - item.w as f64 / 2.0;
+            let (x, y) = (fx.round().max(0.0) as u8, fy.round().max(0.0) as u8);
+            let (x, y) = (
+                x.min(g.bin.l.saturating_sub(item.l)),
+                y.min(g.bin.w.saturating_sub(item.w)),
+            );
+            let w = g.bin.w as usize;
+            let mut z = 0u8;
+            for cx in x as usize..(x + item.l) as usize {
+                for cy in y as usize..(y + item.w) as usize {
+                    if let Some(&c) = self.heights.get(cx * w + cy) {
+                        z = z.max(c);
+                    }
+                }
+            }
+            self.bin.push(BinBox {
+                x,
+                y,
+                z,
+                size: item,
+            });
+            self.recompute();
+            return;
+        }
+        self.misplaced += 1;
+        self.dropped = Some(item);
+    }
+
+    /// The operator takes the full bin away and puts an empty one; the conveyor moves on to the
+    /// next manifest (items of this one not delivered are returned upstream).
+    pub fn exchange_bin(&mut self) {
+        if self.finished.len() < self.finished.capacity() {
+            let fresh = self.spare.pop().unwrap_or_default();
+            let mut heights = [0u8; MAX_CELLS];
+            heights[..self.heights.len()].copy_from_slice(&self.heights);
+            self.finished.push(FinishedBin {
+                index: self.manifest,
+                boxes: std::mem::replace(&mut self.bin, fresh),
+                heights,
+            });
+        } else {
+            self.bin.clear();
+        }
+        self.recompute();
+        self.manifest += 1;
+        self.next = 0;
+        self.conveyor_progress = 0;
+        self.at_pick = None;
+    }
+}

@@ -1,0 +1,319 @@
+//! `cell run`: the whole cell, simulated (`--sim`) or real (`--config cell.toml`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::Args;
+use controller::config::ControllerConfig;
+use controller::step::BinReport;
+use planner::dataset::DatasetKind;
+use planner::geometry::BinDims;
+use planner::mdp::{EnvConfig, UnpackRule};
+use planner::Rule;
+use sim_hw::cell::session::{SimRunSpec, SimSession};
+use sim_hw::cell::{FinishedBin, SimCellConfig};
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// Run the simulated cell (simulated UR5 over loopback RTDE, cameras, conveyor).
+    #[arg(long)]
+    pub sim: bool,
+    /// The real cell's configuration (see deploy/cell.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// data1 | data2 | data3 | PATH: one sequence per bin.
+    #[arg(long, default_value = "data1")]
+    pub dataset: String,
+    /// Number of bins.
+    #[arg(long, default_value_t = 3)]
+    pub bins: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Packing heuristic (first-fit, floor, column, corner-point, extreme-point, ems, …).
+    #[arg(long, default_value = "first-fit")]
+    pub policy: String,
+    /// Buffer slots for unpacked items (0: pack only).
+    #[arg(long, default_value_t = 2)]
+    pub buffer: usize,
+    /// Unpacking rule: none | random | greedy.
+    #[arg(long, default_value = "greedy")]
+    pub unpack: String,
+    /// Record the binary cycle log here.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Write a PNG of each finished bin here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// One JSON object per bin and for the summary.
+    #[arg(long)]
+    pub json: bool,
+    /// Give up after this many simulated seconds.
+    #[arg(long, default_value_t = 3600.0)]
+    pub max_sim_seconds: f64,
+}
+
+/// The spec of a simulated run from the command line (public for the tests' use of the same
+/// defaults through the binary).
+pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
+    let dims = BinDims::STANDARD;
+    let unpack: UnpackRule = args.unpack.parse().map_err(anyhow::Error::msg)?;
+    let (_, kind, seqs) =
+        super::eval::load_sequences(&args.dataset, args.bins, args.seed, dims, false, false)?;
+    if seqs.is_empty() {
+        bail!("--dataset {}: no sequences", args.dataset);
+    }
+    if args.buffer > 4 {
+        bail!(
+            "--buffer {}: the simulated cell has 4 buffer slots",
+            args.buffer
+        );
+    }
+    let min_side = kind.map_or(1, DatasetKind::min_side);
+    let controller = ControllerConfig::sim_default(dims, args.buffer);
+    let max_ticks = (args.max_sim_seconds / controller.period_s) as u64;
+    Ok(SimRunSpec {
+        cell: SimCellConfig::new(controller.geometry.clone(), seqs),
+        controller,
+        policy: args.policy.clone(),
+        unpack,
+        seed: args.seed,
+        env: EnvConfig {
+            dims,
+            rule: Rule::Code,
+            rotation: false,
+            buffer: args.buffer,
+            heuristic_masks: false,
+            min_item_side: min_side,
+            ..EnvConfig::default()
+        },
+        faults: Vec::new(),
+        max_ticks,
+    })
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    match (&args.config, args.sim) {
+        (Some(path), false) => real::run(path),
+        (None, true) => run_sim(&args),
+        _ => bail!("give exactly one of --sim and --config FILE"),
+    }
+}
+
+fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
+    let spec = sim_spec(args)?;
+    let period = spec.controller.period_s;
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let started = std::time::Instant::now();
+    let mut session = SimSession::start(spec, args.record.as_deref())?;
+    let mut reports: Vec<BinReport> = Vec::new();
+    let json = args.json;
+    session.run(|r| {
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "bin": r.bin,
+                    "uti": r.uti,
+                    "items": r.items,
+                    "unpacks": r.unpacks,
+                    "sim_seconds": r.ticks as f64 * period,
+                    "faults": r.faults,
+                })
+            );
+        } else {
+            println!(
+                "bin {:>3}: uti {:.3}  items {:>3}  unpacks {:>2}  {:>7.1} s simulated  faults {}",
+                r.bin,
+                r.uti,
+                r.items,
+                r.unpacks,
+                r.ticks as f64 * period,
+                r.faults
+            );
+        }
+        reports.push(*r);
+    });
+    let wall = started.elapsed().as_secs_f64();
+    let ticks = session.runner.tick;
+    let ctrl = session.controller();
+    let interlock = ctrl.interlock.map(|i| i.name());
+    let ledger = &ctrl.ledger;
+    let (shipped, rejected, returned) = (ledger.shipped, ledger.rejected_total, ledger.returned);
+    let trips = ctrl.trips;
+    let finished = session.runner.hw.world.finished.clone();
+    let (records, dropped) = session.finish_log()?;
+    if let Some(dir) = &args.out {
+        for b in &finished {
+            let path = dir.join(format!("bin-{:03}.png", b.index));
+            write_bin_png(&path, b, BinDims::STANDARD)?;
+        }
+    }
+    let n = reports.len().max(1) as f64;
+    let mean = reports.iter().map(|r| r.uti).sum::<f64>() / n;
+    let items: u32 = reports.iter().map(|r| r.items as u32).sum();
+    let sim_s = ticks as f64 * period;
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "summary": {
+                    "bins": reports.len(), "mean_uti": mean, "items_packed": items,
+                    "shipped": shipped, "rejected": rejected, "returned": returned,
+                    "safe_stops": trips, "stopped_by": interlock,
+                    "sim_seconds": sim_s, "wall_seconds": wall,
+                    "items_per_wall_second": items as f64 / wall.max(1e-9),
+                    "log_records": records, "log_dropped": dropped,
+                }
+            })
+        );
+    } else {
+        println!(
+            "{} bins, mean uti {:.3}, {} items packed ({} rejected, {} returned), {} safe stops; \
+             {:.0} s simulated in {:.1} s wall ({:.1} items/s){}",
+            reports.len(),
+            mean,
+            items,
+            rejected,
+            returned,
+            trips,
+            sim_s,
+            wall,
+            items as f64 / wall.max(1e-9),
+            if args.record.is_some() {
+                format!("; log: {records} records, {dropped} dropped")
+            } else {
+                String::new()
+            }
+        );
+    }
+    if let Some(i) = interlock {
+        bail!("the cell stopped safely: {i}");
+    }
+    Ok(())
+}
+
+/// A top-down picture of a bin: each cell coloured by height, item outlines dark.
+fn write_bin_png(path: &Path, b: &FinishedBin, dims: BinDims) -> anyhow::Result<()> {
+    let px = 24usize;
+    let (l, w) = (dims.l as usize, dims.w as usize);
+    let (width, height) = (w * px, l * px);
+    let mut rgb = vec![40u8; width * height * 3];
+    let mut owner = vec![usize::MAX; l * w];
+    for (k, bx) in b.boxes.iter().enumerate() {
+        for x in bx.x as usize..(bx.x + bx.size.l) as usize {
+            for y in bx.y as usize..(bx.y + bx.size.w) as usize {
+                if x < l && y < w && b.heights[x * w + y] == bx.z + bx.size.h {
+                    owner[x * w + y] = k;
+                }
+            }
+        }
+    }
+    for row in 0..height {
+        for col in 0..width {
+            let (x, y) = (row / px, col / px);
+            let h = b.heights[x * w + y] as f64 / dims.h.max(1) as f64;
+            let o = owner[x * w + y];
+            let edge = |dx: i64, dy: i64| {
+                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                nx < 0 || ny < 0 || nx >= l as i64 || ny >= w as i64 || {
+                    owner[nx as usize * w + ny as usize] != o
+                }
+            };
+            let (r, c) = (row % px, col % px);
+            let border = (r == 0 && edge(-1, 0))
+                || (r == px - 1 && edge(1, 0))
+                || (c == 0 && edge(0, -1))
+                || (c == px - 1 && edge(0, 1));
+            let colour = if o == usize::MAX {
+                [40, 40, 40]
+            } else if border {
+                [20, 20, 20]
+            } else {
+                // Blue (low) to yellow (high).
+                [
+                    (60.0 + 195.0 * h) as u8,
+                    (80.0 + 160.0 * h) as u8,
+                    (200.0 - 170.0 * h) as u8,
+                ]
+            };
+            let i = (row * width + col) * 3;
+            rgb[i..i + 3].copy_from_slice(&colour);
+        }
+    }
+    std::fs::write(path, png::encode_rgb(width as u32, height as u32, &rgb))
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// A minimal PNG writer (8-bit RGB, stored deflate blocks): pictures need no codec crate.
+mod png {
+    fn crc32(data: &[u8]) -> u32 {
+        let mut c = 0xffff_ffffu32;
+        for &b in data {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xedb8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
+        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+        let start = out.len();
+        out.extend_from_slice(kind);
+        out.extend_from_slice(data);
+        let crc = crc32(&out[start..]);
+        out.extend_from_slice(&crc.to_be_bytes());
+    }
+
+    pub fn encode_rgb(width: u32, height: u32, rgb: &[u8]) -> Vec<u8> {
+        let mut raw = Vec::with_capacity((width as usize * 3 + 1) * height as usize);
+        for row in rgb.chunks(width as usize * 3) {
+            raw.push(0);
+            raw.extend_from_slice(row);
+        }
+        let mut z = vec![0x78, 0x01];
+        let blocks: Vec<&[u8]> = raw.chunks(65535).collect();
+        for (i, b) in blocks.iter().enumerate() {
+            z.push(u8::from(i + 1 == blocks.len()));
+            let n = b.len() as u16;
+            z.extend_from_slice(&n.to_le_bytes());
+            z.extend_from_slice(&(!n).to_le_bytes());
+            z.extend_from_slice(b);
+        }
+        let (mut a, mut bb) = (1u32, 0u32);
+        for &x in &raw {
+            a = (a + x as u32) % 65521;
+            bb = (bb + a) % 65521;
+        }
+        z.extend_from_slice(&((bb << 16) | a).to_be_bytes());
+        let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(&width.to_be_bytes());
+        ihdr.extend_from_slice(&height.to_be_bytes());
+        ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+        chunk(&mut out, b"IHDR", &ihdr);
+        chunk(&mut out, b"IDAT", &z);
+        chunk(&mut out, b"IEND", &[]);
+        out
+    }
+}
+
+/// The real cell.
+mod real {
+    use std::path::Path;
+
+    pub fn run(path: &Path) -> anyhow::Result<()> {
+        anyhow::bail!(
+            "{}: the real-cell run (config validation, RealSense cameras, SIGTERM handling) is \
+             not wired up in this build; use --sim",
+            path.display()
+        )
+    }
+}

@@ -1,0 +1,197 @@
+//! The whole simulated cell: determinism, replay, equality with `cell eval`, and every
+//! interlock tripped in simulation ending in a safe stop with the ledger intact.
+
+#[path = "cell_support/mod.rs"]
+mod cell_support;
+
+use cell_support::*;
+use controller::record::{write_header, write_record, LogReader, LogRecord};
+use controller::replay::{replay, ReplayOutcome};
+use controller::Interlock;
+use planner::heuristics;
+use planner::mdp::{run_episode, HeuristicAgent, PackUnpackEnv, UnpackRule};
+use sim_hw::cell::session::{SimRunSpec, SimSession};
+use sim_hw::cell::Fault;
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("cell-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+fn run(spec: SimRunSpec, record: Option<&std::path::Path>) -> (SimSession, Vec<f64>) {
+    let mut s = SimSession::start(spec, record).expect("session starts");
+    let mut utis = Vec::new();
+    s.run(|r| utis.push(r.uti));
+    let (_, dropped) = s.finish_log().unwrap();
+    assert_eq!(dropped, 0);
+    (s, utis)
+}
+
+#[test]
+fn same_seed_same_log_replay_passes_and_an_altered_log_is_caught() {
+    let (a, b) = (tmp("a.log"), tmp("b.log"));
+    let (s1, u1) = run(spec(1, 3, 2, 14), Some(&a));
+    let (_s2, u2) = run(spec(1, 3, 2, 14), Some(&b));
+    assert_eq!(u1, u2);
+    let (la, lb) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert_eq!(la.len(), lb.len());
+    assert!(
+        la == lb,
+        "logs of two runs with the same seed are byte-identical"
+    );
+    assert!(s1.controller().bins_done == 1);
+    drop(s1);
+    let outcome = replay(std::io::Cursor::new(&la)).unwrap();
+    assert!(
+        matches!(outcome, ReplayOutcome::Identical { cycles } if cycles > 1000),
+        "{outcome:?}"
+    );
+
+    // Alter the suction output of one cycle in the middle: replay names that tick and field.
+    let mut r = LogReader::open(std::io::Cursor::new(&la)).unwrap();
+    let mut out = Vec::new();
+    write_header(&mut out, &r.header.clone()).unwrap();
+    let mut cycles = 0u64;
+    let mut altered_tick = None;
+    while let Some(mut rec) = r.next_record().unwrap() {
+        if let LogRecord::Cycle(c) = &mut rec {
+            cycles += 1;
+            if cycles == 2000 {
+                c.out_flags ^= 1;
+                altered_tick = Some(c.tick);
+            }
+        }
+        write_record(&mut out, &rec).unwrap();
+    }
+    let altered = tmp("altered.log");
+    std::fs::write(&altered, &out).unwrap();
+    match replay(std::io::Cursor::new(&out)).unwrap() {
+        ReplayOutcome::Diverged { tick, field, .. } => {
+            assert_eq!(Some(tick), altered_tick);
+            assert_eq!(field, "out.flags");
+        }
+        o => panic!("altered log passed: {o:?}"),
+    }
+    // The binary says so and exits non-zero.
+    let bin = env!("CARGO_BIN_EXE_cell");
+    let ok = std::process::Command::new(bin)
+        .args(["replay"])
+        .arg(&a)
+        .output()
+        .unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let bad = std::process::Command::new(bin)
+        .args(["replay"])
+        .arg(&altered)
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let msg = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        msg.contains(&format!("tick {}", altered_tick.unwrap())) && msg.contains("out.flags"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn without_noise_or_faults_each_bin_matches_cell_eval() {
+    let m = manifests(2, 11, 40);
+    let (s, utis) = run(spec_for(m.clone(), 11, 2), None);
+    assert_eq!(utis.len(), 2);
+    let mut env = PackUnpackEnv::new(env(2));
+    for (k, seq) in m.iter().enumerate() {
+        let seed = 11u64.wrapping_add(k as u64);
+        let policy = heuristics::by_name("first-fit", seed, 1).unwrap();
+        env.reset(seq.clone());
+        let mut agent = HeuristicAgent::new(policy, UnpackRule::Greedy, seed);
+        let r = run_episode(&mut env, &mut agent);
+        assert_eq!(utis[k], r.uti, "bin {k}");
+    }
+    assert_eq!(s.controller().trips, 0);
+}
+
+/// Runs one short bin with a fault; the cell stops safely with `why`, the operator recovers,
+/// and at the end every item is accounted for.
+fn fault_run(fault: Fault, at: u64, why: Interlock) {
+    let mut spec = spec(1, 5, 2, 8);
+    let total: usize = spec.cell.manifests.iter().map(|m| m.len()).sum();
+    spec.faults = vec![(at, fault)];
+    let (s, utis) = run(spec, None);
+    let c = s.controller();
+    assert!(
+        c.trip_log.iter().any(|&(_, r)| r == why),
+        "{fault:?}: expected {why:?}, got {:?}",
+        c.trip_log
+    );
+    assert_eq!(
+        utis.len(),
+        1,
+        "{fault:?}: the bin was finished after recovery"
+    );
+    let l = &c.ledger;
+    assert_eq!(
+        (l.shipped + l.rejected_total + l.returned) as usize,
+        total,
+        "{fault:?}: every item is in the bin, the reject lane or not delivered"
+    );
+    let w = &s.runner.hw.world;
+    assert_eq!(w.finished[0].boxes.len() as u32, l.shipped, "{fault:?}");
+    assert!(w.dropped().is_none());
+}
+
+#[test]
+fn protective_stop_mid_move() {
+    fault_run(Fault::ProtectiveStop, 2300, Interlock::ProtectiveStop);
+}
+
+#[test]
+fn emergency_stop() {
+    fault_run(Fault::EmergencyStop, 2300, Interlock::EmergencyStop);
+}
+
+#[test]
+fn rtde_disconnect() {
+    fault_run(Fault::Disconnect, 2300, Interlock::RtdeDisconnected);
+}
+
+#[test]
+fn missed_packets_trip_the_watchdog() {
+    fault_run(Fault::Stall(8), 2300, Interlock::RtdeWatchdog);
+}
+
+#[test]
+fn stale_bin_camera() {
+    // Frozen across the first observation of the empty bin.
+    fault_run(Fault::CameraFreeze(2000), 0, Interlock::StaleCamera);
+}
+
+#[test]
+fn vacuum_loss_while_carrying() {
+    // Find a tick at which the first item is carried, then lose the vacuum there.
+    let mut s = SimSession::start(spec(1, 5, 2, 8), None).unwrap();
+    while !s.runner.hw.world.holding() {
+        s.cycle();
+        assert!(s.runner.tick < 20_000);
+    }
+    let at = s.runner.tick + 50;
+    drop(s);
+    fault_run(Fault::VacuumLoss, at, Interlock::VacuumLost);
+}
+
+#[test]
+fn target_outside_the_zones_stops_before_moving() {
+    let mut spec = spec(1, 5, 0, 4);
+    spec.controller.geometry.conveyor_pick = [-0.6, 0.45, -0.05];
+    spec.cell.geometry = spec.controller.geometry.clone();
+    spec.cell.auto_recover = false;
+    spec.max_ticks = 5000;
+    let (s, _) = run(spec, None);
+    let c = s.controller();
+    assert_eq!(c.interlock, Some(Interlock::TargetOutsideZone));
+    assert_eq!(c.ledger.census().total(), 4);
+}
