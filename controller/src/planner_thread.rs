@@ -61,6 +61,9 @@ impl PlannerLink {
         let handle = std::thread::Builder::new()
             .name("planner".into())
             .spawn(move || serve(spec, req_rx, dec_tx))?;
+        // A blocking receive sets up the channel's per-thread waiting context on its first use:
+        // do that now, on the control thread, not in the middle of a run.
+        let _ = rx.recv_timeout(Duration::from_millis(1));
         Ok(PlannerLink {
             tx,
             rx,

@@ -363,6 +363,8 @@ impl IkThread {
                     }
                 }
             })?;
+        // Set up the blocking receive's per-thread context now (it allocates once).
+        let _ = rx.recv_timeout(std::time::Duration::from_millis(1));
         Ok(IkThread { tx, rx })
     }
 
