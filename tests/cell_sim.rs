@@ -186,7 +186,7 @@ fn vacuum_loss_while_carrying() {
 #[test]
 fn target_outside_the_zones_stops_before_moving() {
     let mut spec = spec(1, 5, 0, 4);
-    spec.controller.geometry.conveyor_pick = [-0.6, 0.45, -0.05];
+    spec.controller.geometry.conveyor_pick = [-0.7, 0.45, -0.30];
     spec.cell.geometry = spec.controller.geometry.clone();
     spec.cell.auto_recover = false;
     spec.max_ticks = 5000;
