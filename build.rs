@@ -12,4 +12,34 @@ fn main() {
         .unwrap_or_else(|| "unknown".to_string());
     println!("cargo:rustc-env=CELL_GIT_REV={rev}");
     println!("cargo:rerun-if-changed=.git/HEAD");
+    embed_models();
+}
+
+/// Writes `OUT_DIR/embedded_models.rs`: a slice of (file stem, bytes) for every `models/*.onnx`,
+/// empty when there is none (the binary then asks for `--model`).
+fn embed_models() {
+    println!("cargo:rerun-if-changed=models");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(&dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "onnx"))
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    let mut code = String::from("&[\n");
+    for f in &files {
+        let stem = f.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+        println!("cargo:rerun-if-changed={}", f.display());
+        code.push_str(&format!(
+            "    ({stem:?}, include_bytes!({:?}) as &[u8]),\n",
+            f.display().to_string()
+        ));
+    }
+    code.push(']');
+    let out = std::path::PathBuf::from(std::env::var("OUT_DIR").unwrap_or_else(|_| ".".into()));
+    if let Err(e) = std::fs::write(out.join("embedded_models.rs"), code) {
+        println!("cargo:warning=cannot write embedded_models.rs: {e}");
+    }
 }

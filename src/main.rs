@@ -24,6 +24,8 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
     /// Evaluate packing policies over a benchmark dataset.
     Eval(cmd::eval::EvalArgs),
+    /// Train PUN (A2C) and export it to ONNX.
+    Train(cmd::train::TrainArgs),
     /// Calibrate cameras and the bin frame (extrinsics, bin-frame, check, --sim-auto N).
     Calibrate(cmd::calibrate::CalibrateArgs),
     /// Print the bin heightmap of a depth recording.
@@ -40,6 +42,7 @@ fn main() -> anyhow::Result<()> {
         Command::Replay(args) => cmd::replay::run(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Train(args) => cmd::train::run(args),
         Command::Calibrate(args) => cmd::calibrate::run(args),
         Command::Heightmap(args) => cmd::heightmap::run(args),
         Command::SimUr5(args) => cmd::sim_ur5::run(args),

@@ -13,6 +13,7 @@ pub mod heuristics;
 pub mod mdp;
 pub mod metrics;
 pub mod policy;
+pub mod pun;
 
 pub use bin::{Bin, BinError, PlacedItem};
 pub use feasibility::{FeasibilityMask, Rule};

@@ -44,6 +44,8 @@ pub struct EvalArgs {
     /// Unpacking rule of the heuristic agents: none | random | greedy.
     #[arg(long, default_value = "none")]
     pub unpack: String,
+    #[command(flatten)]
+    pub pun: super::pun_eval::PunArgs,
 }
 
 /// The sequences a `--dataset` value names, and the dataset's display name.
@@ -224,7 +226,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             seed: args.seed,
             min_side,
         };
-        let results = evaluate(name, &seqs, es, &progress)?;
+        let results = if super::pun_eval::is_pun(name) {
+            super::pun_eval::evaluate(name, &seqs, &es, kind, &args.pun)?
+        } else {
+            evaluate(name, &seqs, es, &progress)?
+        };
         let s = Summary::of(&results);
         if args.json {
             let obj = serde_json::json!({

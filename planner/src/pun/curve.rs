@@ -1,0 +1,334 @@
+//! The learning curve: a CSV of evaluation points and a PNG plot of it.
+//!
+//! The PNG is drawn into an RGB buffer and written with stored (uncompressed) deflate blocks, so
+//! no image crate is needed. The y axis is utilization in [0, 1] with grid lines every 0.1; the x
+//! axis is environment steps. Series colours are given by the caller (training utilization in
+//! grey, held-back evaluation in blue in `cell train`).
+
+use std::io::Write;
+
+/// One evaluation point.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CurvePoint {
+    pub updates: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub wall_s: f64,
+    /// Mean utilization of the training episodes finished since the previous point.
+    pub train_uti: f64,
+    /// Held-back evaluation (arg-max policy).
+    pub eval_uti: f64,
+    pub eval_num: f64,
+    pub eval_unpacks: f64,
+    pub loss: f32,
+    pub entropy: f32,
+    pub lr: f32,
+}
+
+pub const CSV_HEADER: &str =
+    "updates,env_steps,episodes,wall_s,train_uti,eval_uti,eval_num,eval_unpacks,loss,entropy,lr";
+
+impl CurvePoint {
+    pub fn csv_row(&self) -> String {
+        format!(
+            "{},{},{},{:.1},{:.4},{:.4},{:.2},{:.2},{:.5},{:.4},{:.6}",
+            self.updates,
+            self.env_steps,
+            self.episodes,
+            self.wall_s,
+            self.train_uti,
+            self.eval_uti,
+            self.eval_num,
+            self.eval_unpacks,
+            self.loss,
+            self.entropy,
+            self.lr
+        )
+    }
+
+    /// Parses a row written by [`CurvePoint::csv_row`].
+    pub fn parse(line: &str) -> Option<CurvePoint> {
+        let f: Vec<&str> = line.trim().split(',').collect();
+        if f.len() != 11 {
+            return None;
+        }
+        Some(CurvePoint {
+            updates: f[0].parse().ok()?,
+            env_steps: f[1].parse().ok()?,
+            episodes: f[2].parse().ok()?,
+            wall_s: f[3].parse().ok()?,
+            train_uti: f[4].parse().ok()?,
+            eval_uti: f[5].parse().ok()?,
+            eval_num: f[6].parse().ok()?,
+            eval_unpacks: f[7].parse().ok()?,
+            loss: f[8].parse().ok()?,
+            entropy: f[9].parse().ok()?,
+            lr: f[10].parse().ok()?,
+        })
+    }
+}
+
+/// An RGB canvas.
+pub struct Canvas {
+    pub w: usize,
+    pub h: usize,
+    px: Vec<u8>,
+}
+
+impl Canvas {
+    pub fn new(w: usize, h: usize) -> Canvas {
+        Canvas {
+            w,
+            h,
+            px: vec![255; w * h * 3],
+        }
+    }
+
+    pub fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
+        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
+            let i = (y as usize * self.w + x as usize) * 3;
+            self.px[i..i + 3].copy_from_slice(&c);
+        }
+    }
+
+    /// A line of thickness `t` (Bresenham, stamped).
+    pub fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), c: [u8; 3], t: i64) {
+        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
+        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
+        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
+        loop {
+            for ox in 0..t {
+                for oy in 0..t {
+                    self.set(x + ox - t / 2, y + oy - t / 2, c);
+                }
+            }
+            if x == x1 && y == y1 {
+                break;
+            }
+            let e2 = 2 * err;
+            if e2 >= dy {
+                err += dy;
+                x += sx;
+            }
+            if e2 <= dx {
+                err += dx;
+                y += sy;
+            }
+        }
+    }
+
+    /// Text in a 3×5 pixel font (digits, '.', 'k', 'M'), scaled by `s`.
+    pub fn text(&mut self, x: i64, y: i64, s: &str, c: [u8; 3], scale: i64) {
+        for (k, ch) in s.chars().enumerate() {
+            let g = glyph(ch);
+            for (row, bits) in g.iter().enumerate() {
+                for col in 0..3 {
+                    if bits >> (2 - col) & 1 == 1 {
+                        for a in 0..scale {
+                            for b in 0..scale {
+                                self.set(
+                                    x + (k as i64 * 4 + col) * scale + a,
+                                    y + row as i64 * scale + b,
+                                    c,
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The canvas as a PNG file.
+    pub fn to_png(&self) -> Vec<u8> {
+        let mut raw = Vec::with_capacity((self.w * 3 + 1) * self.h);
+        for row in self.px.chunks_exact(self.w * 3) {
+            raw.push(0);
+            raw.extend_from_slice(row);
+        }
+        let mut z = vec![0x78, 0x01];
+        let blocks: Vec<&[u8]> = raw.chunks(65535).collect();
+        for (i, b) in blocks.iter().enumerate() {
+            z.push((i + 1 == blocks.len()) as u8);
+            let len = b.len() as u16;
+            z.extend_from_slice(&len.to_le_bytes());
+            z.extend_from_slice(&(!len).to_le_bytes());
+            z.extend_from_slice(b);
+        }
+        z.extend_from_slice(&adler32(&raw).to_be_bytes());
+        let mut out = vec![0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(&(self.w as u32).to_be_bytes());
+        ihdr.extend_from_slice(&(self.h as u32).to_be_bytes());
+        ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+        chunk(&mut out, b"IHDR", &ihdr);
+        chunk(&mut out, b"IDAT", &z);
+        chunk(&mut out, b"IEND", &[]);
+        out
+    }
+}
+
+fn glyph(c: char) -> [u8; 5] {
+    match c {
+        '0' => [7, 5, 5, 5, 7],
+        '1' => [2, 6, 2, 2, 7],
+        '2' => [7, 1, 7, 4, 7],
+        '3' => [7, 1, 7, 1, 7],
+        '4' => [5, 5, 7, 1, 1],
+        '5' => [7, 4, 7, 1, 7],
+        '6' => [7, 4, 7, 5, 7],
+        '7' => [7, 1, 1, 1, 1],
+        '8' => [7, 5, 7, 5, 7],
+        '9' => [7, 5, 7, 1, 7],
+        '.' => [0, 0, 0, 0, 2],
+        'k' => [4, 5, 6, 5, 5],
+        'M' => [5, 7, 7, 5, 5],
+        _ => [0; 5],
+    }
+}
+
+fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
+    out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+    let start = out.len();
+    out.extend_from_slice(kind);
+    out.extend_from_slice(data);
+    let crc = crc32(&out[start..]);
+    out.extend_from_slice(&crc.to_be_bytes());
+}
+
+fn crc32(data: &[u8]) -> u32 {
+    let mut c = 0xffff_ffffu32;
+    for &b in data {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 == 1 {
+                0xedb8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+fn adler32(data: &[u8]) -> u32 {
+    let (mut a, mut b) = (1u32, 0u32);
+    for &v in data {
+        a = (a + v as u32) % 65521;
+        b = (b + a) % 65521;
+    }
+    (b << 16) | a
+}
+
+fn short(v: u64) -> String {
+    if v >= 1_000_000 {
+        format!("{:.1}M", v as f64 / 1e6)
+    } else if v >= 1000 {
+        format!("{}k", v / 1000)
+    } else {
+        v.to_string()
+    }
+}
+
+/// Plots utilization series against environment steps: `(points, colour)` each.
+pub fn plot(series: &[(Vec<(u64, f64)>, [u8; 3])]) -> Vec<u8> {
+    let (w, h) = (800usize, 500usize);
+    let (ml, mr, mt, mb) = (60i64, 20i64, 20i64, 40i64);
+    let mut c = Canvas::new(w, h);
+    let xmax = series
+        .iter()
+        .flat_map(|(p, _)| p.iter().map(|q| q.0))
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let (pw, ph) = (w as i64 - ml - mr, h as i64 - mt - mb);
+    let px = |x: u64| ml + (x as f64 / xmax as f64 * pw as f64) as i64;
+    let py = |y: f64| mt + ph - (y.clamp(0.0, 1.0) * ph as f64) as i64;
+    for k in 0..=10 {
+        let y = py(k as f64 / 10.0);
+        let col = if k % 5 == 0 { [170; 3] } else { [225; 3] };
+        c.line((ml, y), (ml + pw, y), col, 1);
+        c.text(8, y - 5, &format!("{:.1}", k as f64 / 10.0), [0; 3], 2);
+    }
+    c.line((ml, mt), (ml, mt + ph), [0; 3], 2);
+    c.line((ml, mt + ph), (ml + pw, mt + ph), [0; 3], 2);
+    for k in 0..=4 {
+        let xv = xmax * k / 4;
+        let x = px(xv);
+        c.line((x, mt + ph), (x, mt + ph + 6), [0; 3], 1);
+        c.text(x - 8, mt + ph + 12, &short(xv), [0; 3], 2);
+    }
+    for (pts, col) in series {
+        for win in pts.windows(2) {
+            c.line(
+                (px(win[0].0), py(win[0].1)),
+                (px(win[1].0), py(win[1].1)),
+                *col,
+                3,
+            );
+        }
+        if let [p] = pts.as_slice() {
+            c.line((px(p.0), py(p.1)), (px(p.0), py(p.1)), *col, 5);
+        }
+    }
+    c.to_png()
+}
+
+/// Appends rows to a CSV file, writing the header first if the file is new.
+pub fn append_csv(path: &std::path::Path, rows: &[CurvePoint]) -> std::io::Result<()> {
+    let new = !path.exists();
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)?;
+    if new {
+        writeln!(f, "{CSV_HEADER}")?;
+    }
+    for r in rows {
+        writeln!(f, "{}", r.csv_row())?;
+    }
+    Ok(())
+}
+
+/// Reads the points of a CSV written by [`append_csv`] (bad lines skipped).
+pub fn read_csv(path: &std::path::Path) -> std::io::Result<Vec<CurvePoint>> {
+    let text = std::fs::read_to_string(path)?;
+    Ok(text.lines().skip(1).filter_map(CurvePoint::parse).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checksums_match_known_values() {
+        assert_eq!(crc32(b"IEND"), 0xae42_6082);
+        assert_eq!(adler32(b"Wikipedia"), 0x11e6_0398);
+    }
+
+    #[test]
+    fn png_has_signature_and_chunks() {
+        let png = plot(&[(vec![(0, 0.2), (100, 0.5), (200, 0.6)], [0, 0, 255])]);
+        assert_eq!(&png[..8], &[0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a]);
+        assert_eq!(&png[12..16], b"IHDR");
+        assert_eq!(&png[png.len() - 8..png.len() - 4], b"IEND");
+    }
+
+    #[test]
+    fn csv_rows_round_trip() {
+        let p = CurvePoint {
+            updates: 5,
+            env_steps: 250,
+            episodes: 7,
+            wall_s: 1.5,
+            train_uti: 0.5,
+            eval_uti: 0.625,
+            eval_num: 12.5,
+            eval_unpacks: 0.25,
+            loss: 0.125,
+            entropy: 0.5,
+            lr: 0.001,
+        };
+        assert_eq!(CurvePoint::parse(&p.csv_row()), Some(p));
+    }
+}

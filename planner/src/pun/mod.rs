@@ -1,0 +1,25 @@
+//! PUN, the packing-and-unpacking network (Song et al.; `../shared/reference/pun-paper.txt`,
+//! §3.1 and §4).
+//!
+//! * [`net`], [`loss`], [`optim`]: the two-branch network with a hand-written forward/backward,
+//!   the actor-critic loss, Adam.
+//! * [`train`]: A2C over the pack-and-unpack MDP ([`crate::mdp`]); [`checkpoint`], [`curve`].
+//! * [`onnx`]: export of one file holding both branches, in f32 and int8.
+//! * [`infer`]: tract inference with one optimized plan and one reusable state.
+//! * [`agent`]: the decision rule, usable by `cell eval` and the controller's planner thread.
+//! * [`model`]: finding and loading the shipped models.
+
+pub mod agent;
+pub mod checkpoint;
+pub mod curve;
+pub mod infer;
+pub mod loss;
+pub mod net;
+pub mod onnx;
+pub mod optim;
+pub mod train;
+
+pub use agent::{Decision, PunAgent, UnpackMode};
+pub use infer::{HeadOutputs, ModelError, TractNet};
+pub use loss::{ActionSpace, Branch, LossCoefs, Sample};
+pub use net::{Net, NetConfig, Workspace};

@@ -1,0 +1,405 @@
+//! The PUN network (paper §3.1, Fig. 2): a shared trunk of five fully connected ReLU layers and
+//! two branches, pack and unpack, each with an actor head (one logit per action) and a critic
+//! head (a scalar state value).
+//!
+//! Parameters live in one flat `Vec<f32>`. Layer `k` of the trunk maps `in_k → out_k` with a
+//! weight matrix stored row-major as `[in_k][out_k]` followed by its bias `[out_k]`, so that
+//! `z = x·W + b` for a row vector `x`. The four heads share one fused matrix `[h5][P+1+U+1]`
+//! whose columns are, in order: the `P` pack logits, the pack value, the `U` unpack logits and
+//! the unpack value (see [`HeadLayout`]).
+//!
+//! Forward and backward are hand-written on top of `matrixmultiply`'s single-threaded sgemm, so
+//! the reduction order is fixed and a run is bit-reproducible on one machine.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Layers of the shared trunk.
+pub const N_TRUNK: usize = 5;
+
+/// Shape of the network.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NetConfig {
+    /// Length of the observation vector.
+    pub obs_len: usize,
+    /// Widths of the five trunk layers.
+    pub hidden: [usize; N_TRUNK],
+    /// Pack logits: `n_orient · L · W`, orientation-major.
+    pub pack_actions: usize,
+    /// Unpack logits: `L · W`.
+    pub unpack_actions: usize,
+}
+
+/// Where each head's outputs sit in a row of the fused head output.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct HeadLayout {
+    pub pack: std::ops::Range<usize>,
+    pub pack_value: usize,
+    pub unpack: std::ops::Range<usize>,
+    pub unpack_value: usize,
+    pub width: usize,
+}
+
+impl HeadLayout {
+    fn new(p: usize, u: usize) -> HeadLayout {
+        HeadLayout {
+            pack: 0..p,
+            pack_value: p,
+            unpack: p + 1..p + 1 + u,
+            unpack_value: p + 1 + u,
+            width: p + u + 2,
+        }
+    }
+}
+
+/// One dense layer's place in the flat parameter vector.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Dense {
+    pub inputs: usize,
+    pub outputs: usize,
+    /// Offset of the `[inputs][outputs]` weight matrix.
+    pub w: usize,
+    /// Offset of the `[outputs]` bias.
+    pub b: usize,
+}
+
+impl NetConfig {
+    /// The default trunk widths (small enough to train at thousands of samples per second on one shared core; the actions are few, the masks do the rest).
+    pub const DEFAULT_HIDDEN: [usize; N_TRUNK] = [128, 128, 128, 128, 128];
+
+    pub fn head(&self) -> HeadLayout {
+        HeadLayout::new(self.pack_actions, self.unpack_actions)
+    }
+
+    /// The six dense layers: five trunk layers, then the fused head.
+    pub fn layers(&self) -> [Dense; N_TRUNK + 1] {
+        let mut out = [Dense {
+            inputs: 0,
+            outputs: 0,
+            w: 0,
+            b: 0,
+        }; N_TRUNK + 1];
+        let mut off = 0;
+        let mut inputs = self.obs_len;
+        for (k, d) in out.iter_mut().enumerate() {
+            let outputs = if k < N_TRUNK {
+                self.hidden[k]
+            } else {
+                self.head().width
+            };
+            *d = Dense {
+                inputs,
+                outputs,
+                w: off,
+                b: off + inputs * outputs,
+            };
+            off += inputs * outputs + outputs;
+            inputs = outputs;
+        }
+        out
+    }
+
+    pub fn n_params(&self) -> usize {
+        let l = self.layers()[N_TRUNK];
+        l.b + l.outputs
+    }
+
+    /// Multiply-accumulates of one forward pass for one observation.
+    pub fn macs(&self) -> usize {
+        self.layers().iter().map(|d| d.inputs * d.outputs).sum()
+    }
+}
+
+/// The network: its shape and its parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Net {
+    pub cfg: NetConfig,
+    pub params: Vec<f32>,
+}
+
+impl Net {
+    /// Fresh parameters from `seed`: He-uniform trunk, small actor heads (a near-uniform initial
+    /// policy), unit-scale critics, zero biases.
+    pub fn new(cfg: NetConfig, seed: u64) -> Net {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut params = vec![0.0f32; cfg.n_params()];
+        let layers = cfg.layers();
+        let head = cfg.head();
+        for (k, d) in layers.iter().enumerate() {
+            let bound = (6.0 / d.inputs as f32).sqrt();
+            for i in 0..d.inputs {
+                for j in 0..d.outputs {
+                    let mut v = rng.random_range(-bound..bound);
+                    if k == N_TRUNK {
+                        let critic = j == head.pack_value || j == head.unpack_value;
+                        v *= if critic { 0.1 } else { 0.01 };
+                    }
+                    params[d.w + i * d.outputs + j] = v;
+                }
+            }
+        }
+        Net { cfg, params }
+    }
+
+    /// Forward pass over `n` observations (row-major `[n][obs_len]` in `x`); returns the fused
+    /// head output `[n][head().width]` kept in `ws`.
+    pub fn forward<'w>(&self, x: &[f32], n: usize, ws: &'w mut Workspace) -> &'w [f32] {
+        forward(&self.cfg, &self.params, x, n, ws)
+    }
+}
+
+/// Buffers of a forward/backward pass, reused across calls (no allocation once warm).
+#[derive(Clone, Debug, Default)]
+pub struct Workspace {
+    n: usize,
+    /// Layer inputs: `acts[0]` is the observation batch, `acts[k]` the output of trunk layer
+    /// `k-1` after ReLU; `acts[N_TRUNK+1]` the head output.
+    acts: [Vec<f32>; N_TRUNK + 2],
+    grad_a: Vec<f32>,
+    grad_b: Vec<f32>,
+}
+
+impl Workspace {
+    pub fn new() -> Workspace {
+        Workspace::default()
+    }
+
+    /// The head output of the last forward pass.
+    pub fn output(&self) -> &[f32] {
+        &self.acts[N_TRUNK + 1]
+    }
+
+    /// Batch size of the last forward pass.
+    pub fn batch(&self) -> usize {
+        self.n
+    }
+
+    /// Activations entering layer `k` (`k = 0` is the observation) of the last forward pass.
+    pub fn activations(&self, k: usize) -> &[f32] {
+        &self.acts[k]
+    }
+}
+
+/// General matrix product `C = A·B + beta·C` with explicit strides, checked and safe.
+///
+/// `A` is `m × k`, `B` is `k × n`, `C` is `m × n`; element (i, j) of a matrix with row stride
+/// `rs` and column stride `cs` is at `i·rs + j·cs`.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    (m, k, n): (usize, usize, usize),
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    beta: f32,
+    c: &mut [f32],
+    (rsc, csc): (usize, usize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
+    assert!(last(m, n, rsc, csc) < c.len(), "gemm: C too small");
+    if k == 0 {
+        for i in 0..m {
+            for j in 0..n {
+                c[i * rsc + j * csc] *= beta;
+            }
+        }
+        return;
+    }
+    assert!(last(m, k, rsa, csa) < a.len(), "gemm: A too small");
+    assert!(last(k, n, rsb, csb) < b.len(), "gemm: B too small");
+    let s = |v: usize| v as isize;
+    // SAFETY: sgemm reads A at i·rsa + p·csa (i < m, p < k), B at p·rsb + j·csb (p < k, j < n)
+    // and writes C at i·rsc + j·csc (i < m, j < n); the asserts above bound every such index by
+    // the slice lengths, and `c` is a unique borrow distinct from `a` and `b`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            s(rsa),
+            s(csa),
+            b.as_ptr(),
+            s(rsb),
+            s(csb),
+            beta,
+            c.as_mut_ptr(),
+            s(rsc),
+            s(csc),
+        );
+    }
+}
+
+/// Forward pass; see [`Net::forward`].
+pub fn forward<'w>(
+    cfg: &NetConfig,
+    params: &[f32],
+    x: &[f32],
+    n: usize,
+    ws: &'w mut Workspace,
+) -> &'w [f32] {
+    assert_eq!(x.len(), n * cfg.obs_len, "forward: batch shape");
+    ws.n = n;
+    ws.acts[0].clear();
+    ws.acts[0].extend_from_slice(x);
+    for (k, d) in cfg.layers().iter().enumerate() {
+        let (before, after) = ws.acts.split_at_mut(k + 1);
+        let input = &before[k];
+        let out = &mut after[0];
+        out.resize(n * d.outputs, 0.0);
+        let bias = &params[d.b..d.b + d.outputs];
+        for row in out.chunks_exact_mut(d.outputs) {
+            row.copy_from_slice(bias);
+        }
+        gemm(
+            (n, d.inputs, d.outputs),
+            input,
+            (d.inputs, 1),
+            &params[d.w..d.w + d.inputs * d.outputs],
+            (d.outputs, 1),
+            1.0,
+            out,
+            (d.outputs, 1),
+        );
+        if k < N_TRUNK {
+            for v in out.iter_mut() {
+                *v = v.max(0.0);
+            }
+        }
+    }
+    &ws.acts[N_TRUNK + 1]
+}
+
+/// Backward pass of the last [`forward`] in `ws`: given the loss gradient with respect to the
+/// head output (`[n][width]`), adds the parameter gradient into `grad`.
+pub fn backward(
+    cfg: &NetConfig,
+    params: &[f32],
+    ws: &mut Workspace,
+    g_out: &[f32],
+    grad: &mut [f32],
+) {
+    let n = ws.n;
+    let layers = cfg.layers();
+    assert_eq!(
+        g_out.len(),
+        n * layers[N_TRUNK].outputs,
+        "backward: gradient shape"
+    );
+    assert_eq!(grad.len(), params.len(), "backward: parameter count");
+    ws.grad_a.clear();
+    ws.grad_a.extend_from_slice(g_out);
+    for k in (0..=N_TRUNK).rev() {
+        let d = layers[k];
+        let input = &ws.acts[k];
+        let dz = &ws.grad_a;
+        // dW += Xᵀ·dZ : (in × n)·(n × out)
+        gemm(
+            (d.inputs, n, d.outputs),
+            input,
+            (1, d.inputs),
+            dz,
+            (d.outputs, 1),
+            1.0,
+            &mut grad[d.w..d.w + d.inputs * d.outputs],
+            (d.outputs, 1),
+        );
+        let gb = &mut grad[d.b..d.b + d.outputs];
+        for row in dz.chunks_exact(d.outputs) {
+            for (g, v) in gb.iter_mut().zip(row) {
+                *g += v;
+            }
+        }
+        if k == 0 {
+            break;
+        }
+        // dX = dZ·Wᵀ : (n × out)·(out × in), then through the ReLU that produced X.
+        ws.grad_b.clear();
+        ws.grad_b.resize(n * d.inputs, 0.0);
+        gemm(
+            (n, d.outputs, d.inputs),
+            dz,
+            (d.outputs, 1),
+            &params[d.w..d.w + d.inputs * d.outputs],
+            (1, d.outputs),
+            0.0,
+            &mut ws.grad_b,
+            (d.inputs, 1),
+        );
+        for (g, &a) in ws.grad_b.iter_mut().zip(input.iter()) {
+            if a <= 0.0 {
+                *g = 0.0;
+            }
+        }
+        std::mem::swap(&mut ws.grad_a, &mut ws.grad_b);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> NetConfig {
+        NetConfig {
+            obs_len: 7,
+            hidden: [6, 5, 6, 4, 5],
+            pack_actions: 4,
+            unpack_actions: 3,
+        }
+    }
+
+    #[test]
+    fn layout_is_contiguous() {
+        let cfg = tiny();
+        let l = cfg.layers();
+        assert_eq!(l[0].w, 0);
+        for k in 1..l.len() {
+            assert_eq!(l[k].w, l[k - 1].b + l[k - 1].outputs);
+            assert_eq!(l[k].inputs, l[k - 1].outputs);
+        }
+        assert_eq!(l[N_TRUNK].outputs, 4 + 1 + 3 + 1);
+        let h = cfg.head();
+        assert_eq!((h.pack_value, h.unpack.start, h.unpack_value), (4, 5, 8));
+    }
+
+    #[test]
+    fn forward_matches_naive_loops() {
+        let cfg = tiny();
+        let net = Net::new(cfg.clone(), 3);
+        let n = 3;
+        let x: Vec<f32> = (0..n * cfg.obs_len)
+            .map(|i| (i as f32 * 0.37).sin())
+            .collect();
+        let mut ws = Workspace::new();
+        let got = net.forward(&x, n, &mut ws).to_vec();
+        for r in 0..n {
+            let mut a: Vec<f32> = x[r * cfg.obs_len..(r + 1) * cfg.obs_len].to_vec();
+            for (k, d) in cfg.layers().iter().enumerate() {
+                let mut z = vec![0.0f32; d.outputs];
+                for (j, zj) in z.iter_mut().enumerate() {
+                    let mut s = net.params[d.b + j];
+                    for (i, ai) in a.iter().enumerate() {
+                        s += ai * net.params[d.w + i * d.outputs + j];
+                    }
+                    *zj = if k < N_TRUNK { s.max(0.0) } else { s };
+                }
+                a = z;
+            }
+            let w = cfg.head().width;
+            for j in 0..w {
+                assert!((a[j] - got[r * w + j]).abs() < 1e-5, "row {r} col {j}");
+            }
+        }
+    }
+
+    #[test]
+    fn same_seed_same_parameters() {
+        assert_eq!(Net::new(tiny(), 9), Net::new(tiny(), 9));
+        assert_ne!(Net::new(tiny(), 9), Net::new(tiny(), 10));
+    }
+}

@@ -1,0 +1,404 @@
+//! ONNX export of the PUN network, written from Rust with tract's protobuf types and `prost`.
+//!
+//! One file holds both branches. Its interface, in f32 and int8 alike:
+//!
+//! | name | kind | shape | meaning |
+//! |---|---|---|---|
+//! | `obs` | input, f32 | `[1, obs_len]` | the MDP observation (`PackUnpackEnv::observe`) |
+//! | `pack_logits` | output, f32 | `[1, n_orient·L·W]` | pack logits, index `o·L·W + x·W + y` |
+//! | `pack_value` | output, f32 | `[1, 1]` | critic of the pack branch |
+//! | `unpack_logits` | output, f32 | `[1, L·W]` | unpack logits, index `x·W + y` |
+//! | `unpack_value` | output, f32 | `[1, 1]` | critic of the unpack branch |
+//!
+//! Masks are applied outside the graph (the caller holds them as bitsets): invalid logits are
+//! replaced by −10⁸ before the softmax or the arg-max; see [`super::agent`].
+//!
+//! The int8 graph quantizes every dense layer: the layer input goes through `QuantizeLinear` to
+//! uint8 (scale calibrated as the largest value seen on recorded states / 255, zero point 0; every
+//! layer input is non-negative: the observation is normalised to [0, 1] and the rest are ReLU
+//! outputs), the weights are stored as int8, symmetric per output column (zero point 0), the
+//! product is an integer `MatMulInteger` (int32 accumulator), then `Cast` to f32, a `Mul` by
+//! `s_x·s_w[j]` and the f32 bias `Add`. tract maps `MatMulInteger` onto its integer matrix
+//! kernels, so the products really run in int8 (a QDQ graph would be folded back to f32).
+
+use prost::Message;
+use tract_onnx::pb::{
+    attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto, type_proto,
+    AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, StringStringEntryProto,
+    TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
+};
+
+use super::net::{Dense, Net, NetConfig, Workspace, N_TRUNK};
+
+/// Names of the graph's tensors (see the module documentation).
+pub const INPUT: &str = "obs";
+pub const OUTPUTS: [&str; 4] = ["pack_logits", "pack_value", "unpack_logits", "unpack_value"];
+
+const OPSET: i64 = 13;
+const IR_VERSION: i64 = 7;
+
+/// Per-layer activation scales for the int8 graph: the largest input value of each dense layer
+/// (five trunk layers, then the head) over the calibration states.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    pub max_input: [f32; N_TRUNK + 1],
+}
+
+impl Calibration {
+    /// Runs the f32 network over `states` (row-major `[n][obs_len]`) and records each layer's
+    /// largest input.
+    pub fn from_states(net: &Net, states: &[f32]) -> Calibration {
+        let n = states.len() / net.cfg.obs_len.max(1);
+        let mut ws = Workspace::new();
+        let mut max_input = [0.0f32; N_TRUNK + 1];
+        for chunk in states.chunks(256 * net.cfg.obs_len) {
+            let rows = chunk.len() / net.cfg.obs_len;
+            net.forward(chunk, rows, &mut ws);
+            for (k, m) in max_input.iter_mut().enumerate() {
+                for &v in ws.activations(k) {
+                    *m = m.max(v);
+                }
+            }
+        }
+        if n == 0 {
+            max_input = [1.0; N_TRUNK + 1];
+        }
+        for m in &mut max_input {
+            if *m <= 0.0 {
+                *m = 1.0;
+            }
+        }
+        Calibration { max_input }
+    }
+}
+
+fn tensor_f32(name: &str, dims: &[usize], data: &[f32]) -> TensorProto {
+    TensorProto {
+        name: name.into(),
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: DataType::Float as i32,
+        raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        ..Default::default()
+    }
+}
+
+fn tensor_i8(name: &str, dims: &[usize], data: &[i8]) -> TensorProto {
+    TensorProto {
+        name: name.into(),
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: DataType::Int8 as i32,
+        raw_data: data.iter().map(|&v| v as u8).collect(),
+        ..Default::default()
+    }
+}
+
+fn tensor_u8(name: &str, dims: &[usize], data: &[u8]) -> TensorProto {
+    TensorProto {
+        name: name.into(),
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: DataType::Uint8 as i32,
+        raw_data: data.to_vec(),
+        ..Default::default()
+    }
+}
+
+fn value_info(name: &str, dims: &[usize]) -> ValueInfoProto {
+    let dim = dims
+        .iter()
+        .map(|&d| tensor_shape_proto::Dimension {
+            value: Some(tensor_shape_proto::dimension::Value::DimValue(d as i64)),
+            ..Default::default()
+        })
+        .collect();
+    ValueInfoProto {
+        name: name.into(),
+        r#type: Some(TypeProto {
+            value: Some(type_proto::Value::TensorType(type_proto::Tensor {
+                elem_type: DataType::Float as i32,
+                shape: Some(TensorShapeProto { dim }),
+            })),
+            ..Default::default()
+        }),
+        ..Default::default()
+    }
+}
+
+fn node(op: &str, name: &str, inputs: &[&str], output: &str) -> NodeProto {
+    NodeProto {
+        op_type: op.into(),
+        name: name.into(),
+        input: inputs.iter().map(|s| s.to_string()).collect(),
+        output: vec![output.to_string()],
+        ..Default::default()
+    }
+}
+
+/// Columns `cols` of the `[inputs][outputs]` weight matrix of `d` and the matching bias.
+fn columns(params: &[f32], d: &Dense, cols: std::ops::Range<usize>) -> (Vec<f32>, Vec<f32>) {
+    let mut w = Vec::with_capacity(d.inputs * cols.len());
+    for i in 0..d.inputs {
+        w.extend_from_slice(&params[d.w + i * d.outputs + cols.start..][..cols.len()]);
+    }
+    (w, params[d.b + cols.start..d.b + cols.end].to_vec())
+}
+
+/// The dense layers of the exported graph: name, input tensor name, weight, bias, shape, relu.
+struct Layer {
+    name: String,
+    input: String,
+    output: String,
+    w: Vec<f32>,
+    b: Vec<f32>,
+    inputs: usize,
+    outputs: usize,
+    relu: bool,
+    /// Index of the calibration entry of this layer's input.
+    calib: usize,
+}
+
+fn layers(net: &Net) -> Vec<Layer> {
+    let dense = net.cfg.layers();
+    let mut out = Vec::new();
+    let mut input = INPUT.to_string();
+    for (k, d) in dense.iter().take(N_TRUNK).enumerate() {
+        let (w, b) = columns(&net.params, d, 0..d.outputs);
+        let output = format!("h{}", k + 1);
+        out.push(Layer {
+            name: format!("trunk{k}"),
+            input: input.clone(),
+            output: output.clone(),
+            w,
+            b,
+            inputs: d.inputs,
+            outputs: d.outputs,
+            relu: true,
+            calib: k,
+        });
+        input = output;
+    }
+    let head = net.cfg.head();
+    let d = &dense[N_TRUNK];
+    let heads = [
+        (OUTPUTS[0], head.pack.clone()),
+        (OUTPUTS[1], head.pack_value..head.pack_value + 1),
+        (OUTPUTS[2], head.unpack.clone()),
+        (OUTPUTS[3], head.unpack_value..head.unpack_value + 1),
+    ];
+    for (name, cols) in heads {
+        let outputs = cols.len();
+        let (w, b) = columns(&net.params, d, cols);
+        out.push(Layer {
+            name: name.to_string(),
+            input: input.clone(),
+            output: name.to_string(),
+            w,
+            b,
+            inputs: d.inputs,
+            outputs,
+            relu: false,
+            calib: N_TRUNK,
+        });
+    }
+    out
+}
+
+fn model(cfg: &NetConfig, graph: GraphProto, kind: &str) -> ModelProto {
+    ModelProto {
+        ir_version: IR_VERSION,
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET,
+        }],
+        producer_name: "cell planner::pun".into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        doc_string: format!(
+            "PUN two-branch network ({kind}); inputs obs[1,{}]; outputs pack_logits, pack_value, \
+             unpack_logits, unpack_value; masks applied outside",
+            cfg.obs_len
+        ),
+        metadata_props: vec![
+            StringStringEntryProto {
+                key: "pun.config".into(),
+                value: serde_json::to_string(cfg).unwrap_or_default(),
+            },
+            StringStringEntryProto {
+                key: "pun.precision".into(),
+                value: kind.into(),
+            },
+        ],
+        graph: Some(graph),
+        ..Default::default()
+    }
+}
+
+fn io(cfg: &NetConfig) -> (Vec<ValueInfoProto>, Vec<ValueInfoProto>) {
+    let inputs = vec![value_info(INPUT, &[1, cfg.obs_len])];
+    let outputs = vec![
+        value_info(OUTPUTS[0], &[1, cfg.pack_actions]),
+        value_info(OUTPUTS[1], &[1, 1]),
+        value_info(OUTPUTS[2], &[1, cfg.unpack_actions]),
+        value_info(OUTPUTS[3], &[1, 1]),
+    ];
+    (inputs, outputs)
+}
+
+/// The f32 model as ONNX bytes.
+pub fn export_f32(net: &Net) -> Vec<u8> {
+    let mut g = GraphProto {
+        name: "pun_f32".into(),
+        ..Default::default()
+    };
+    for l in layers(net) {
+        let (wn, bn) = (format!("{}.w", l.name), format!("{}.b", l.name));
+        g.initializer
+            .push(tensor_f32(&wn, &[l.inputs, l.outputs], &l.w));
+        g.initializer.push(tensor_f32(&bn, &[l.outputs], &l.b));
+        let mm = format!("{}.mm", l.name);
+        g.node
+            .push(node("MatMul", &mm, &[l.input.as_str(), wn.as_str()], &mm));
+        if l.relu {
+            let z = format!("{}.z", l.name);
+            g.node
+                .push(node("Add", &z, &[mm.as_str(), bn.as_str()], &z));
+            g.node
+                .push(node("Relu", &format!("{}.relu", l.name), &[&z], &l.output));
+        } else {
+            g.node.push(node(
+                "Add",
+                &format!("{}.add", l.name),
+                &[mm.as_str(), bn.as_str()],
+                &l.output,
+            ));
+        }
+    }
+    (g.input, g.output) = io(&net.cfg);
+    model(&net.cfg, g, "f32").encode_to_vec()
+}
+
+/// Symmetric per-column int8 quantization of a `[inputs][outputs]` matrix: values and scales.
+pub fn quantize_columns(w: &[f32], inputs: usize, outputs: usize) -> (Vec<i8>, Vec<f32>) {
+    let mut scale = vec![0.0f32; outputs];
+    for i in 0..inputs {
+        for (j, s) in scale.iter_mut().enumerate() {
+            *s = s.max(w[i * outputs + j].abs());
+        }
+    }
+    for s in &mut scale {
+        *s = if *s > 0.0 { *s / 127.0 } else { 1.0 };
+    }
+    let q = w
+        .iter()
+        .enumerate()
+        .map(|(k, &v)| (v / scale[k % outputs]).round().clamp(-127.0, 127.0) as i8)
+        .collect();
+    (q, scale)
+}
+
+/// The int8 model as ONNX bytes, with activation scales from `calib`.
+pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
+    let mut g = GraphProto {
+        name: "pun_int8".into(),
+        ..Default::default()
+    };
+    g.initializer.push(tensor_u8("zp_u8", &[], &[0]));
+    g.initializer.push(tensor_i8("zp_i8", &[], &[0]));
+    let mut quantized: Vec<String> = Vec::new();
+    for l in layers(net) {
+        let sx = calib.max_input[l.calib] / 255.0;
+        // One QuantizeLinear per distinct layer input (the four heads share theirs).
+        let xq = format!("{}.q", l.input);
+        if !quantized.contains(&xq) {
+            let sn = format!("{}.scale", l.input);
+            g.initializer.push(tensor_f32(&sn, &[], &[sx]));
+            g.node.push(node(
+                "QuantizeLinear",
+                &xq,
+                &[l.input.as_str(), sn.as_str(), "zp_u8"],
+                &xq,
+            ));
+            quantized.push(xq.clone());
+        }
+        let (wq, sw) = quantize_columns(&l.w, l.inputs, l.outputs);
+        let (wn, bn, dn) = (
+            format!("{}.wq", l.name),
+            format!("{}.b", l.name),
+            format!("{}.dq", l.name),
+        );
+        g.initializer
+            .push(tensor_i8(&wn, &[l.inputs, l.outputs], &wq));
+        g.initializer.push(tensor_f32(&bn, &[l.outputs], &l.b));
+        let deq: Vec<f32> = sw.iter().map(|s| s * sx).collect();
+        g.initializer.push(tensor_f32(&dn, &[l.outputs], &deq));
+        let mm = format!("{}.mmi", l.name);
+        g.node.push(node(
+            "MatMulInteger",
+            &mm,
+            &[xq.as_str(), wn.as_str(), "zp_u8", "zp_i8"],
+            &mm,
+        ));
+        let cast = format!("{}.f", l.name);
+        let mut c = node("Cast", &cast, &[mm.as_str()], &cast);
+        c.attribute.push(AttributeProto {
+            name: "to".into(),
+            r#type: AttributeType::Int as i32,
+            i: DataType::Float as i64,
+            ..Default::default()
+        });
+        g.node.push(c);
+        let scaled = format!("{}.s", l.name);
+        g.node
+            .push(node("Mul", &scaled, &[cast.as_str(), dn.as_str()], &scaled));
+        if l.relu {
+            let z = format!("{}.z", l.name);
+            g.node
+                .push(node("Add", &z, &[scaled.as_str(), bn.as_str()], &z));
+            g.node
+                .push(node("Relu", &format!("{}.relu", l.name), &[&z], &l.output));
+        } else {
+            g.node.push(node(
+                "Add",
+                &format!("{}.add", l.name),
+                &[scaled.as_str(), bn.as_str()],
+                &l.output,
+            ));
+        }
+    }
+    (g.input, g.output) = io(&net.cfg);
+    model(&net.cfg, g, "int8").encode_to_vec()
+}
+
+/// The network configuration recorded in an exported model's metadata, if present.
+pub fn config_of(bytes: &[u8]) -> Option<NetConfig> {
+    let m = ModelProto::decode(bytes).ok()?;
+    let v = m.metadata_props.iter().find(|p| p.key == "pun.config")?;
+    serde_json::from_str(&v.value).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn per_column_quantization_round_trips() {
+        let w = [0.5f32, -2.0, 0.25, 1.0, -0.5, 0.0];
+        let (q, s) = quantize_columns(&w, 2, 3);
+        assert_eq!(s.len(), 3);
+        for (k, &v) in w.iter().enumerate() {
+            let back = q[k] as f32 * s[k % 3];
+            assert!((back - v).abs() <= s[k % 3] * 0.5 + 1e-7);
+        }
+        assert_eq!(q[1], -127);
+    }
+
+    #[test]
+    fn metadata_carries_the_config() {
+        let cfg = NetConfig {
+            obs_len: 5,
+            hidden: [4, 4, 4, 4, 4],
+            pack_actions: 3,
+            unpack_actions: 3,
+        };
+        let bytes = export_f32(&Net::new(cfg.clone(), 1));
+        assert_eq!(config_of(&bytes), Some(cfg));
+    }
+}

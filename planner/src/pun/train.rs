@@ -1,0 +1,433 @@
+//! A2C training of PUN (paper §4.1) on generated sequences.
+//!
+//! `n_envs` environments step one after another in one thread (so a run is a pure function of
+//! its seed). Each update collects `n_steps` transitions per environment, computes n-step returns
+//! `R_t = r_t + γ·R_{t+1}` (cut at episode ends, bootstrapped with the value of the behaviour
+//! branch of the last state), and takes one Adam step on the two-branch loss of [`super::loss`]:
+//! pack samples train the pack actor and critic, unpack samples the unpack ones, both train the
+//! trunk. With the final-volume reward the final utilization is paid at the last step and
+//! reaches earlier steps through the discounted returns. Positions are sampled from the masked policy; the branch is the one with the higher
+//! value, except that with probability `branch_eps` the other valid branch is taken (so that the
+//! critic of a branch that starts out under-valued still gets samples).
+//!
+//! Training sequences come from seeds `TRAIN_SEED_BASE + (seed << 32) + k`, the held-back
+//! evaluation sequences from `HELD_OUT_SEED ..`, both disjoint from the seeds `0..` that
+//! `cell eval` generates its DATA-1 test set from.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::{self, DatasetKind, Sequence};
+use crate::mdp::{run_episode, EnvConfig, PackUnpackEnv, RewardKind};
+use crate::metrics::{EpisodeResult, Summary};
+
+use super::agent::{choose_branch, sample_index, PunAgent};
+use super::loss::{a2c_loss, masked_softmax, ActionSpace, Branch, LossCoefs, LossStats, Sample};
+use super::net::{backward, Net, NetConfig, Workspace, N_TRUNK};
+use super::optim::Adam;
+
+/// First seed of the training sequences.
+pub const TRAIN_SEED_BASE: u64 = 1 << 40;
+/// First seed of the held-back evaluation sequences used during training.
+pub const HELD_OUT_SEED: u64 = 1_000_000;
+
+/// Hyper-parameters of a run.
+#[derive(Clone, Debug)]
+pub struct TrainConfig {
+    pub dataset: DatasetKind,
+    /// If not empty, training sequence `k` is drawn from `mix[k % mix.len()]` instead of
+    /// `dataset` (one model for several distributions).
+    pub mix: Vec<DatasetKind>,
+    pub env: EnvConfig,
+    pub hidden: [usize; N_TRUNK],
+    pub n_envs: usize,
+    pub n_steps: usize,
+    pub gamma: f32,
+    pub lr: f32,
+    pub lr_final: f32,
+    pub coefs: LossCoefs,
+    pub max_grad_norm: f32,
+    pub branch_eps: f32,
+    pub seed: u64,
+    /// Environment steps of the whole run (the learning rate decays linearly over them).
+    pub total_steps: u64,
+}
+
+impl TrainConfig {
+    pub fn new(dataset: DatasetKind, env: EnvConfig, seed: u64, total_steps: u64) -> Self {
+        TrainConfig {
+            dataset,
+            mix: Vec::new(),
+            env,
+            hidden: NetConfig::DEFAULT_HIDDEN,
+            n_envs: 10,
+            n_steps: 5,
+            gamma: 0.95,
+            lr: 1e-3,
+            lr_final: 1e-4,
+            coefs: LossCoefs::default(),
+            max_grad_norm: 0.5,
+            branch_eps: 0.05,
+            seed,
+            total_steps,
+        }
+    }
+
+    pub fn net_config(&self) -> NetConfig {
+        let space = self.space();
+        NetConfig {
+            obs_len: crate::mdp::obs_len(self.env.dims, self.env.buffer),
+            hidden: self.hidden,
+            pack_actions: space.pack_actions(),
+            unpack_actions: space.unpack_actions(),
+        }
+    }
+
+    pub fn space(&self) -> ActionSpace {
+        ActionSpace {
+            cells: self.env.dims.cells(),
+            orientations: if self.env.rotation { 2 } else { 1 },
+        }
+    }
+}
+
+/// Counters of a run (saved in checkpoints).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    pub updates: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    /// Next training-sequence index.
+    pub next_seq: u64,
+    /// Word position of the sampling RNG (decimal, a u128).
+    pub rng_word_pos: String,
+    /// Actions the environment refused (a mask violation; always 0).
+    #[serde(default)]
+    pub refused: u64,
+}
+
+/// Figures of one update.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct UpdateStats {
+    pub loss: LossStats,
+    pub grad_norm: f32,
+    pub lr: f32,
+    pub pack_samples: usize,
+    pub unpack_samples: usize,
+}
+
+/// A training run in progress.
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub net: Net,
+    pub adam: Adam,
+    pub progress: Progress,
+    envs: Vec<PackUnpackEnv>,
+    rng: ChaCha8Rng,
+    ws: Workspace,
+    obs: Vec<f32>,
+    samples: Vec<Sample>,
+    rewards: Vec<f32>,
+    dones: Vec<bool>,
+    g_out: Vec<f32>,
+    grad: Vec<f32>,
+    probs: Vec<f32>,
+    /// Results of the episodes finished since the last call to [`Trainer::take_finished`].
+    finished: Vec<EpisodeResult>,
+}
+
+impl Trainer {
+    pub fn new(cfg: TrainConfig) -> Trainer {
+        let net = Net::new(cfg.net_config(), cfg.seed);
+        let adam = Adam::new(net.params.len());
+        Trainer::with_state(cfg, net, adam, Progress::default())
+    }
+
+    /// A trainer resuming from saved parameters, optimizer and counters. The environments start
+    /// fresh episodes from `progress.next_seq`.
+    pub fn with_state(cfg: TrainConfig, net: Net, adam: Adam, mut progress: Progress) -> Trainer {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_70a1);
+        if let Ok(pos) = progress.rng_word_pos.parse::<u128>() {
+            rng.set_word_pos(pos);
+        }
+        let mut envs = Vec::with_capacity(cfg.n_envs);
+        for _ in 0..cfg.n_envs {
+            let mut env = PackUnpackEnv::new(cfg.env);
+            env.reset(train_sequence(&cfg, progress.next_seq));
+            progress.next_seq += 1;
+            envs.push(env);
+        }
+        let n = net.params.len();
+        Trainer {
+            cfg,
+            net,
+            adam,
+            progress,
+            envs,
+            rng,
+            ws: Workspace::new(),
+            obs: Vec::new(),
+            samples: Vec::new(),
+            rewards: Vec::new(),
+            dones: Vec::new(),
+            g_out: Vec::new(),
+            grad: vec![0.0; n],
+            probs: Vec::new(),
+            finished: Vec::new(),
+        }
+    }
+
+    /// The learning rate at the current step (linear decay to `lr_final`).
+    pub fn lr(&self) -> f32 {
+        let f =
+            (self.progress.env_steps as f64 / self.cfg.total_steps.max(1) as f64).min(1.0) as f32;
+        self.cfg.lr + (self.cfg.lr_final - self.cfg.lr) * f
+    }
+
+    /// Episodes finished since the last call.
+    pub fn take_finished(&mut self) -> Vec<EpisodeResult> {
+        std::mem::take(&mut self.finished)
+    }
+
+    /// One rollout of `n_steps` per environment and one gradient step.
+    pub fn update(&mut self) -> UpdateStats {
+        let cfg = self.cfg.clone();
+        let ncfg = self.net.cfg.clone();
+        let head = ncfg.head();
+        let space = cfg.space();
+        let (ne, ns, ol) = (cfg.n_envs, cfg.n_steps, ncfg.obs_len);
+        // Rows are step-major: row t·ne + e.
+        self.obs.resize(ns * ne * ol, 0.0);
+        self.samples.clear();
+        self.rewards.clear();
+        self.dones.clear();
+        let mut valid_row = vec![true; ns * ne];
+        for t in 0..ns {
+            let rows = &mut self.obs[t * ne * ol..(t + 1) * ne * ol];
+            for (e, env) in self.envs.iter().enumerate() {
+                env.observe(&mut rows[e * ol..(e + 1) * ol]);
+            }
+            let out = super::net::forward(&ncfg, &self.net.params, rows, ne, &mut self.ws).to_vec();
+            for e in 0..ne {
+                let env = &mut self.envs[e];
+                let row = &out[e * head.width..(e + 1) * head.width];
+                let pv = !env.pack_mask().is_empty();
+                let uv = !env.unpack_mask().is_empty();
+                let mut branch =
+                    choose_branch(pv, uv, row[head.pack_value], row[head.unpack_value]);
+                if pv && uv && self.rng.random::<f32>() < cfg.branch_eps {
+                    branch = branch.map(|b| match b {
+                        Branch::Pack => Branch::Unpack,
+                        Branch::Unpack => Branch::Pack,
+                    });
+                }
+                let Some(branch) = branch else {
+                    // A state with nothing to do: end it and start the next sequence.
+                    valid_row[t * ne + e] = false;
+                    self.samples.push(dummy_sample());
+                    self.rewards.push(0.0);
+                    self.dones.push(true);
+                    self.finished.push(env.result());
+                    self.progress.episodes += 1;
+                    env.reset(train_sequence(&cfg, self.progress.next_seq));
+                    self.progress.next_seq += 1;
+                    continue;
+                };
+                let (range, mask) = match branch {
+                    Branch::Pack => (head.pack.clone(), *env.pack_mask()),
+                    Branch::Unpack => (head.unpack.clone(), *env.unpack_mask()),
+                };
+                let logits = &row[range];
+                self.probs.resize(logits.len(), 0.0);
+                masked_softmax(logits, &space, branch, &mask, &mut self.probs);
+                let action = sample_index(&self.probs, &mut self.rng);
+                let bit = space.bit(branch, action);
+                let a = match branch {
+                    Branch::Pack => crate::mdp::pack_action_of_bit(cfg.env.dims, bit),
+                    Branch::Unpack => crate::mdp::unpack_action_of_bit(cfg.env.dims, bit),
+                };
+                let (reward, done) = match env.step(a) {
+                    Ok(o) => (o.reward, o.done),
+                    Err(err) => {
+                        log::warn!("training env refused {a:?}: {err}");
+                        self.progress.refused += 1;
+                        (0.0, true)
+                    }
+                };
+                self.progress.env_steps += 1;
+                self.samples.push(Sample {
+                    branch,
+                    action,
+                    ret: 0.0,
+                    adv: 0.0,
+                    mask,
+                });
+                let mut r = reward;
+                if done {
+                    let res = env.result();
+                    if cfg.env.reward == RewardKind::FinalVolume {
+                        r = res.uti as f32;
+                    }
+                    self.finished.push(res);
+                    self.progress.episodes += 1;
+                    env.reset(train_sequence(&cfg, self.progress.next_seq));
+                    self.progress.next_seq += 1;
+                }
+                self.rewards.push(r);
+                self.dones.push(done);
+            }
+        }
+        // Bootstrap values of the states after the rollout.
+        let mut boot = vec![0.0f32; ne];
+        {
+            let mut last = vec![0.0f32; ne * ol];
+            for (e, env) in self.envs.iter().enumerate() {
+                env.observe(&mut last[e * ol..(e + 1) * ol]);
+            }
+            let out = super::net::forward(&ncfg, &self.net.params, &last, ne, &mut self.ws);
+            for (e, env) in self.envs.iter().enumerate() {
+                let row = &out[e * head.width..(e + 1) * head.width];
+                let b = choose_branch(
+                    !env.pack_mask().is_empty(),
+                    !env.unpack_mask().is_empty(),
+                    row[head.pack_value],
+                    row[head.unpack_value],
+                );
+                boot[e] = match b {
+                    Some(Branch::Pack) => row[head.pack_value],
+                    Some(Branch::Unpack) => row[head.unpack_value],
+                    None => 0.0,
+                };
+            }
+        }
+        for e in 0..ne {
+            let mut ret = boot[e];
+            for t in (0..ns).rev() {
+                let i = t * ne + e;
+                if self.dones[i] {
+                    ret = 0.0;
+                }
+                ret = self.rewards[i] + cfg.gamma * ret;
+                if !valid_row[i] {
+                    ret = 0.0;
+                }
+                self.samples[i].ret = ret;
+            }
+        }
+        // Keep only the rows that are real samples.
+        let mut x = Vec::with_capacity(self.obs.len());
+        let mut samples = Vec::with_capacity(self.samples.len());
+        for (i, s) in self.samples.iter().enumerate() {
+            if valid_row[i] {
+                x.extend_from_slice(&self.obs[i * ol..(i + 1) * ol]);
+                samples.push(s.clone());
+            }
+        }
+        let n = samples.len();
+        let lr = self.lr();
+        if n == 0 {
+            self.progress.updates += 1;
+            self.progress.rng_word_pos = self.rng.get_word_pos().to_string();
+            return UpdateStats {
+                lr,
+                ..Default::default()
+            };
+        }
+        let out = super::net::forward(&ncfg, &self.net.params, &x, n, &mut self.ws).to_vec();
+        for (i, s) in samples.iter_mut().enumerate() {
+            let v = match s.branch {
+                Branch::Pack => out[i * head.width + head.pack_value],
+                Branch::Unpack => out[i * head.width + head.unpack_value],
+            };
+            s.adv = s.ret - v;
+        }
+        self.g_out.resize(out.len(), 0.0);
+        let loss = a2c_loss(
+            &head,
+            &space,
+            cfg.coefs,
+            &out,
+            &samples,
+            &mut self.g_out,
+            &mut self.probs,
+        );
+        self.grad.fill(0.0);
+        backward(
+            &ncfg,
+            &self.net.params,
+            &mut self.ws,
+            &self.g_out,
+            &mut self.grad,
+        );
+        let grad_norm = self
+            .adam
+            .step(&mut self.net.params, &mut self.grad, lr, cfg.max_grad_norm);
+        self.progress.updates += 1;
+        self.progress.rng_word_pos = self.rng.get_word_pos().to_string();
+        let pack_samples = samples.iter().filter(|s| s.branch == Branch::Pack).count();
+        UpdateStats {
+            loss,
+            grad_norm,
+            lr,
+            pack_samples,
+            unpack_samples: n - pack_samples,
+        }
+    }
+
+    /// Greedy (arg-max) evaluation of the current network on `seqs`.
+    pub fn evaluate(&self, seqs: &[Sequence]) -> Summary {
+        evaluate_net(&self.net, self.cfg.env, seqs)
+    }
+}
+
+fn dummy_sample() -> Sample {
+    Sample {
+        branch: Branch::Pack,
+        action: 0,
+        ret: 0.0,
+        adv: 0.0,
+        mask: crate::heightmap::CellMask::new(),
+    }
+}
+
+/// Training sequence `k` of a run.
+pub fn train_sequence(cfg: &TrainConfig, k: u64) -> Sequence {
+    let kind = if cfg.mix.is_empty() {
+        cfg.dataset
+    } else {
+        cfg.mix[(k % cfg.mix.len() as u64) as usize]
+    };
+    dataset::generate(
+        kind,
+        cfg.env.dims,
+        TRAIN_SEED_BASE
+            .wrapping_add(cfg.seed.wrapping_shl(32))
+            .wrapping_add(k),
+    )
+}
+
+/// The held-back evaluation sequences used while training.
+pub fn held_out(kind: DatasetKind, env: &EnvConfig, n: usize) -> Vec<Sequence> {
+    dataset::generate_many(kind, env.dims, HELD_OUT_SEED, n)
+}
+
+/// Arg-max evaluation of `net` (run natively) on `seqs`, one episode after another.
+pub fn evaluate_net(net: &Net, env_cfg: EnvConfig, seqs: &[Sequence]) -> Summary {
+    let mut agent = match PunAgent::native(net.clone(), env_cfg.dims, env_cfg.rotation) {
+        Ok(a) => a,
+        Err(e) => {
+            log::error!("cannot evaluate: {e}");
+            return Summary::default();
+        }
+    };
+    let mut env = PackUnpackEnv::new(env_cfg);
+    let results: Vec<EpisodeResult> = seqs
+        .iter()
+        .map(|s| {
+            env.reset(s.clone());
+            run_episode(&mut env, &mut agent)
+        })
+        .collect();
+    Summary::of(&results)
+}

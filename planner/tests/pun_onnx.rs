@@ -1,0 +1,133 @@
+//! ONNX export and tract inference: tract's f32 outputs equal the native forward; the int8 model
+//! multiplies integers in tract and picks the same actions as f32.
+
+use planner::dataset::{self, DatasetKind};
+use planner::mdp::{EnvConfig, PackUnpackEnv};
+use planner::pun::agent::{Backend, PunAgent};
+use planner::pun::infer::{describe_ops, TractNet};
+use planner::pun::net::{Net, NetConfig, Workspace, N_TRUNK};
+use planner::pun::onnx::{export_f32, export_int8, Calibration};
+use planner::pun::train::{TrainConfig, Trainer};
+use planner::BinDims;
+
+fn env_cfg() -> EnvConfig {
+    EnvConfig {
+        buffer: 4,
+        ..EnvConfig::default()
+    }
+}
+
+/// A network with some structure: a few A2C updates from a fixed seed.
+fn trained_net() -> Net {
+    let mut cfg = TrainConfig::new(DatasetKind::Data1, env_cfg(), 3, 2_000);
+    cfg.hidden = [64, 64, 64, 32, 32];
+    let mut t = Trainer::new(cfg);
+    for _ in 0..40 {
+        t.update();
+    }
+    t.net
+}
+
+/// Observations of the states the arg-max policy of `net` visits on DATA-1 sequences.
+fn recorded_states(net: &Net, n_seq: usize) -> Vec<f32> {
+    let cfg = env_cfg();
+    let mut agent = PunAgent::native(net.clone(), cfg.dims, cfg.rotation).expect("agent");
+    let mut env = PackUnpackEnv::new(cfg);
+    let mut states = Vec::new();
+    for seq in dataset::generate_many(DatasetKind::Data1, cfg.dims, 77_000, n_seq) {
+        env.reset(seq);
+        while !env.is_done() {
+            let mut o = vec![0.0; env.obs_len()];
+            env.observe(&mut o);
+            states.extend_from_slice(&o);
+            let Some(d) = agent.decide(&env).expect("native decide") else {
+                break;
+            };
+            env.step(d.action).expect("masked action");
+        }
+    }
+    states
+}
+
+#[test]
+fn tract_f32_matches_native_forward() {
+    let net = trained_net();
+    let states = recorded_states(&net, 8);
+    let ol = net.cfg.obs_len;
+    let mut tract = TractNet::from_bytes(&export_f32(&net)).expect("tract loads f32 export");
+    assert!(!tract.is_quantized());
+    let head = net.cfg.head();
+    let mut ws = Workspace::new();
+    let mut worst = 0.0f32;
+    for obs in states.chunks(ol) {
+        let native = net.forward(obs, 1, &mut ws).to_vec();
+        let t = tract.run(obs).expect("tract runs");
+        let pairs = t
+            .pack_logits
+            .iter()
+            .zip(&native[head.pack.clone()])
+            .chain(t.unpack_logits.iter().zip(&native[head.unpack.clone()]))
+            .chain([
+                (&t.pack_value, &native[head.pack_value]),
+                (&t.unpack_value, &native[head.unpack_value]),
+            ]);
+        for (a, b) in pairs {
+            worst = worst.max((a - b).abs());
+        }
+    }
+    assert!(states.len() / ol > 50, "too few states recorded");
+    assert!(worst < 1e-4, "largest |tract − native| = {worst}");
+}
+
+#[test]
+fn int8_runs_integer_products_and_agrees_with_f32() {
+    let net = trained_net();
+    let calib_states = recorded_states(&net, 6);
+    let calib = Calibration::from_states(&net, &calib_states);
+    let bytes = export_int8(&net, &calib);
+    let q = TractNet::from_bytes(&bytes).expect("tract loads int8 export");
+    assert!(q.is_quantized());
+    let ops = describe_ops(q.model());
+    let int_products = ops.iter().filter(|(_, t)| t.contains("I32")).count();
+    assert!(
+        int_products >= N_TRUNK + 1,
+        "expected integer matrix products in the optimized int8 graph, got {ops:?}"
+    );
+    // Same decisions on states of evaluation episodes (other sequences than the calibration).
+    let cfg = env_cfg();
+    let mut f = PunAgent::native(net.clone(), cfg.dims, false).expect("agent");
+    let mut i8a = PunAgent::new(Backend::Tract(Box::new(q)), cfg.dims, false).expect("agent");
+    let mut env = PackUnpackEnv::new(cfg);
+    let (mut same, mut total) = (0usize, 0usize);
+    for seq in dataset::generate_many(DatasetKind::Data1, cfg.dims, 88_000, 20) {
+        env.reset(seq);
+        while !env.is_done() {
+            let a = f.decide(&env).expect("f32").map(|d| d.action);
+            let b = i8a.decide(&env).expect("int8").map(|d| d.action);
+            total += 1;
+            same += (a == b) as usize;
+            let Some(a) = a else { break };
+            env.step(a).expect("masked action");
+        }
+    }
+    let share = same as f64 / total as f64;
+    assert!(total > 200, "{total} states");
+    assert!(
+        share >= 0.99,
+        "int8 agrees with f32 on {same}/{total} states"
+    );
+}
+
+#[test]
+fn models_of_another_bin_are_refused() {
+    let cfg = NetConfig {
+        obs_len: 4 * 100 + 1,
+        hidden: [8; N_TRUNK],
+        pack_actions: 100,
+        unpack_actions: 100,
+    };
+    let net = Net::new(cfg, 1);
+    let small = BinDims::new(5, 5, 5).expect("dims");
+    assert!(PunAgent::native(net.clone(), small, false).is_err());
+    assert!(PunAgent::native(net, BinDims::STANDARD, false).is_ok());
+}

@@ -1,0 +1,124 @@
+//! PUN in `cell eval`: the model options, the embedded default models and the episode runner.
+//!
+//! Policy names: `pun` (the learned branches), `pun-random-unpack` (unpack positions uniform
+//! among the masked candidates, the paper's PUN-random-unpacking), `pun-pack-only` (the packing
+//! branch alone). Packing-only in the paper's sense is also `--buffer 0`; PUN without heuristic
+//! masks and the reward variants are separately trained models passed with `--model`.
+//!
+//! Models: `--model PATH` loads an exported ONNX file (f32 or int8); without it the model
+//! embedded by `build.rs` for the dataset is used (`models/pun-<dataset>.onnx`, or
+//! `models/pun-<dataset>-int8.onnx` with `--quantized`; `models/pun.onnx` as the fallback).
+
+use anyhow::{anyhow, bail};
+use clap::Args;
+use planner::dataset::{DatasetKind, Sequence};
+use planner::mdp::{run_episode, Agent as _, EnvConfig, PackUnpackEnv};
+use planner::metrics::EpisodeResult;
+use planner::pun::{PunAgent, UnpackMode};
+use rayon::prelude::*;
+use std::path::PathBuf;
+
+/// PUN options of `cell eval`.
+#[derive(Args, Debug, Clone, Default)]
+pub struct PunArgs {
+    /// PUN model file (ONNX from `cell train`); default: the embedded model for the dataset.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Use the int8 model (with --model, the file must be an int8 export).
+    #[arg(long)]
+    pub quantized: bool,
+    /// Evaluate PUN without the heuristic action masks (physics masks only).
+    #[arg(long)]
+    pub no_heuristic_masks: bool,
+}
+
+/// Whether `name` is one of the PUN policies.
+pub fn is_pun(name: &str) -> bool {
+    matches!(name, "pun" | "pun-random-unpack" | "pun-pack-only")
+}
+
+/// The models `build.rs` embedded: (file stem, bytes).
+pub fn embedded_models() -> &'static [(&'static str, &'static [u8])] {
+    include!(concat!(env!("OUT_DIR"), "/embedded_models.rs"))
+}
+
+/// Bytes of the default model for a dataset.
+pub fn default_model(kind: Option<DatasetKind>, quantized: bool) -> Option<&'static [u8]> {
+    let suffix = if quantized { "-int8" } else { "" };
+    let mut names = Vec::new();
+    if let Some(k) = kind {
+        names.push(format!("pun-{}{suffix}", k.name()));
+    }
+    names.push(format!("pun{suffix}"));
+    names.push(format!("pun-data1{suffix}"));
+    names.iter().find_map(|n| {
+        embedded_models()
+            .iter()
+            .find(|(s, _)| s == n)
+            .map(|(_, b)| *b)
+    })
+}
+
+/// Loads the model `args` name as an agent.
+pub fn load_agent(
+    args: &PunArgs,
+    kind: Option<DatasetKind>,
+    env: &EnvConfig,
+) -> anyhow::Result<PunAgent> {
+    let bytes: std::borrow::Cow<[u8]> = match &args.model {
+        Some(p) => std::fs::read(p)
+            .map_err(|e| anyhow!("cannot read --model {}: {e}", p.display()))?
+            .into(),
+        None => default_model(kind, args.quantized)
+            .ok_or_else(|| {
+                anyhow!("no PUN model was embedded in this build (models/ is empty); pass --model")
+            })?
+            .into(),
+    };
+    let agent = PunAgent::from_onnx(&bytes, env.dims, env.rotation)?;
+    if args.quantized && agent.name() != "pun-int8" {
+        bail!("--quantized: the model is not an int8 export");
+    }
+    Ok(agent)
+}
+
+/// Runs PUN variant `name` over every sequence on all cores; results in sequence order. Each
+/// worker builds its own agent (one tract state) once; the random-unpack variant is seeded per
+/// sequence.
+pub fn evaluate(
+    name: &str,
+    seqs: &[Sequence],
+    s: &super::eval::EvalSettings,
+    kind: Option<DatasetKind>,
+    args: &PunArgs,
+) -> anyhow::Result<Vec<EpisodeResult>> {
+    let mode = match name {
+        "pun" => UnpackMode::Learned,
+        "pun-random-unpack" => UnpackMode::Random,
+        "pun-pack-only" => UnpackMode::Never,
+        _ => bail!("unknown PUN variant {name:?}"),
+    };
+    let env = EnvConfig {
+        dims: s.pack.dims,
+        rule: s.pack.rule,
+        rotation: s.pack.rotation,
+        buffer: s.buffer,
+        heuristic_masks: !args.no_heuristic_masks,
+        min_item_side: s.min_side,
+        ..EnvConfig::default()
+    };
+    // Fail early on a bad model, before spawning workers.
+    load_agent(args, kind, &env)?;
+    seqs.par_iter()
+        .enumerate()
+        .map_init(
+            || load_agent(args, kind, &env).map(|a| (a, PackUnpackEnv::new(env))),
+            |state, (k, seq)| {
+                let (agent, e) = state.as_mut().map_err(|e| anyhow!("{e}"))?;
+                agent.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));
+                e.reset(seq.clone());
+                Ok(run_episode(e, agent))
+            },
+        )
+        .collect()
+}

@@ -1,0 +1,335 @@
+//! `cell train`: A2C training of PUN on generated sequences, with periodic held-back evaluation,
+//! checkpoints, resume, a CSV and a PNG learning curve, and ONNX export (f32 and int8) at the end.
+//!
+//! Files in `--out DIR`: `checkpoint.bin` (network, Adam, counters), `curve.csv`, `curve.png`
+//! (grey: training episodes, blue: held-back evaluation, utilization against environment steps),
+//! `pun.onnx`, `pun-int8.onnx`, `run.json` (settings, wall time, final evaluation).
+
+use anyhow::{bail, Context};
+use clap::Args;
+use planner::dataset::DatasetKind;
+use planner::mdp::{EnvConfig, PackUnpackEnv, RewardKind};
+use planner::metrics::Summary;
+use planner::pun::agent::PunAgent;
+use planner::pun::checkpoint::{Checkpoint, Header};
+use planner::pun::curve::{self, CurvePoint};
+use planner::pun::net::N_TRUNK;
+use planner::pun::onnx::{self, Calibration};
+use planner::pun::train::{self, TrainConfig, Trainer};
+use planner::{BinDims, Rule};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// data1 | data2 | data3 (generated training sequences of that distribution), or mix (the
+    /// three in turn; held-back evaluation on all three).
+    #[arg(long, default_value = "data1")]
+    pub dataset: String,
+    /// Buffer capacity B.
+    #[arg(long, default_value_t = 12)]
+    pub buffer: usize,
+    /// Environment steps to train for.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue from `OUT/checkpoint.bin`.
+    #[arg(long)]
+    pub resume: bool,
+    /// Feasibility rule: code | paper | support:<threshold>.
+    #[arg(long, default_value = "code")]
+    pub rule: String,
+    #[arg(long)]
+    pub rotation: bool,
+    /// Reward: wasted | wasted-delta | constant | final-volume | item-count.
+    #[arg(long, default_value = "wasted")]
+    pub reward: String,
+    /// Weight α of the wasted-space ratio.
+    #[arg(long, default_value_t = 0.5)]
+    pub alpha: f32,
+    /// Train without the heuristic action masks (physics only): PUN-no-constraint.
+    #[arg(long)]
+    pub no_heuristic_masks: bool,
+    /// Trunk widths, five comma-separated numbers.
+    #[arg(long, default_value = "128,128,128,128,128")]
+    pub hidden: String,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr_final: f32,
+    /// Parallel environments.
+    #[arg(long, default_value_t = 10)]
+    pub envs: usize,
+    /// Rollout length per update (n of the n-step returns).
+    #[arg(long, default_value_t = 5)]
+    pub n_steps: usize,
+    #[arg(long, default_value_t = 0.95)]
+    pub gamma: f32,
+    #[arg(long, default_value_t = 0.01)]
+    pub entropy: f32,
+    #[arg(long, default_value_t = 0.5)]
+    pub value_coef: f32,
+    /// Probability of taking the lower-valued branch while training.
+    #[arg(long, default_value_t = 0.05)]
+    pub branch_eps: f32,
+    /// Evaluate (and checkpoint) every this many environment steps.
+    #[arg(long, default_value_t = 50_000)]
+    pub eval_every: u64,
+    /// Held-back sequences per evaluation.
+    #[arg(long, default_value_t = 100)]
+    pub eval_seqs: usize,
+    /// Stop cleanly after this many minutes of wall time (checkpoint and export included).
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
+}
+
+fn parse_hidden(s: &str) -> anyhow::Result<[usize; N_TRUNK]> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|t| t.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--hidden {s:?}"))?;
+    if v.len() != N_TRUNK || v.contains(&0) {
+        bail!("--hidden needs {N_TRUNK} positive widths, got {s:?}");
+    }
+    let mut out = [0; N_TRUNK];
+    out.copy_from_slice(&v);
+    Ok(out)
+}
+
+/// The MDP settings of a run.
+pub fn env_config(args: &TrainArgs, kind: DatasetKind) -> anyhow::Result<EnvConfig> {
+    let rule: Rule = args.rule.parse()?;
+    let reward: RewardKind = args.reward.parse().map_err(anyhow::Error::msg)?;
+    if args.buffer > planner::mdp::MAX_BUFFER {
+        bail!("--buffer at most {}", planner::mdp::MAX_BUFFER);
+    }
+    Ok(EnvConfig {
+        dims: BinDims::STANDARD,
+        rule,
+        rotation: args.rotation,
+        buffer: args.buffer,
+        reward,
+        alpha: args.alpha,
+        heuristic_masks: !args.no_heuristic_masks,
+        min_item_side: kind.min_side(),
+        ..EnvConfig::default()
+    })
+}
+
+fn run_spec(args: &TrainArgs) -> serde_json::Value {
+    serde_json::json!({
+        "dataset": args.dataset, "buffer": args.buffer, "seed": args.seed, "rule": args.rule,
+        "rotation": args.rotation, "reward": args.reward, "alpha": args.alpha,
+        "heuristic_masks": !args.no_heuristic_masks, "hidden": args.hidden, "lr": args.lr,
+        "lr_final": args.lr_final, "envs": args.envs, "n_steps": args.n_steps,
+        "gamma": args.gamma, "entropy": args.entropy, "value_coef": args.value_coef,
+        "branch_eps": args.branch_eps, "steps": args.steps,
+    })
+}
+
+fn checkpoint(t: &Trainer, args: &TrainArgs) -> Checkpoint {
+    Checkpoint {
+        header: Header {
+            net: t.net.cfg.clone(),
+            progress: t.progress.clone(),
+            adam_t: t.adam.t,
+            run: run_spec(args),
+        },
+        net: t.net.clone(),
+        adam: t.adam.clone(),
+    }
+}
+
+/// Observations of the states the arg-max policy visits on `n` calibration sequences (seeds
+/// disjoint from training, the held-back set and the test sets).
+pub fn calibration_states(
+    net: &planner::pun::Net,
+    env_cfg: EnvConfig,
+    kind: DatasetKind,
+    n: usize,
+) -> anyhow::Result<Vec<f32>> {
+    let mut agent = PunAgent::native(net.clone(), env_cfg.dims, env_cfg.rotation)?;
+    let mut env = PackUnpackEnv::new(env_cfg);
+    let mut states = Vec::new();
+    let mut obs = vec![0.0; env.obs_len()];
+    for seq in planner::dataset::generate_many(kind, env_cfg.dims, 2_000_000, n) {
+        env.reset(seq);
+        while !env.is_done() {
+            env.observe(&mut obs);
+            states.extend_from_slice(&obs);
+            let Some(d) = agent.decide(&env)? else { break };
+            env.step(d.action)?;
+        }
+    }
+    Ok(states)
+}
+
+fn export(t: &Trainer, kind: DatasetKind, out: &Path) -> anyhow::Result<()> {
+    std::fs::write(out.join("pun.onnx"), onnx::export_f32(&t.net))?;
+    let states = calibration_states(&t.net, t.cfg.env, kind, 50)?;
+    let calib = Calibration::from_states(&t.net, &states);
+    std::fs::write(out.join("pun-int8.onnx"), onnx::export_int8(&t.net, &calib))?;
+    Ok(())
+}
+
+fn write_plot(out: &Path) -> anyhow::Result<()> {
+    let pts = curve::read_csv(&out.join("curve.csv"))?;
+    let train: Vec<(u64, f64)> = pts
+        .iter()
+        .filter(|p| p.train_uti > 0.0)
+        .map(|p| (p.env_steps, p.train_uti))
+        .collect();
+    let eval: Vec<(u64, f64)> = pts.iter().map(|p| (p.env_steps, p.eval_uti)).collect();
+    let png = curve::plot(&[(train, [150, 150, 150]), (eval, [30, 80, 220])]);
+    std::fs::write(out.join("curve.png"), png)?;
+    Ok(())
+}
+
+pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+    let mix = args.dataset == "mix";
+    let Some(kind) = DatasetKind::parse(if mix { "data1" } else { &args.dataset })
+        .filter(|k| *k != DatasetKind::Rs)
+    else {
+        bail!("--dataset must be data1, data2, data3 or mix");
+    };
+    let env_cfg = env_config(&args, kind)?;
+    let mut cfg = TrainConfig::new(kind, env_cfg, args.seed, args.steps);
+    if mix {
+        cfg.mix = vec![DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3];
+    }
+    cfg.hidden = parse_hidden(&args.hidden)?;
+    cfg.lr = args.lr;
+    cfg.lr_final = args.lr_final;
+    cfg.n_envs = args.envs.max(1);
+    cfg.n_steps = args.n_steps.max(1);
+    cfg.gamma = args.gamma;
+    cfg.coefs.entropy = args.entropy;
+    cfg.coefs.value = args.value_coef;
+    cfg.branch_eps = args.branch_eps;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let ckpt_path = args.out.join("checkpoint.bin");
+    let csv_path = args.out.join("curve.csv");
+    let mut t = if args.resume {
+        let c = Checkpoint::load(&ckpt_path)?;
+        if c.header.net != cfg.net_config() {
+            bail!(
+                "checkpoint network {:?} differs from the requested one",
+                c.header.net
+            );
+        }
+        log::info!(
+            "resuming at update {} ({} env steps)",
+            c.header.progress.updates,
+            c.header.progress.env_steps
+        );
+        Trainer::with_state(cfg, c.net, c.adam, c.header.progress)
+    } else {
+        if csv_path.exists() {
+            std::fs::remove_file(&csv_path)?;
+        }
+        Trainer::new(cfg)
+    };
+    let held: Vec<planner::dataset::Sequence> = if mix {
+        cfg_mix_held(&env_cfg, args.eval_seqs)
+    } else {
+        train::held_out(kind, &env_cfg, args.eval_seqs)
+    };
+    let start = Instant::now();
+    let mut next_eval = if args.resume {
+        t.progress.env_steps + args.eval_every
+    } else {
+        0
+    };
+    let mut recent: Vec<f64> = Vec::new();
+    let mut last = train::UpdateStats::default();
+    let deadline = args.max_minutes.map(|m| m * 60.0);
+    log::info!(
+        "training PUN on {} B={} ({} parameters, {} envs × {} steps per update) for {} env steps",
+        kind.name(),
+        args.buffer,
+        t.net.params.len(),
+        t.cfg.n_envs,
+        t.cfg.n_steps,
+        args.steps
+    );
+    loop {
+        let done = t.progress.env_steps >= args.steps
+            || deadline.is_some_and(|d| start.elapsed().as_secs_f64() >= d);
+        if t.progress.env_steps >= next_eval || done {
+            let s: Summary = t.evaluate(&held);
+            let train_uti = if recent.is_empty() {
+                0.0
+            } else {
+                recent.iter().sum::<f64>() / recent.len() as f64
+            };
+            let p = CurvePoint {
+                updates: t.progress.updates,
+                env_steps: t.progress.env_steps,
+                episodes: t.progress.episodes,
+                wall_s: start.elapsed().as_secs_f64(),
+                train_uti,
+                eval_uti: s.uti,
+                eval_num: s.num,
+                eval_unpacks: s.unpacks,
+                loss: last_loss(&last),
+                entropy: last.loss.entropy,
+                lr: t.lr(),
+            };
+            eprintln!(
+                "[{:>6.0}s] steps {:>9}/{} episodes {:>7}  train Uti {:.3}  held-out Uti {:.3} Num {:.1} unpacks {:.2}  entropy {:.3}",
+                p.wall_s, p.env_steps, args.steps, p.episodes, p.train_uti, p.eval_uti,
+                p.eval_num, p.eval_unpacks, p.entropy
+            );
+            recent.clear();
+            curve::append_csv(&csv_path, &[p])?;
+            write_plot(&args.out)?;
+            checkpoint(&t, &args).save(&ckpt_path)?;
+            next_eval = t.progress.env_steps + args.eval_every;
+        }
+        if done {
+            break;
+        }
+        last = t.update();
+        recent.extend(t.take_finished().iter().map(|r| r.uti));
+    }
+    export(&t, kind, &args.out)?;
+    let final_eval = t.evaluate(&held);
+    let wall = start.elapsed().as_secs_f64();
+    let run = serde_json::json!({
+        "settings": run_spec(&args),
+        "wall_s": wall,
+        "updates": t.progress.updates,
+        "env_steps": t.progress.env_steps,
+        "episodes": t.progress.episodes,
+        "held_out": {"n": final_eval.n, "uti": final_eval.uti, "num": final_eval.num,
+                     "sta": final_eval.sta, "unpacks": final_eval.unpacks},
+    });
+    std::fs::write(
+        args.out.join("run.json"),
+        serde_json::to_string_pretty(&run)?,
+    )?;
+    eprintln!(
+        "done in {wall:.0}s: held-out Uti {:.3}; wrote {}/pun.onnx and pun-int8.onnx",
+        final_eval.uti,
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Held-back sequences of the three distributions, a third each.
+fn cfg_mix_held(env: &EnvConfig, n: usize) -> Vec<planner::dataset::Sequence> {
+    [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3]
+        .iter()
+        .flat_map(|k| train::held_out(*k, env, n.div_ceil(3)))
+        .collect()
+}
+
+fn last_loss(s: &train::UpdateStats) -> f32 {
+    s.loss.total
+}
