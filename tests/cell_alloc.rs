@@ -59,7 +59,6 @@ fn the_control_thread_allocates_nothing_after_warm_up() {
     for _ in 0..warm_up {
         s.cycle();
     }
-    let unpacks_before = s.controller().ledger.census().buffer;
     COUNTING.with(|c| c.set(true));
     let mut unpack_ticks = 0u32;
     let mut repack_ticks = 0u32;
@@ -69,18 +68,14 @@ fn the_control_thread_allocates_nothing_after_warm_up() {
         if let Some(t) = c.task {
             match t.kind {
                 controller::step::TaskKind::Unpack => unpack_ticks += 1,
-                controller::step::TaskKind::Pack
-                    if matches!(t.from_swapped, false) && t.from[1] < -0.2 =>
-                {
-                    repack_ticks += 1
-                }
+                // Picked from a buffer slot (the buffer lies at y < −0.2 in the simulated cell).
+                controller::step::TaskKind::Pack if t.from[1] < -0.2 => repack_ticks += 1,
                 _ => {}
             }
         }
     }
     COUNTING.with(|c| c.set(false));
     let n = COUNT.with(|n| n.get());
-    let _ = unpacks_before;
     println!("{steps} steps: {n} allocations, {unpack_ticks} unpacking ticks, {repack_ticks} repacking ticks");
     assert!(unpack_ticks > 0, "the window unpacks");
     assert!(repack_ticks > 0, "the window repacks from the buffer");

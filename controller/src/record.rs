@@ -218,6 +218,8 @@ impl CycleRecord {
 }
 
 /// A message to the logger thread (fixed size, `Copy`).
+// Fixed size on purpose: boxing the frame would allocate on the control thread.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug)]
 pub enum LogRecord {
     Cycle(CycleRecord),

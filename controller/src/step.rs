@@ -218,7 +218,7 @@ impl Controller {
             }
         }
         let watchdog = self.update_watchdog(&inp.robot);
-        out.heartbeat = inp.tick % self.cfg.heartbeat_ticks as u64 == 0;
+        out.heartbeat = inp.tick.is_multiple_of(self.cfg.heartbeat_ticks as u64);
         if inp.signals.shutdown {
             self.shutdown = true;
         }

@@ -98,7 +98,7 @@ impl Harness {
 
     /// Startup → new bin (3 items) → observe (empty) → decide → pack decision → fetch item
     /// → the first move issued.
-    fn to_first_move(&mut self) -> Outputs {
+    fn reach_first_move(&mut self) -> Outputs {
         self.step();
         assert_eq!(self.c.phase, Phase::NewBin);
         self.answer(DecisionKind::BinStarted { items: 3 }, 0, BinSpot::default());
@@ -132,8 +132,8 @@ impl Harness {
     }
 
     /// Completes moves until the grip; returns with the item gripped and the lift issued.
-    fn to_carrying(&mut self) {
-        self.to_first_move();
+    fn reach_carrying(&mut self) {
+        self.reach_first_move();
         self.robot.link = LinkEvent::Done; // above the item
         let o = self.step();
         assert!(matches!(o.command, Some(MotionCommand::MoveL { .. })));
@@ -155,7 +155,7 @@ impl Harness {
 fn watchdog_trips_after_exactly_the_configured_missed_packets() {
     let mut h = Harness::new();
     let n = h.c.config().watchdog_packets;
-    h.to_first_move();
+    h.reach_first_move();
     h.robot.fresh = false;
     for k in 1..n {
         h.step();
@@ -167,12 +167,12 @@ fn watchdog_trips_after_exactly_the_configured_missed_packets() {
     assert_eq!(o.command, Some(MotionCommand::Stop { a: 5.0 }));
     // A late packet whose timestamp shows the gap also counts.
     let mut g = Harness::new();
-    g.to_first_move();
+    g.reach_first_move();
     g.tick += n as u64; // n packets never arrived
     g.step();
     assert_eq!(g.c.interlock, Some(Interlock::RtdeWatchdog));
     let mut g = Harness::new();
-    g.to_first_move();
+    g.reach_first_move();
     g.tick += n as u64 - 1;
     g.step();
     assert_eq!(g.c.interlock, None);
@@ -196,7 +196,7 @@ fn heartbeat_has_the_configured_period() {
 #[test]
 fn a_move_that_does_not_finish_trips_its_timeout_at_the_exact_tick() {
     let mut h = Harness::new();
-    h.to_first_move();
+    h.reach_first_move();
     let issued = h.tick - 1;
     let limit = h.c.config().move_timeout_ticks as u64;
     while h.c.phase == Phase::Move {
@@ -214,7 +214,7 @@ fn trip_and_recover(
     why: Interlock,
 ) {
     let mut h = Harness::new();
-    h.to_carrying();
+    h.reach_carrying();
     set(&mut h.robot);
     let o = h.step();
     assert_eq!(h.c.phase, Phase::Stopped, "{why:?}");
@@ -282,7 +282,7 @@ fn every_robot_interlock_trips_with_its_reason_and_recovers() {
 #[test]
 fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
     let mut h = Harness::new();
-    h.to_carrying();
+    h.reach_carrying();
     h.robot.vacuum = false;
     let o = h.step();
     assert_eq!(h.c.interlock, Some(Interlock::VacuumLost));

@@ -141,9 +141,11 @@ impl RobotLink for UrLink {
     fn write_command(&mut self, out: &Outputs) {
         match out.command {
             Some(MotionCommand::MoveL { pose, v, a }) => {
-                if self.host.request(Request::MoveL { pose, v, a }).is_err() {
+                let r = Request::MoveL { pose, v, a };
+                if self.host.request(r).is_err() {
+                    // A new command replaces one in progress.
                     self.host = HostProtocol::new(self.host.sequence(), 0);
-                    let _ = self.host.request(Request::MoveL { pose, v, a });
+                    let _ = self.host.request(r);
                 }
             }
             Some(MotionCommand::Stop { a }) => {

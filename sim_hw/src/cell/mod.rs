@@ -206,7 +206,7 @@ impl SimCell {
     }
 
     fn bin_frame(&mut self, tick: u64) -> Option<BinObs> {
-        if tick % self.cfg.camera_period as u64 != 0 || tick < self.camera_frozen_until {
+        if !tick.is_multiple_of(self.cfg.camera_period as u64) || tick < self.camera_frozen_until {
             return None;
         }
         self.frame += 1;
@@ -280,7 +280,7 @@ impl BinCamera for SimCell {
 
 impl ConveyorCamera for SimCell {
     fn poll_item(&mut self, tick: u64) -> Option<ItemObs> {
-        if tick % self.cfg.camera_period as u64 != 0 {
+        if !tick.is_multiple_of(self.cfg.camera_period as u64) {
             return None;
         }
         self.world.at_pick().map(|item| ItemObs {

@@ -135,7 +135,7 @@ impl World {
         let gx = (p[0] - self.g.bin_origin[0]) / self.g.grid_m;
         let gy = (p[1] - self.g.bin_origin[1]) / self.g.grid_m;
         (gx >= 0.0 && gy >= 0.0 && gx < self.g.bin.l as f64 && gy < self.g.bin.w as f64)
-            .then(|| (gx as usize, gy as usize))
+            .then_some((gx as usize, gy as usize))
     }
 
     fn slot_near(&self, p: &[f64]) -> Option<usize> {
