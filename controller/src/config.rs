@@ -11,6 +11,7 @@ pub const MAX_ZONES: usize = 8;
 
 /// An axis-aligned box of the robot base frame (metres) that targets may lie in.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Zone {
     pub min: [f64; 3],
     pub max: [f64; 3],
@@ -24,6 +25,7 @@ impl Zone {
 
 /// Where things are (robot base frame, metres). The bin's axes are parallel to the base.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CellGeometry {
     /// Side of one grid cell.
     pub grid_m: f64,
@@ -120,6 +122,7 @@ impl CellGeometry {
 
 /// Every setting of the control step.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
     pub geometry: CellGeometry,
     /// Control period: the robot's RTDE period (s).

@@ -8,6 +8,7 @@
 //! * [`planner_thread`] and [`logger`] are the two helper threads; [`record`] is the binary
 //!   cycle log and its reader; [`replay`] re-runs a log and checks every output.
 
+pub mod cell_config;
 pub mod config;
 pub mod hw;
 pub mod interlock;

@@ -375,3 +375,23 @@ fn config_validation_names_the_field() {
     cfg.geometry.grid_m = 0.03;
     assert!(cfg.validate().unwrap_err().to_string().contains("`buffer`"));
 }
+
+#[test]
+fn shutdown_finishes_the_move_under_way_then_stops_the_program() {
+    let mut h = Harness::new();
+    h.reach_first_move();
+    let o = h.step_with(|i| i.signals.shutdown = true);
+    assert_eq!(h.c.phase, Phase::Move, "the move under way goes on");
+    assert!(!o.stop_program);
+    for _ in 0..10 {
+        h.step();
+        assert_eq!(h.c.phase, Phase::Move);
+    }
+    h.robot.link = LinkEvent::Done;
+    let o = h.step();
+    assert_eq!(h.c.interlock, Some(Interlock::Shutdown));
+    assert!(o.stop_program, "the robot program is stopped");
+    assert_eq!(o.command, None, "no new move after the one that finished");
+    h.step();
+    assert_eq!(h.c.phase, Phase::Finished);
+}

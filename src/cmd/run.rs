@@ -309,10 +309,21 @@ mod png {
 mod real {
     use std::path::Path;
 
+    use controller::cell_config::CellConfig;
+
     pub fn run(path: &Path) -> anyhow::Result<()> {
+        let cfg = CellConfig::load(path)?;
+        log::info!(
+            "{}: valid; robot {}:{}, cameras {} / {}",
+            path.display(),
+            cfg.robot.host,
+            cfg.robot.rtde_port,
+            cfg.cameras.bin_serial,
+            cfg.cameras.conveyor_serial
+        );
         anyhow::bail!(
-            "{}: the real-cell run (config validation, RealSense cameras, SIGTERM handling) is \
-             not wired up in this build; use --sim",
+            "{}: the configuration is valid, but the real-cell run loop (RealSense heightmaps, \
+             conveyor manifest, SIGTERM handling) is not wired up in this build; use --sim",
             path.display()
         )
     }

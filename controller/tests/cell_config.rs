@@ -1,0 +1,48 @@
+//! `cell.toml`: the example in deploy/ is valid; bad fields are refused by name.
+
+use controller::cell_config::CellConfig;
+
+const EXAMPLE: &str = include_str!("../../deploy/cell.toml");
+
+#[test]
+fn the_example_config_is_valid() {
+    let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
+    assert_eq!(c.robot.rtde_port, 30004);
+    assert_eq!(c.controller.buffer, 2);
+}
+
+fn error_of(from: &str, to: &str) -> String {
+    assert!(EXAMPLE.contains(from), "{from}");
+    CellConfig::from_toml_str(&EXAMPLE.replacen(from, to, 1), "cell.toml")
+        .unwrap_err()
+        .to_string()
+}
+
+#[test]
+fn bad_fields_are_named() {
+    assert!(error_of("speed = 0.5", "speed = nan").contains("`speed`"));
+    assert!(error_of("grid_m = 0.05", "grid_m = -1.0").contains("`geometry.grid_m`"));
+    assert!(error_of("host = \"192.168.1.10\"", "host = \"robot\"").contains("`robot.host`"));
+    assert!(error_of("buffer = 2", "buffer = 9").contains("`buffer`"));
+    assert!(error_of("watchdog_packets = 5", "watchdog_packets = 0").contains("`watchdog_packets`"));
+    assert!(error_of("watchdog_packets = 5", "watchdog_packtes = 5").contains("watchdog_packtes"));
+    assert!(error_of(
+        "conveyor_serial = \"123622270002\"",
+        "conveyor_serial = \"123622270001\""
+    )
+    .contains("`cameras.conveyor_serial`"));
+}
+
+#[test]
+fn a_missing_calibration_is_refused() {
+    let dir = std::env::temp_dir().join(format!("cell-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("cell.toml");
+    std::fs::write(
+        &path,
+        EXAMPLE.replace("/etc/cell/calibration.toml", "nope.toml"),
+    )
+    .unwrap();
+    let e = CellConfig::load(&path).unwrap_err().to_string();
+    assert!(e.contains("calibration") && e.contains("nope.toml"), "{e}");
+}
