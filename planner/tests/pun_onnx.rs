@@ -90,7 +90,7 @@ fn int8_runs_integer_products_and_agrees_with_f32() {
     let ops = describe_ops(q.model());
     let int_products = ops.iter().filter(|(_, t)| t.contains("I32")).count();
     assert!(
-        int_products >= N_TRUNK + 1,
+        int_products > N_TRUNK,
         "expected integer matrix products in the optimized int8 graph, got {ops:?}"
     );
     // Same decisions on states of evaluation episodes (other sequences than the calibration).

@@ -36,7 +36,7 @@ pub enum UnpackMode {
 
 /// Where the network runs.
 pub enum Backend {
-    Native { net: Box<Net>, ws: Workspace },
+    Native { net: Box<Net>, ws: Box<Workspace> },
     Tract(Box<TractNet>),
 }
 
@@ -77,7 +77,8 @@ pub fn choose_branch(pack_valid: bool, unpack_valid: bool, vp: f32, vu: f32) -> 
 /// Model buffer capacity from its observation length (`4·L·W + 3·B + 1`).
 pub fn model_buffer(cfg: &NetConfig, dims: BinDims) -> Option<usize> {
     let base = 4 * dims.cells() + 1;
-    (cfg.obs_len >= base && (cfg.obs_len - base) % 3 == 0).then(|| (cfg.obs_len - base) / 3)
+    (cfg.obs_len >= base && (cfg.obs_len - base).is_multiple_of(3))
+        .then(|| (cfg.obs_len - base) / 3)
 }
 
 /// Copies an environment observation (buffer capacity `env_b`) into the layout of a model with
@@ -182,7 +183,7 @@ impl PunAgent {
         PunAgent::new(
             Backend::Native {
                 net: Box::new(net),
-                ws: Workspace::new(),
+                ws: Box::new(Workspace::new()),
             },
             dims,
             rotation,

@@ -230,8 +230,11 @@ fn short(v: u64) -> String {
     }
 }
 
-/// Plots utilization series against environment steps: `(points, colour)` each.
-pub fn plot(series: &[(Vec<(u64, f64)>, [u8; 3])]) -> Vec<u8> {
+/// One plotted line: (environment steps, utilization) points and an RGB colour.
+pub type Series = (Vec<(u64, f64)>, [u8; 3]);
+
+/// Plots utilization series against environment steps.
+pub fn plot(series: &[Series]) -> Vec<u8> {
     let (w, h) = (800usize, 500usize);
     let (ml, mr, mt, mb) = (60i64, 20i64, 20i64, 40i64);
     let mut c = Canvas::new(w, h);

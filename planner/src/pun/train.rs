@@ -147,7 +147,7 @@ impl Trainer {
     /// A trainer resuming from saved parameters, optimizer and counters. The environments start
     /// fresh episodes from `progress.next_seq`.
     pub fn with_state(cfg: TrainConfig, net: Net, adam: Adam, mut progress: Progress) -> Trainer {
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_70a1);
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x005e_ed0f_70a1);
         if let Ok(pos) = progress.rng_word_pos.parse::<u128>() {
             rng.set_word_pos(pos);
         }
@@ -301,8 +301,8 @@ impl Trainer {
                 };
             }
         }
-        for e in 0..ne {
-            let mut ret = boot[e];
+        for (e, &b) in boot.iter().enumerate() {
+            let mut ret = b;
             for t in (0..ns).rev() {
                 let i = t * ne + e;
                 if self.dones[i] {
