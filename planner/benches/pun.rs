@@ -2,7 +2,7 @@
 //! environment steps per second as the trainer drives them, and samples per second of the
 //! A2C update.
 //!
-//! Uses `models/pun-data1.onnx` (and its int8 twin) when present, else a freshly initialised
+//! Uses `models/pun.onnx` (and its int8 twin) when present, else a freshly initialised
 //! network of the default shape exported on the spot.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -25,8 +25,8 @@ fn env_cfg() -> EnvConfig {
 fn models() -> (Vec<u8>, Vec<u8>, &'static str) {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     if let (Ok(f), Ok(q)) = (
-        std::fs::read(dir.join("pun-data1.onnx")),
-        std::fs::read(dir.join("pun-data1-int8.onnx")),
+        std::fs::read(dir.join("pun.onnx")),
+        std::fs::read(dir.join("pun-int8.onnx")),
     ) {
         return (f, q, "shipped");
     }
