@@ -201,9 +201,9 @@ fn movej_and_movel_through_our_program_reach_their_targets() {
     assert_eq!(ev, HostEvent::Done);
     assert!(ticks > 100, "a real move takes time: {ticks}");
     let st = h.state();
-    for i in 0..6 {
-        assert!((st.q[i] - target[i]).abs() < 1e-9, "joint {i}: {:?}", st.q);
-        assert!((s.state.actual_q[i] - target[i]).abs() < 1e-9);
+    for (i, t) in target.iter().enumerate() {
+        assert!((st.q[i] - t).abs() < 1e-9, "joint {i}: {:?}", st.q);
+        assert!((s.state.actual_q[i] - t).abs() < 1e-9);
     }
 
     let mut pose = s.state.actual_tcp_pose;

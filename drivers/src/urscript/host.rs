@@ -338,7 +338,8 @@ mod tests {
 
     #[test]
     fn interlocks_abort() {
-        let cases: [(fn(&mut RobotState), AbortReason); 4] = [
+        type Spoil = fn(&mut RobotState);
+        let cases: [(Spoil, AbortReason); 4] = [
             (
                 |s| s.safety_status_bits = (1 << 2) | (1 << 10),
                 AbortReason::ProtectiveStop,

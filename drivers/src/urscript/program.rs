@@ -192,15 +192,25 @@ mod tests {
 
     #[test]
     fn invalid_parameters_are_rejected() {
-        let mut p = ProgramParams::default();
-        p.name = "bad name".into();
-        assert!(p.validate().is_err());
-        let mut p = ProgramParams::default();
-        p.watchdog_hz = f64::NAN;
-        assert!(p.validate().is_err());
-        let mut p = ProgramParams::default();
-        p.suction_output = 8;
-        assert!(p.validate().is_err());
+        let d = ProgramParams::default;
+        assert!(ProgramParams {
+            name: "bad name".into(),
+            ..d()
+        }
+        .validate()
+        .is_err());
+        assert!(ProgramParams {
+            watchdog_hz: f64::NAN,
+            ..d()
+        }
+        .validate()
+        .is_err());
+        assert!(ProgramParams {
+            suction_output: 8,
+            ..d()
+        }
+        .validate()
+        .is_err());
         assert_eq!(parse_header("def other():\n  textmsg(1)\nend\n"), None);
     }
 }

@@ -111,7 +111,10 @@ pub struct SimConfig {
 }
 
 /// A comfortable start pose above the table.
-pub const HOME_Q: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+pub const HOME_Q: [f64; 6] = {
+    use std::f64::consts::FRAC_PI_2;
+    [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0]
+};
 
 impl Default for SimConfig {
     fn default() -> Self {

@@ -52,7 +52,7 @@ impl Default for Limits {
             joint_max: [two_pi; 6],
             tcp_min: [-0.9, -0.9, -0.05],
             tcp_max: [0.9, 0.9, 1.0],
-            max_joint_speed: 3.14,
+            max_joint_speed: std::f64::consts::PI,
             max_joint_accel: 15.0,
             max_tcp_speed: 1.0,
             max_tcp_accel: 5.0,
@@ -390,11 +390,17 @@ impl Robot {
             }
         }
         self.tcp_pose = tcp_pose(&self.q);
-        for i in 0..6 {
-            self.qd[i] = (self.q[i] - prev_q[i]) / dt;
+        for ((qd, q), p) in self.qd.iter_mut().zip(&self.q).zip(&prev_q) {
+            *qd = (q - p) / dt;
         }
-        for i in 0..3 {
-            self.tcp_speed[i] = (self.tcp_pose[i] - prev_pose[i]) / dt;
+        for ((v, x), p) in self
+            .tcp_speed
+            .iter_mut()
+            .zip(&self.tcp_pose)
+            .zip(&prev_pose)
+            .take(3)
+        {
+            *v = (x - p) / dt;
         }
         self.update_inputs();
     }
