@@ -24,12 +24,12 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
     /// Evaluate packing policies over a benchmark dataset.
     Eval(cmd::eval::EvalArgs),
-    /// Train PUN (A2C) and export it to ONNX.
-    Train(cmd::train::TrainArgs),
     /// Calibrate cameras and the bin frame (extrinsics, bin-frame, check, --sim-auto N).
     Calibrate(cmd::calibrate::CalibrateArgs),
     /// Print the bin heightmap of a depth recording.
     Heightmap(cmd::heightmap::HeightmapArgs),
+    /// Train PUN (A2C) and export it to ONNX.
+    Train(cmd::train::TrainArgs),
     /// Run a simulated UR5 controller (RTDE, dashboard, script port) on loopback.
     SimUr5(cmd::sim_ur5::SimUr5Args),
 }
@@ -42,9 +42,9 @@ fn main() -> anyhow::Result<()> {
         Command::Replay(args) => cmd::replay::run(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Eval(args) => cmd::eval::run(args),
-        Command::Train(args) => cmd::train::run(args),
         Command::Calibrate(args) => cmd::calibrate::run(args),
         Command::Heightmap(args) => cmd::heightmap::run(args),
+        Command::Train(args) => cmd::train::run(args),
         Command::SimUr5(args) => cmd::sim_ur5::run(args),
     }
 }

@@ -1,10 +1,10 @@
 //! One module per `cell` subcommand.
+pub mod bench;
 pub mod calibrate;
 pub mod eval;
-pub mod pun_eval;
-pub mod train;
 pub mod heightmap;
-pub mod sim_ur5;
-pub mod bench;
+pub mod pun_eval;
 pub mod replay;
 pub mod run;
+pub mod sim_ur5;
+pub mod train;
