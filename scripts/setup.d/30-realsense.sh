@@ -88,8 +88,8 @@ fi
 # shellcheck disable=SC1091
 . "$SHIM/env.sh"
 cargo test -p cell --features realsense --test realsense_bag --no-run
-# librealsense's playback has been seen to hang in teardown on this stand-in (threads parked
-# on a futex, no CPU) after the test's checks; bound it so CI cannot hang. A timeout is reported
+# The test has been seen to hang inside librealsense on this stand-in (threads parked on a
+# futex, no CPU, for minutes); bound it so CI cannot hang. A timeout is reported
 # loudly and not counted; a failed assertion still fails the run.
 rc=0
 LD_PRELOAD="$LIBPYTHON" timeout --kill-after=10 "${CELL_RS_TEST_TIMEOUT:-240}" \

@@ -168,7 +168,7 @@ pub fn evaluate(
                     run_episode(env, &mut agent)
                 };
                 let done = progress.fetch_add(1, Ordering::Relaxed) + 1;
-                if total >= 1000 && done % (total / 4).max(1) == 0 {
+                if total >= 1000 && done.is_multiple_of((total / 4).max(1)) {
                     eprintln!("  {name}: {done}/{total} sequences");
                 }
                 r

@@ -49,9 +49,9 @@ fn fused_noisy_render_matches_the_scene() {
                 })
                 .unwrap();
             let truth = scene.heightmap();
-            for i in 0..100 {
+            for (i, want) in truth.iter().enumerate().take(100) {
                 if !hm.invalid[i] {
-                    assert_eq!(hm.heights[i], truth[i], "{w}x{h} seed {seed} cell {i}");
+                    assert_eq!(hm.heights[i], *want, "{w}x{h} seed {seed} cell {i}");
                 }
             }
         }
