@@ -9,6 +9,7 @@
 use crate::bin::Bin;
 use crate::geometry::{Orientation, Placement};
 use crate::heightmap::CellMask;
+use crate::heuristics::Space;
 use crate::policy::{dbl_score, pick_min, PackContext, Policy};
 
 #[derive(Default)]
@@ -29,30 +30,27 @@ impl ExtremePoint {
     }
 }
 
-/// Projects (x, y, z) along −y: the largest box face y-end in front of it, or the wall.
-fn project_y(bin: &Bin, x: u8, y: u8, z: u8) -> u8 {
+/// Projects the point `pt` = (x, y, z) along −`axis` (0 = x, 1 = y): the largest face end on
+/// that axis of a box in front of it whose other two extents contain the point, or the wall.
+fn project(bin: &Bin, axis: usize, pt: [u8; 3]) -> u8 {
     bin.items()
         .iter()
-        .map(|i| i.placement)
-        .filter(|p| {
-            p.x <= x && x < p.x + p.size.l && p.z <= z && z < p.top() && p.y + p.size.w <= y
+        .map(|i| Space::of_placement(&i.placement))
+        .filter(|b| {
+            (0..3).all(|a| a == axis || (b.lo[a] <= pt[a] && pt[a] < b.hi[a]))
+                && b.hi[axis] <= pt[axis]
         })
-        .map(|p| p.y + p.size.w)
+        .map(|b| b.hi[axis])
         .max()
         .unwrap_or(0)
 }
 
-/// Projects (x, y, z) along −x.
 fn project_x(bin: &Bin, x: u8, y: u8, z: u8) -> u8 {
-    bin.items()
-        .iter()
-        .map(|i| i.placement)
-        .filter(|p| {
-            p.y <= y && y < p.y + p.size.w && p.z <= z && z < p.top() && p.x + p.size.l <= x
-        })
-        .map(|p| p.x + p.size.l)
-        .max()
-        .unwrap_or(0)
+    project(bin, 0, [x, y, z])
+}
+
+fn project_y(bin: &Bin, x: u8, y: u8, z: u8) -> u8 {
+    project(bin, 1, [x, y, z])
 }
 
 impl Policy for ExtremePoint {
