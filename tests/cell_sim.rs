@@ -195,3 +195,98 @@ fn target_outside_the_zones_stops_before_moving() {
     assert_eq!(c.interlock, Some(Interlock::TargetOutsideZone));
     assert_eq!(c.ledger.census().total(), 4);
 }
+
+#[test]
+fn a_blind_bin_camera_stops_safely_and_the_bin_is_finished_after() {
+    // Every depth pixel missing while the empty bin is first observed: fused through the real
+    // perception path, every cell is a hole; the controller refuses the frame with its own
+    // reason (no panic, no plan made on it) and resumes once the camera sees again.
+    fault_run(Fault::CameraBlind(600), 0, Interlock::CameraHoles);
+}
+
+#[test]
+fn camera_noise_runs_through_fusion() {
+    let mut spec = spec(1, 4, 2, 10);
+    spec.cell.camera_noise = sim_hw::cell::CameraNoise::d435(4, None);
+    let total: usize = spec.cell.manifests.iter().map(|m| m.len()).sum();
+    let (s, utis) = run(spec, None);
+    assert_eq!(utis.len(), 1);
+    let l = &s.controller().ledger;
+    assert_eq!((l.shipped + l.rejected_total + l.returned) as usize, total);
+    let p = s.runner.hw.perception;
+    // Fresh frames after every change of the bin and every few frames in between.
+    assert!(p.frames > 10 && p.frames * 10 > p.reused, "{p:?}");
+}
+
+#[test]
+fn a_displaced_item_is_reconciled_and_packing_continues_on_the_observed_bin() {
+    use controller::io::{DecisionKind, HOLE};
+    use planner::geometry::{BinDims, Item};
+    use planner::{Heightmap, Rule};
+    let mut spec = spec(1, 6, 2, 14);
+    let total: usize = spec.cell.manifests.iter().map(|m| m.len()).sum();
+    // The first item released into the bin lands one cell off along y.
+    spec.faults = vec![(0, Fault::Displace(0, 1))];
+    let log = tmp("displaced.log");
+    let (s, utis) = run(spec, Some(&log));
+    let c = s.controller();
+    let w = &s.runner.hw.world;
+    assert_eq!(w.displaced, 1);
+    assert!(
+        c.reconciles >= 1,
+        "the model was reconciled with the camera"
+    );
+    assert!(c.trip_log.is_empty(), "no safe stop: {:?}", c.trip_log);
+    assert_eq!(utis.len(), 1);
+    let l = &c.ledger;
+    assert_eq!(
+        (l.shipped + l.rejected_total + l.returned) as usize,
+        total,
+        "no item lost"
+    );
+    assert_eq!(w.finished[0].boxes.len() as u32, l.shipped);
+    assert!(
+        l.shipped >= 4,
+        "packing went on after the slip ({})",
+        l.shipped
+    );
+    // Every placement after the reconciliation lands where the rule puts it on the heightmap
+    // the bin camera showed just before the decision.
+    let bytes = std::fs::read(&log).unwrap();
+    let mut r = LogReader::open(std::io::Cursor::new(&bytes)).unwrap();
+    let (mut frame, mut reconciled, mut checked) = (None, false, 0);
+    while let Some(rec) = r.next_record().unwrap() {
+        match rec {
+            LogRecord::Bin { obs, .. } => frame = Some(obs),
+            LogRecord::Decision { d, .. } => match d.kind {
+                DecisionKind::Reconciled { moved } => {
+                    assert!(moved, "the slipped item was found");
+                    reconciled = true;
+                }
+                DecisionKind::Pack if reconciled => {
+                    let f = frame.unwrap();
+                    let s = d.spot;
+                    let cells = (s.x..s.x + s.size.l).flat_map(|x| {
+                        (s.y..s.y + s.size.w).map(move |y| x as usize * 10 + y as usize)
+                    });
+                    if cells.clone().any(|k| f.heights[k] == HOLE) {
+                        continue;
+                    }
+                    let rows: Vec<&[u8]> = f.heights[..100].chunks(10).collect();
+                    let hm = Heightmap::from_rows(BinDims::STANDARD, &rows);
+                    let size = Item::new(s.size.l, s.size.w, s.size.h);
+                    assert_eq!(
+                        Rule::Code.check(&hm, size, s.x as usize, s.y as usize),
+                        Some(s.z),
+                        "pack of item {} at {s:?} on the observed heightmap",
+                        d.seq
+                    );
+                    checked += 1;
+                }
+                _ => {}
+            },
+            _ => {}
+        }
+    }
+    assert!(reconciled && checked >= 3, "checked {checked} placements");
+}

@@ -25,10 +25,12 @@ pub enum Interlock {
     ConveyorEmpty = 18,
     CameraHoles = 19,
     Shutdown = 20,
+    /// The bin camera shows a bin the planner's model cannot explain (an item is missing).
+    BinMismatch = 21,
 }
 
 impl Interlock {
-    pub const ALL: [Interlock; 20] = [
+    pub const ALL: [Interlock; 21] = [
         Interlock::RobotNotRunning,
         Interlock::ProtectiveStop,
         Interlock::EmergencyStop,
@@ -49,6 +51,7 @@ impl Interlock {
         Interlock::ConveyorEmpty,
         Interlock::CameraHoles,
         Interlock::Shutdown,
+        Interlock::BinMismatch,
     ];
 
     pub fn code(self) -> u8 {
@@ -81,6 +84,7 @@ impl Interlock {
             Interlock::ConveyorEmpty => "conveyor-empty",
             Interlock::CameraHoles => "camera-holes",
             Interlock::Shutdown => "shutdown",
+            Interlock::BinMismatch => "bin-mismatch",
         }
     }
 
@@ -95,6 +99,7 @@ impl Interlock {
                 | Interlock::VacuumLost
                 | Interlock::MoveTimeout
                 | Interlock::ProgramError
+                | Interlock::BinMismatch
         )
     }
 }

@@ -70,13 +70,17 @@ pub struct ItemObs {
     pub item: Item,
 }
 
+/// A bin cell the camera could not measure (occluded, no depth): unknown, never guessed.
+pub const HOLE: u8 = u8::MAX;
+
 /// The bin camera's heightmap (grid units), row-major over the bin's L×W cells.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct BinObs {
     pub frame: u32,
     /// Tick at which the frame was captured.
     pub captured: u64,
-    /// Cells the camera could not see (holes); more than a quarter of the bin is refused.
+    /// Cells the camera could not see (holes, [`HOLE`] in `heights`); more than a quarter of
+    /// the bin is refused.
     pub holes: u16,
     pub heights: [u8; MAX_CELLS],
 }
@@ -134,12 +138,35 @@ pub enum PlanRequest {
     /// The next action after `step` decisions of this bin were carried out (asking again
     /// with the same `step` gets the same answer).
     Decide { id: u32, bin: u32, step: u32 },
+    /// As `Decide`, after the planner asked for the next conveyor item ([`DecisionKind::Fetch`]):
+    /// it arrived and the conveyor camera measured it as `item`.
+    Arrived {
+        id: u32,
+        bin: u32,
+        step: u32,
+        item: Item,
+    },
+    /// The bin camera's frame after `step` decisions differs from the model: reconcile the
+    /// model with it (the frame travels with the request). `last` is the item placed last
+    /// ([`NO_SEQ`] if none).
+    Reconcile {
+        id: u32,
+        bin: u32,
+        step: u32,
+        last: u32,
+    },
 }
+
+/// "No item" in a sequence-number field.
+pub const NO_SEQ: u32 = u32::MAX;
 
 impl PlanRequest {
     pub fn id(&self) -> u32 {
         match *self {
-            PlanRequest::NewBin { id, .. } | PlanRequest::Decide { id, .. } => id,
+            PlanRequest::NewBin { id, .. }
+            | PlanRequest::Decide { id, .. }
+            | PlanRequest::Arrived { id, .. }
+            | PlanRequest::Reconcile { id, .. } => id,
         }
     }
 }
@@ -182,6 +209,13 @@ pub enum DecisionKind {
     BinFull,
     /// No more bins to pack.
     Finished,
+    /// The current item is the next one on the conveyor: bring it, measure it, and ask again
+    /// ([`PlanRequest::Arrived`]).
+    Fetch,
+    /// The model now explains the bin camera's frame; if `moved`, item `seq` lies at `spot`.
+    Reconciled { moved: bool },
+    /// The frame cannot be explained from the items the model has (an item is missing).
+    Unexplained,
 }
 
 /// The planner's answer (fixed size).

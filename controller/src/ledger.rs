@@ -158,6 +158,14 @@ impl Ledger {
             .map(|i| i as u32)
     }
 
+    /// The item at the conveyor's pick position, if any.
+    pub fn at_pick(&self) -> Option<u32> {
+        self.entries()
+            .iter()
+            .position(|e| e.location == ItemLocation::AtPick)
+            .map(|i| i as u32)
+    }
+
     /// The item in buffer slot `k`.
     pub fn in_slot(&self, k: u8) -> Option<u32> {
         self.entries()

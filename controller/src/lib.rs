@@ -5,7 +5,8 @@
 //! * [`hw`] holds the hardware traits the simulated and the real cell implement, and
 //!   [`runner`] the control thread that reads them, steps, writes them and logs.
 //! * [`interlock`] names every reason the cell stops safely; [`ledger`] tracks every item.
-//! * [`planner_thread`] and [`logger`] are the two helper threads; [`record`] is the binary
+//! * [`planner_thread`] and [`logger`] are the two helper threads; [`online_bin`] is the
+//!   planner's model of the bin, fed item by item and reconciled with the bin camera; [`record`] is the binary
 //!   cycle log and its reader; [`replay`] re-runs a log and checks every output.
 
 pub mod cell_config;
@@ -15,6 +16,7 @@ pub mod interlock;
 pub mod io;
 pub mod ledger;
 pub mod logger;
+pub mod online_bin;
 pub mod planner_thread;
 pub mod record;
 pub mod replay;

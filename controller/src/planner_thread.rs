@@ -1,39 +1,51 @@
 //! The planner thread: answers [`PlanRequest`]s with fixed-size [`Decision`]s through bounded
-//! channels. It owns the pack-and-unpack MDP of the current bin and the policy; asking again
+//! channels. It owns the online model of the current bin ([`OnlineBin`]) and the policy. It
+//! never sees a bin's item sequence: it knows how many items each bin's order has, and each
+//! item only once the conveyor camera has measured it ([`PlanRequest::Arrived`]). Asking again
 //! for the same step returns the same answer, so a retry after a safe stop is harmless.
 
-use crate::io::{BinSpot, Decision, DecisionKind, PlanRequest};
+use crate::io::{BinObs, BinSpot, Decision, DecisionKind, PlanRequest, NO_SEQ};
+use crate::online_bin::{Next, OnlineBin, Reconciled};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
-use planner::dataset::Sequence;
-use planner::geometry::{Item, Orientation};
+use planner::geometry::{Item, Orientation, Placement};
 use planner::heuristics;
-use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+use planner::mdp::{Action, EnvConfig, UnpackRule};
 use std::time::Duration;
 
-/// What the planner plays: a heuristic policy plus an unpacking rule on one MDP per bin, over
-/// the manifests of the bins (one conveyor sequence per bin).
+/// What the planner plays: a heuristic policy plus an unpacking rule, one online model per bin,
+/// for bins whose orders have `orders[k]` items.
 #[derive(Clone, Debug)]
 pub struct PlannerSpec {
     pub policy: String,
     pub unpack: UnpackRule,
     pub seed: u64,
     pub env: EnvConfig,
-    pub manifests: Vec<Sequence>,
+    pub orders: Vec<usize>,
 }
+
+/// How far (cells) a placed item is searched for when the bin camera disagrees.
+pub const SLIP_REACH: u8 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerError {
     #[error("unknown policy {0:?}")]
     UnknownPolicy(String),
-    #[error("bin manifest {bin} has {len} items; at most {max} are supported")]
+    #[error("bin order {bin} has {len} items; at most {max} are supported")]
     ManifestTooLong { bin: usize, len: usize, max: usize },
     #[error("cannot start the planner thread: {0}")]
     Spawn(#[from] std::io::Error),
 }
 
+/// A request with the bin frame it is about (for [`PlanRequest::Reconcile`]); fixed size.
+#[derive(Clone, Copy, Debug)]
+struct Message {
+    req: PlanRequest,
+    seen: Option<BinObs>,
+}
+
 /// The planner as the control thread sees it.
 pub struct PlannerLink {
-    tx: Sender<PlanRequest>,
+    tx: Sender<Message>,
     rx: Receiver<Decision>,
     /// Lockstep (simulation): the answer is delivered exactly `latency` ticks after the
     /// request, waiting for the thread if needed, so runs are reproducible.
@@ -47,16 +59,16 @@ impl PlannerLink {
         if heuristics::by_name(&spec.policy, 0, 1).is_none() {
             return Err(PlannerError::UnknownPolicy(spec.policy));
         }
-        for (bin, m) in spec.manifests.iter().enumerate() {
-            if m.len() > crate::ledger::MAX_ITEMS {
+        for (bin, &len) in spec.orders.iter().enumerate() {
+            if len > crate::ledger::MAX_ITEMS {
                 return Err(PlannerError::ManifestTooLong {
                     bin,
-                    len: m.len(),
+                    len,
                     max: crate::ledger::MAX_ITEMS,
                 });
             }
         }
-        let (tx, req_rx) = bounded::<PlanRequest>(4);
+        let (tx, req_rx) = bounded::<Message>(4);
         let (dec_tx, rx) = bounded::<Decision>(4);
         let handle = std::thread::Builder::new()
             .name("planner".into())
@@ -73,9 +85,14 @@ impl PlannerLink {
         })
     }
 
-    /// Sends a request (never waits; a full queue drops it and the controller's timeout acts).
-    pub fn request(&mut self, tick: u64, r: PlanRequest) {
-        match self.tx.try_send(r) {
+    /// Sends a request with the bin frame it concerns, if any (never waits; a full queue drops
+    /// it and the controller's timeout acts).
+    pub fn request(&mut self, tick: u64, r: PlanRequest, seen: Option<&BinObs>) {
+        let m = Message {
+            req: r,
+            seen: seen.copied(),
+        };
+        match self.tx.try_send(m) {
             Ok(()) => self.outstanding = Some(tick),
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 log::warn!("planner request dropped")
@@ -121,16 +138,15 @@ impl Drop for PlannerLink {
 
 struct BinState {
     bin: u32,
-    env: PackUnpackEnv,
-    agent: HeuristicAgent,
+    model: OnlineBin,
     answered: u32,
     last: Option<Decision>,
 }
 
-fn serve(spec: PlannerSpec, rx: Receiver<PlanRequest>, tx: Sender<Decision>) {
+fn serve(spec: PlannerSpec, rx: Receiver<Message>, tx: Sender<Decision>) {
     let mut cur: Option<BinState> = None;
-    for req in rx {
-        let d = answer(&spec, &mut cur, req);
+    for m in rx {
+        let d = answer(&spec, &mut cur, m.req, m.seen.as_ref());
         if tx.send(d).is_err() {
             break;
         }
@@ -147,109 +163,133 @@ fn reply(id: u32, kind: DecisionKind) -> Decision {
     }
 }
 
-/// One answer (public for tests and replay tools).
-fn answer(spec: &PlannerSpec, cur: &mut Option<BinState>, req: PlanRequest) -> Decision {
+fn answer(
+    spec: &PlannerSpec,
+    cur: &mut Option<BinState>,
+    req: PlanRequest,
+    seen: Option<&BinObs>,
+) -> Decision {
     match req {
         PlanRequest::NewBin { id, bin } => {
-            let Some(seq) = spec.manifests.get(bin as usize) else {
+            let Some(&n) = spec.orders.get(bin as usize) else {
                 return reply(id, DecisionKind::Finished);
             };
-            let items = seq.len() as u16;
             if cur.as_ref().map(|c| c.bin) != Some(bin) {
                 let seed = spec.seed.wrapping_add(bin as u64);
                 let policy = heuristics::by_name(&spec.policy, seed, spec.env.min_item_side);
                 let Some(policy) = policy else {
                     return reply(id, DecisionKind::Finished);
                 };
-                let mut env = PackUnpackEnv::new(spec.env);
-                env.reset(seq.clone());
-                let mut agent = HeuristicAgent::new(policy, spec.unpack, seed);
-                agent.reset(&env);
                 *cur = Some(BinState {
                     bin,
-                    env,
-                    agent,
+                    model: OnlineBin::new(spec.env, n, policy, spec.unpack, seed),
                     answered: 0,
                     last: None,
                 });
             }
-            reply(id, DecisionKind::BinStarted { items })
+            reply(id, DecisionKind::BinStarted { items: n as u16 })
         }
         PlanRequest::Decide { id, bin, step } => {
             let Some(st) = cur.as_mut().filter(|c| c.bin == bin) else {
                 return reply(id, DecisionKind::BinFull);
             };
-            if step + 1 == st.answered {
-                if let Some(mut d) = st.last {
-                    d.id = id;
-                    return d;
+            if let Some(d) = retry(st, id, step) {
+                return d;
+            }
+            decide(st, id, step)
+        }
+        PlanRequest::Arrived {
+            id,
+            bin,
+            step,
+            item,
+        } => {
+            let Some(st) = cur.as_mut().filter(|c| c.bin == bin) else {
+                return reply(id, DecisionKind::BinFull);
+            };
+            if let Some(d) = retry(st, id, step) {
+                return d;
+            }
+            if st.model.arrive(item).is_none() {
+                log::warn!("planner: an item arrived that the order did not expect");
+                return reply(id, DecisionKind::Unexplained);
+            }
+            decide(st, id, step)
+        }
+        PlanRequest::Reconcile { id, bin, last, .. } => {
+            let Some(st) = cur.as_mut().filter(|c| c.bin == bin) else {
+                return reply(id, DecisionKind::Unexplained);
+            };
+            let Some(seen) = seen else {
+                return reply(id, DecisionKind::Unexplained);
+            };
+            let last = (last != NO_SEQ).then_some(last);
+            match st.model.reconcile(&seen.heights, last, SLIP_REACH) {
+                Reconciled::Explained { moved, obstacles } => {
+                    log::debug!(
+                        "planner: bin {bin} reconciled with frame {}: moved {moved:?}, \
+                         {obstacles} obstacle columns",
+                        seen.frame
+                    );
+                    let mut d = reply(
+                        id,
+                        DecisionKind::Reconciled {
+                            moved: moved.is_some(),
+                        },
+                    );
+                    if let Some((seq, p)) = moved {
+                        d.seq = seq;
+                        d.spot = spot_of(&p);
+                        if let Some(it) = st.model.bin().items().iter().find(|i| i.seq == seq) {
+                            d.item = it.item;
+                        }
+                    }
+                    d
                 }
-            }
-            let d = decide(st, id);
-            st.answered = step + 1;
-            st.last = Some(d);
-            d
-        }
-    }
-}
-
-fn decide(st: &mut BinState, id: u32) -> Decision {
-    let env = &mut st.env;
-    if env.is_done() {
-        return reply(id, DecisionKind::BinFull);
-    }
-    let Some(a) = st.agent.act(env) else {
-        return reply(id, DecisionKind::BinFull);
-    };
-    let Some(cur) = env.current() else {
-        return reply(id, DecisionKind::BinFull);
-    };
-    match a {
-        Action::Pack { .. } => {
-            if env.step(a).is_err() {
-                return reply(id, DecisionKind::BinFull);
-            }
-            let Some(p) = env.bin().items().iter().find(|p| p.seq == cur.seq) else {
-                return reply(id, DecisionKind::BinFull);
-            };
-            Decision {
-                id,
-                kind: DecisionKind::Pack,
-                seq: cur.seq,
-                item: cur.item,
-                spot: spot_of(p),
-            }
-        }
-        Action::Unpack { x, y } => {
-            let bin = env.bin();
-            let found =
-                bin.items().iter().enumerate().find(|(i, p)| {
-                    p.placement.x == x && p.placement.y == y && bin.is_uncovered(*i)
-                });
-            let Some((_, p)) = found else {
-                return reply(id, DecisionKind::BinFull);
-            };
-            let (seq, item, spot) = (p.seq, p.item, spot_of(p));
-            if env.step(a).is_err() {
-                return reply(id, DecisionKind::BinFull);
-            }
-            Decision {
-                id,
-                kind: DecisionKind::Unpack,
-                seq,
-                item,
-                spot,
+                Reconciled::Unexplained => reply(id, DecisionKind::Unexplained),
             }
         }
     }
 }
 
-fn spot_of(p: &planner::PlacedItem) -> BinSpot {
+/// The answer already given for `step`, if this asks for it again.
+fn retry(st: &BinState, id: u32, step: u32) -> Option<Decision> {
+    if step + 1 == st.answered {
+        if let Some(mut d) = st.last {
+            d.id = id;
+            return Some(d);
+        }
+    }
+    None
+}
+
+fn decide(st: &mut BinState, id: u32, step: u32) -> Decision {
+    let d = match st.model.next_action() {
+        // Waiting for the conveyor is not a step: the same question is asked again with the item.
+        Next::Fetch => return reply(id, DecisionKind::Fetch),
+        Next::Done => reply(id, DecisionKind::BinFull),
+        Next::Act(a, it, p) => Decision {
+            id,
+            kind: match a {
+                Action::Pack { .. } => DecisionKind::Pack,
+                Action::Unpack { .. } => DecisionKind::Unpack,
+            },
+            seq: it.seq,
+            item: it.item,
+            spot: spot_of(&p),
+        },
+    };
+    st.answered = step + 1;
+    st.last = Some(d);
+    d
+}
+
+fn spot_of(p: &Placement) -> BinSpot {
     BinSpot {
-        x: p.placement.x,
-        y: p.placement.y,
-        z: p.placement.z,
-        size: p.placement.size,
-        swapped: p.placement.orientation == Orientation::Swapped,
+        x: p.x,
+        y: p.y,
+        z: p.z,
+        size: p.size,
+        swapped: p.orientation == Orientation::Swapped,
     }
 }

@@ -1,6 +1,6 @@
 //! The binary cycle log.
 //!
-//! File: `CELLLOG1`, a `u32` length and a JSON header (the controller config and run facts),
+//! File: `CELLLOG2`, a `u32` length and a JSON header (the controller config and run facts),
 //! then records, each a tag byte and a fixed layout (big-endian):
 //!
 //! * `B` bin frame, `I` item measurement, `D` planner decision: inputs a step consumed, written
@@ -14,7 +14,7 @@ use crate::step::Controller;
 use planner::geometry::{Item, MAX_CELLS};
 use std::io::{self, Read, Write};
 
-pub const MAGIC: &[u8; 8] = b"CELLLOG1";
+pub const MAGIC: &[u8; 8] = b"CELLLOG2";
 
 /// One tick: what the step read from the robot and the cell, what it wrote, where it is.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -26,7 +26,7 @@ pub struct CycleRecord {
     pub command_args: [f64; 8],
     pub out_flags: u8,
     pub plan_kind: u8,
-    pub plan_args: [u32; 3],
+    pub plan_args: [u32; 4],
     pub phase: u8,
     pub interlock: u8,
     pub waypoint: u8,
@@ -35,7 +35,7 @@ pub struct CycleRecord {
     pub missed: u32,
 }
 
-pub const CYCLE_LEN: usize = 8 + 1 + 8 + 48 + 16 + 5 + 1 + 1 + 64 + 1 + 1 + 12 + 3 + 12;
+pub const CYCLE_LEN: usize = 8 + 1 + 8 + 48 + 16 + 5 + 1 + 1 + 64 + 1 + 1 + 16 + 3 + 12;
 
 impl CycleRecord {
     pub fn of(inp: &Inputs, out: &Outputs, c: &Controller) -> CycleRecord {
@@ -48,9 +48,29 @@ impl CycleRecord {
             Some(MotionCommand::Stop { a }) => (2, [a, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
         };
         let (plan_kind, plan_args) = match out.plan {
-            None => (0, [0; 3]),
-            Some(PlanRequest::NewBin { id, bin }) => (1, [id, bin, 0]),
-            Some(PlanRequest::Decide { id, bin, step }) => (2, [id, bin, step]),
+            None => (0, [0; 4]),
+            Some(PlanRequest::NewBin { id, bin }) => (1, [id, bin, 0, 0]),
+            Some(PlanRequest::Decide { id, bin, step }) => (2, [id, bin, step, 0]),
+            Some(PlanRequest::Arrived {
+                id,
+                bin,
+                step,
+                item,
+            }) => (
+                3,
+                [
+                    id,
+                    bin,
+                    step,
+                    (item.l as u32) << 16 | (item.w as u32) << 8 | item.h as u32,
+                ],
+            ),
+            Some(PlanRequest::Reconcile {
+                id,
+                bin,
+                step,
+                last,
+            }) => (4, [id, bin, step, last]),
         };
         CycleRecord {
             tick: inp.tick,
@@ -135,7 +155,7 @@ impl CycleRecord {
         }
         let out_flags = r.u8();
         let plan_kind = r.u8();
-        let plan_args = [r.u32(), r.u32(), r.u32()];
+        let plan_args = [r.u32(), r.u32(), r.u32(), r.u32()];
         Some(CycleRecord {
             tick,
             robot: RobotInputs {
@@ -341,6 +361,9 @@ pub fn write_record(w: &mut impl Write, r: &LogRecord) -> io::Result<()> {
                 DecisionKind::Unpack => (2, 0),
                 DecisionKind::BinFull => (3, 0),
                 DecisionKind::Finished => (4, 0),
+                DecisionKind::Fetch => (5, 0),
+                DecisionKind::Reconciled { moved } => (6, moved as u16),
+                DecisionKind::Unexplained => (7, 0),
             };
             c.u8(k);
             c.put(&items.to_be_bytes());
@@ -478,6 +501,9 @@ impl<R: Read> LogReader<R> {
                     2 => DecisionKind::Unpack,
                     3 => DecisionKind::BinFull,
                     4 => DecisionKind::Finished,
+                    5 => DecisionKind::Fetch,
+                    6 => DecisionKind::Reconciled { moved: items != 0 },
+                    7 => DecisionKind::Unexplained,
                     _ => return Err(bad("unknown decision kind")),
                 };
                 let seq = r.u32();

@@ -38,7 +38,11 @@ impl<H: Hardware> Runner<H> {
         inp.signals = self.hw.signals(tick);
         let out = self.ctrl.step(&inp);
         if let Some(r) = out.plan {
-            self.planner.request(tick, r);
+            let seen = match r {
+                crate::io::PlanRequest::Reconcile { .. } => self.ctrl.plan_frame(),
+                _ => None,
+            };
+            self.planner.request(tick, r, seen);
         }
         self.hw.set_suction(out.suction);
         self.hw.set_running(out.conveyor);

@@ -33,6 +33,8 @@ pub enum Phase {
     Stopped,
     /// Every bin done (or shut down).
     Finished,
+    /// The bin camera disagreed with the model: the planner reconciles its model with the frame.
+    Reconcile,
 }
 
 impl Phase {
@@ -112,6 +114,20 @@ pub struct Controller {
     latest_item: Option<ItemObs>,
     item_arrived: bool,
     expected: [u8; MAX_CELLS],
+    /// Heights the camera showed above the items (accepted obstacles), per cell.
+    floor: [u8; MAX_CELLS],
+    /// The frame a reconciliation is about.
+    plan_frame: Option<BinObs>,
+    /// The measured conveyor item the planner has not been told of yet.
+    arrived: Option<(u32, planner::geometry::Item)>,
+    /// Conveyor items delivered into this bin's order.
+    arrivals: u32,
+    /// Sequence number of the item being fetched.
+    fetch_seq: u32,
+    /// The item the last finished pack placed.
+    last_placed: u32,
+    /// Reconciliations of the model with the bin camera so far.
+    pub reconciles: u32,
     // Task
     pub task: Option<Task>,
     pub waypoint: u8,
@@ -160,6 +176,13 @@ impl Controller {
             latest_item: None,
             item_arrived: false,
             expected: [0; MAX_CELLS],
+            floor: [0; MAX_CELLS],
+            plan_frame: None,
+            arrived: None,
+            arrivals: 0,
+            fetch_seq: 0,
+            last_placed: NO_SEQ,
+            reconciles: 0,
             task: None,
             waypoint: 0,
             awaiting: false,
@@ -250,6 +273,7 @@ impl Controller {
                 }
             }
             Phase::Stopped => self.on_stopped(inp),
+            Phase::Reconcile => self.on_reconcile(&mut out),
             Phase::Finished => {}
         }
         if self.shutdown && !matches!(self.phase, Phase::Stopped | Phase::Finished) {
@@ -407,7 +431,10 @@ impl Controller {
             }
             _ => {}
         }
-        if reason.bin_uncertain() || reason == Interlock::StaleCamera {
+        if reason.bin_uncertain()
+            || reason == Interlock::StaleCamera
+            || reason == Interlock::CameraHoles
+        {
             self.start_observe();
             if back != Phase::Move {
                 self.resume_phase = match back {
@@ -478,6 +505,11 @@ impl Controller {
                 self.unpacks = 0;
                 self.faults = 0;
                 self.diverged = false;
+                self.floor = [0; MAX_CELLS];
+                self.plan_frame = None;
+                self.arrived = None;
+                self.arrivals = 0;
+                self.last_placed = NO_SEQ;
                 self.bin_started_tick = self.tick;
                 self.resume_phase = Phase::Decide;
                 self.start_observe();
@@ -492,7 +524,23 @@ impl Controller {
         self.set_phase(Phase::Observe);
     }
 
-    /// The bin camera confirms the expected heightmap, or the bin is closed.
+    /// The heightmap the bin should show: the ledger's items and the accepted obstacles.
+    fn expected_into(&self, out: &mut [u8; MAX_CELLS]) {
+        let d = self.cfg.geometry.bin;
+        self.ledger.expected_heights(d.l, d.w, out);
+        for (e, f) in out.iter_mut().zip(&self.floor) {
+            *e = (*e).max(*f);
+        }
+    }
+
+    /// The frame a [`PlanRequest::Reconcile`] asked this tick is about (the runner sends it
+    /// with the request).
+    pub fn plan_frame(&self) -> Option<&BinObs> {
+        self.plan_frame.as_ref()
+    }
+
+    /// The bin camera confirms the expected heightmap; if it does not, the planner reconciles
+    /// its model with what is seen and packing goes on from there.
     fn on_observe(&mut self, out: &mut Outputs) {
         let fresh = self
             .latest_bin
@@ -512,12 +560,14 @@ impl Controller {
             self.trip(Interlock::CameraHoles, out);
             return;
         }
-        self.ledger.expected_heights(d.l, d.w, &mut self.expected);
+        let mut expected = [0u8; MAX_CELLS];
+        self.expected_into(&mut expected);
+        self.expected = expected;
         let tol = self.cfg.height_tolerance;
         let matches = frame.heights[..n]
             .iter()
             .zip(&self.expected[..n])
-            .all(|(&a, &b)| a.abs_diff(b) <= tol);
+            .all(|(&a, &b)| a == HOLE || a.abs_diff(b) <= tol);
         if !matches {
             log::debug!(
                 "tick {}: bin differs from the expected heightmap: seen {:?}, expected {:?}",
@@ -526,8 +576,20 @@ impl Controller {
                 &self.expected[..n]
             );
             self.faults += 1;
+            let next = self.resume_phase;
+            let task_resumes = next == Phase::Move && self.task.is_some();
+            if !(task_resumes || matches!(next, Phase::NewBin | Phase::Exchange) || self.diverged) {
+                self.plan_frame = Some(frame);
+                self.set_phase(Phase::Reconcile);
+                self.on_reconcile(out);
+                return;
+            }
             self.diverged = true;
         }
+        self.after_observe(out);
+    }
+
+    fn after_observe(&mut self, out: &mut Outputs) {
         let next = self.resume_phase;
         self.resume_phase = Phase::Decide;
         match next {
@@ -542,22 +604,80 @@ impl Controller {
         }
     }
 
+    /// The planner rebuilds its model from the frame: the item placed last may have slipped
+    /// (the ledger follows it), and what is higher than the items becomes an obstacle.
+    fn on_reconcile(&mut self, out: &mut Outputs) {
+        let (bin, step, last) = (self.bin_index, self.decisions_done, self.last_placed);
+        self.ask(out, |id| PlanRequest::Reconcile {
+            id,
+            bin,
+            step,
+            last,
+        });
+        let Some(d) = self.decision.take() else {
+            self.planner_overdue(out);
+            return;
+        };
+        match d.kind {
+            DecisionKind::Reconciled { moved } => {
+                if moved {
+                    if !matches!(self.ledger.location(d.seq), Some(ItemLocation::Bin(_))) {
+                        self.trip(Interlock::LedgerInconsistent, out);
+                        return;
+                    }
+                    self.ledger.move_to(d.seq, ItemLocation::Bin(d.spot));
+                }
+                if let Some(f) = self.plan_frame.take() {
+                    let mut expected = [0u8; MAX_CELLS];
+                    self.expected_into(&mut expected);
+                    let n = self.cfg.geometry.bin.l as usize * self.cfg.geometry.bin.w as usize;
+                    let cells = f.heights[..n].iter().zip(&expected[..n]);
+                    for (fl, (&s, &e)) in self.floor.iter_mut().zip(cells) {
+                        if s != HOLE && s > e {
+                            *fl = s;
+                        }
+                    }
+                }
+                self.reconciles += 1;
+                self.after_observe(out);
+            }
+            DecisionKind::Unexplained => {
+                self.plan_frame = None;
+                self.trip(Interlock::BinMismatch, out);
+            }
+            _ => {}
+        }
+    }
+
     fn on_decide(&mut self, out: &mut Outputs) {
         let (bin, step) = (self.bin_index, self.decisions_done);
-        self.ask(out, |id| PlanRequest::Decide { id, bin, step });
+        match self.arrived {
+            Some((_, item)) => self.ask(out, |id| PlanRequest::Arrived {
+                id,
+                bin,
+                step,
+                item,
+            }),
+            None => self.ask(out, |id| PlanRequest::Decide { id, bin, step }),
+        }
         let Some(d) = self.decision.take() else {
             self.planner_overdue(out);
             return;
         };
         log::trace!("tick {}: decision {:?}", self.tick, d);
+        self.arrived = None;
         match d.kind {
-            DecisionKind::Pack => match self.ledger.location(d.seq) {
-                Some(ItemLocation::NotDelivered) => {
-                    self.decision = Some(d);
-                    self.item_arrived = false;
-                    self.latest_item = None;
-                    self.set_phase(Phase::Fetch);
+            DecisionKind::Fetch => {
+                if self.ledger.at_pick().is_some() {
+                    // The planner asks for a new item while one waits at the pick position.
+                    self.trip(Interlock::LedgerInconsistent, out);
+                    return;
                 }
+                self.item_arrived = false;
+                self.latest_item = None;
+                self.set_phase(Phase::Fetch);
+            }
+            DecisionKind::Pack => match self.ledger.location(d.seq) {
                 Some(ItemLocation::AtPick) => {
                     self.decisions_done += 1;
                     let t = self.pack_task(&d, self.conveyor_top(d.item.h), false);
@@ -594,20 +714,33 @@ impl Controller {
                 self.start_task(t);
             }
             DecisionKind::BinFull | DecisionKind::Finished => self.start_clear(),
-            DecisionKind::BinStarted { .. } => {}
+            DecisionKind::Unexplained => self.trip(Interlock::LedgerInconsistent, out),
+            DecisionKind::BinStarted { .. } | DecisionKind::Reconciled { .. } => {}
         }
     }
 
+    /// The conveyor runs until the photo-eye sees the next item; the conveyor camera measures
+    /// it, and the planner is told of it ([`PlanRequest::Arrived`]).
     fn on_fetch(&mut self, inp: &Inputs, out: &mut Outputs) {
-        let Some(d) = self.decision else {
-            self.set_phase(Phase::Decide);
-            return;
-        };
         if !self.item_arrived {
             if inp.robot.photo_eye {
                 self.conveyor = false;
                 self.item_arrived = true;
-                self.ledger.move_to(d.seq, ItemLocation::AtPick);
+                // An item already at the pick position (a retry after a stop) keeps its number.
+                let seq = match self.ledger.at_pick() {
+                    Some(seq) => seq,
+                    None => {
+                        let seq = self.arrivals;
+                        self.arrivals += 1;
+                        seq
+                    }
+                };
+                if !self.ledger.move_to(seq, ItemLocation::AtPick) {
+                    // More items than the order has.
+                    self.trip(Interlock::LedgerInconsistent, out);
+                    return;
+                }
+                self.fetch_seq = seq;
                 self.ticks_in_phase = 0;
             } else {
                 self.conveyor = true;
@@ -623,15 +756,15 @@ impl Controller {
             }
             return;
         };
-        if m.item != d.item {
+        if !self.cfg.geometry.bin.fits(m.item, true) {
+            // Nothing the bin can take (the camera's measurer refuses such items too).
             self.trip(Interlock::ItemMismatch, out);
             return;
         }
-        self.ledger.set_item(d.seq, m.item);
-        self.decision = None;
-        self.decisions_done += 1;
-        let t = self.pack_task(&d, self.conveyor_top(d.item.h), false);
-        self.start_task(t);
+        self.ledger.set_item(self.fetch_seq, m.item);
+        self.arrived = Some((self.fetch_seq, m.item));
+        self.set_phase(Phase::Decide);
+        self.on_decide(out);
     }
 
     fn conveyor_top(&self, h: u8) -> [f64; 3] {
@@ -677,7 +810,7 @@ impl Controller {
         let g = &self.cfg.geometry;
         let d = g.bin;
         let mut hm = [0u8; MAX_CELLS];
-        self.ledger.expected_heights(d.l, d.w, &mut hm);
+        self.expected_into(&mut hm);
         let n = d.l as usize * d.w as usize;
         let tallest = hm[..n].iter().copied().max().unwrap_or(0);
         let mut top = (g.bin_origin[2] + g.rim_m).max(g.bin_origin[2] + tallest as f64 * g.grid_m);
@@ -805,6 +938,11 @@ impl Controller {
                 // Done: the bin camera confirms the result (the reject lane is not watched).
                 self.task = None;
                 self.waypoint = W_DONE;
+                self.last_placed = if t.kind == TaskKind::Pack {
+                    t.seq
+                } else {
+                    NO_SEQ
+                };
                 match t.kind {
                     TaskKind::Reject => self.on_clear(out),
                     _ => {

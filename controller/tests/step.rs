@@ -112,19 +112,33 @@ impl Harness {
             size: ITEM,
             swapped: false,
         };
-        self.answer(DecisionKind::Pack, 0, spot);
+        self.answer(DecisionKind::Fetch, 0, BinSpot::default());
         assert_eq!(self.c.phase, Phase::Fetch);
         let o = self.step();
         assert!(o.conveyor, "conveyor runs until the photo-eye");
         self.robot.photo_eye = true;
         self.step();
         assert_eq!(self.c.ledger.location(0), Some(ItemLocation::AtPick));
-        self.step_with(|i| {
+        let o = self.step_with(|i| {
             i.item = Some(ItemObs {
                 frame: 1,
                 item: ITEM,
             })
         });
+        assert_eq!(self.c.phase, Phase::Decide);
+        assert!(
+            matches!(
+                o.plan,
+                Some(PlanRequest::Arrived {
+                    item: ITEM,
+                    step: 0,
+                    ..
+                })
+            ),
+            "the planner is told of the measured item: {:?}",
+            o.plan
+        );
+        self.answer(DecisionKind::Pack, 0, spot);
         assert_eq!(self.c.phase, Phase::Move);
         let o = self.step();
         assert!(matches!(o.command, Some(MotionCommand::MoveL { .. })));
@@ -316,7 +330,7 @@ fn a_target_outside_the_zones_is_refused_before_it_is_sent() {
         size: ITEM,
         ..BinSpot::default()
     };
-    h.answer(DecisionKind::Pack, 0, spot);
+    h.answer(DecisionKind::Fetch, 0, BinSpot::default());
     h.robot.photo_eye = true;
     h.step();
     h.step_with(|i| {
@@ -325,6 +339,7 @@ fn a_target_outside_the_zones_is_refused_before_it_is_sent() {
             item: ITEM,
         })
     });
+    h.answer(DecisionKind::Pack, 0, spot);
     let o = h.step();
     assert_eq!(h.c.interlock, Some(Interlock::TargetOutsideZone));
     assert_eq!(o.command, None, "nothing was sent");
@@ -344,17 +359,11 @@ fn a_stale_camera_trips_and_a_mismatched_item_is_refused() {
     assert_eq!(h.c.phase, Phase::Observe);
     h.frame(&[0; 100]);
     assert_eq!(h.c.phase, Phase::Decide);
-    h.answer(
-        DecisionKind::Pack,
-        0,
-        BinSpot {
-            size: ITEM,
-            ..BinSpot::default()
-        },
-    );
+    h.answer(DecisionKind::Fetch, 0, BinSpot::default());
     h.robot.photo_eye = true;
     h.step();
-    let wrong = Item { l: 3, w: 3, h: 3 };
+    // Larger than the bin either way round.
+    let wrong = Item { l: 11, w: 11, h: 3 };
     h.step_with(|i| {
         i.item = Some(ItemObs {
             frame: 1,

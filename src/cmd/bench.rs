@@ -30,6 +30,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         record: None,
         out: None,
         json: false,
+        camera_noise: false,
+        camera_holes: None,
         max_sim_seconds: 3600.0,
     };
     let spec = super::run::sim_spec(&run_args)?;

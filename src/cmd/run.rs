@@ -11,7 +11,7 @@ use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, UnpackRule};
 use planner::Rule;
 use sim_hw::cell::session::{SimRunSpec, SimSession};
-use sim_hw::cell::{FinishedBin, SimCellConfig};
+use sim_hw::cell::{CameraNoise, FinishedBin, SimCellConfig};
 
 #[derive(Args, Debug)]
 pub struct RunArgs {
@@ -47,6 +47,13 @@ pub struct RunArgs {
     /// One JSON object per bin and for the summary.
     #[arg(long)]
     pub json: bool,
+    /// Simulated cameras with D435i-like depth noise, holes and flying pixels (seeded by
+    /// --seed); without it the depth is exact (quantised to 1 mm).
+    #[arg(long)]
+    pub camera_noise: bool,
+    /// With --camera-noise: the share of depth pixels missing at random (default 0.005).
+    #[arg(long)]
+    pub camera_holes: Option<f64>,
     /// Give up after this many simulated seconds.
     #[arg(long, default_value_t = 3600.0)]
     pub max_sim_seconds: f64,
@@ -71,8 +78,17 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
     let min_side = kind.map_or(1, DatasetKind::min_side);
     let controller = ControllerConfig::sim_default(dims, args.buffer);
     let max_ticks = (args.max_sim_seconds / controller.period_s) as u64;
+    let mut cell = SimCellConfig::new(controller.geometry.clone(), seqs);
+    if let Some(p) = args.camera_holes {
+        if !(0.0..=1.0).contains(&p) || !args.camera_noise {
+            bail!("--camera-holes {p}: a share in [0, 1], together with --camera-noise");
+        }
+    }
+    if args.camera_noise {
+        cell.camera_noise = CameraNoise::d435(args.seed, args.camera_holes);
+    }
     Ok(SimRunSpec {
-        cell: SimCellConfig::new(controller.geometry.clone(), seqs),
+        cell,
         controller,
         policy: args.policy.clone(),
         unpack,
@@ -143,6 +159,8 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     let (shipped, rejected, returned) = (ledger.shipped, ledger.rejected_total, ledger.returned);
     let trips = ctrl.trips;
     let finished = session.runner.hw.world.finished.clone();
+    let perception = session.runner.hw.perception;
+    let fuse_ms = perception.total_us as f64 / perception.frames.max(1) as f64 / 1000.0;
     let (records, dropped) = session.finish_log()?;
     if let Some(dir) = &args.out {
         for b in &finished {
@@ -165,6 +183,10 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
                     "sim_seconds": sim_s, "wall_seconds": wall,
                     "items_per_wall_second": items as f64 / wall.max(1e-9),
                     "log_records": records, "log_dropped": dropped,
+                    "bin_frames_fused": perception.frames,
+                    "bin_frames_reused": perception.reused,
+                    "fusion_ms_mean": fuse_ms,
+                    "fusion_ms_max": perception.max_us as f64 / 1000.0,
                 }
             })
         );
@@ -186,6 +208,13 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
             } else {
                 String::new()
             }
+        );
+        println!(
+            "bin camera: {} frames rendered and fused ({:.2} ms mean, {:.2} ms max), {} reused",
+            perception.frames,
+            fuse_ms,
+            perception.max_us as f64 / 1000.0,
+            perception.reused
         );
     }
     if let Some(i) = interlock {

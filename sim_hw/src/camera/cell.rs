@@ -21,7 +21,7 @@ use super::render::{DepthRenderer, NoiseModel};
 use super::scene::{BinScene, ConveyorScene};
 
 /// A camera looking straight down (−z of the parent), x along the parent's x, then tilted.
-fn looking_down(at: [f64; 3], tilt_x_deg: f64, tilt_y_deg: f64) -> Isometry3<f64> {
+pub fn looking_down(at: [f64; 3], tilt_x_deg: f64, tilt_y_deg: f64) -> Isometry3<f64> {
     let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
     let tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), tilt_x_deg.to_radians())
         * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), tilt_y_deg.to_radians());

@@ -1,22 +1,26 @@
 //! The simulated cell behind the controller's hardware traits: the simulated UR5 over loopback
 //! RTDE in lockstep, a conveyor with a photo-eye, a world of boxes (bin, buffer, gripper,
-//! reject lane), ideal depth cameras (the heightmap the scene has, no noise), an operator who
-//! exchanges bins and performs the documented recoveries, and fault injection.
+//! reject lane), two depth cameras rendered from the scene and read through the real
+//! perception path ([`perception`]: `calibration`'s heightmap fusion and item measurement), an
+//! operator who exchanges bins and performs the documented recoveries, and fault injection.
 //!
 //! Everything advances with the control ticks, so a run is a pure function of its settings.
 
+pub mod perception;
 pub mod session;
 mod world;
 
-pub use world::{FinishedBin, World};
+pub use perception::CameraNoise;
+pub use world::{BinBox, FinishedBin, World};
 
 use controller::config::CellGeometry;
 use controller::hw::{BinCamera, CellPanel, Conveyor, ConveyorCamera, RobotLink, Suction};
 use controller::io::{BinObs, CellSignals, ItemObs, Outputs, RobotInputs};
 use drivers::cell_link::UrLink;
 use drivers::rtde::ClientConfig;
+use perception::{BinJob, Cameras, ItemJob, CAMERA_LATENCY_TICKS, MAX_BOXES};
 use planner::dataset::Sequence;
-use planner::geometry::MAX_CELLS;
+use planner::geometry::Item;
 
 use crate::ur5::{spawn, Clock, ControllerModel, SimConfig, SimHandle};
 
@@ -36,6 +40,8 @@ pub struct SimCellConfig {
     pub auto_recover: bool,
     /// Ticks the operator waits before starting a recovery.
     pub recover_delay: u32,
+    /// Depth noise of the simulated cameras.
+    pub camera_noise: CameraNoise,
 }
 
 impl SimCellConfig {
@@ -48,6 +54,7 @@ impl SimCellConfig {
             exchange_ticks: 500,
             auto_recover: true,
             recover_delay: 100,
+            camera_noise: CameraNoise::none(),
         }
     }
 }
@@ -60,6 +67,8 @@ pub enum SimCellError {
     Rtde(#[from] drivers::rtde::RtdeError),
     #[error("robot program: {0}")]
     Program(&'static str),
+    #[error("cameras: {0}")]
+    Perception(#[from] perception::PerceptionError),
 }
 
 /// A fault to inject at a tick.
@@ -73,6 +82,35 @@ pub enum Fault {
     Stall(u64),
     /// The bin camera stops delivering for this many ticks.
     CameraFreeze(u32),
+    /// Both cameras' frames have no depth at all (every pixel a hole) for this many ticks.
+    CameraBlind(u32),
+    /// The next item released into the bin lands this many cells off (x, y).
+    Displace(i8, i8),
+}
+
+/// Wall-clock cost of the bin camera's rendering and fusion (informational).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PerceptionStats {
+    pub frames: u64,
+    pub total_us: u64,
+    pub max_us: u32,
+    /// Frames delivered again unchanged (noise-free camera, unchanged bin).
+    pub reused: u64,
+}
+
+/// A noisy bin camera renders an unchanged bin again every this many frames.
+const NOISY_REFRESH_FRAMES: u32 = 8;
+
+// Fixed size on purpose: boxing the frame would allocate on the control thread.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug)]
+enum PendingBin {
+    Cached(BinObs),
+    /// Rendering on the camera thread, of this bin version; cacheable if noise-free.
+    Thread {
+        version: u64,
+        cacheable: bool,
+    },
 }
 
 /// The simulated cell.
@@ -95,6 +133,14 @@ pub struct SimCell {
     /// Tool yaw of the last commanded move.
     yaw: f64,
     ik: IkThread,
+    cameras: Cameras,
+    blind_until: u64,
+    pending_bin: Option<(u64, PendingBin)>,
+    last_bin: Option<(u64, BinObs)>,
+    /// Measurement of arrival number `.0`.
+    measured: Option<(u64, Item)>,
+    pending_item: Option<(u64, u64)>,
+    pub perception: PerceptionStats,
 }
 
 impl SimCell {
@@ -123,6 +169,7 @@ impl SimCell {
             move_timeout_ticks,
         )?;
         let world = World::new(cfg.geometry.clone(), cfg.manifests.clone());
+        let cameras = Cameras::start(&cfg.geometry, cfg.camera_noise)?;
         Ok(SimCell {
             sim,
             link,
@@ -140,6 +187,13 @@ impl SimCell {
             faults_injected: 0,
             yaw: 0.0,
             ik: IkThread::spawn()?,
+            cameras,
+            blind_until: 0,
+            pending_bin: None,
+            last_bin: None,
+            measured: None,
+            pending_item: None,
+            perception: PerceptionStats::default(),
         })
     }
 
@@ -158,6 +212,8 @@ impl SimCell {
                 self.link.skip_packets(n);
             }
             Fault::CameraFreeze(n) => self.camera_frozen_until = tick + n as u64,
+            Fault::CameraBlind(n) => self.blind_until = tick + n as u64,
+            Fault::Displace(dx, dy) => self.world.displace_next(dx, dy),
         }
     }
 
@@ -205,20 +261,122 @@ impl SimCell {
         true
     }
 
+    /// The calibration the simulated cameras are placed by.
+    pub fn calibration(&self) -> &calibration::CalibrationFile {
+        &self.cameras.calibration
+    }
+
+    /// The bin camera: a frame every `camera_period` ticks, rendered and fused on its thread
+    /// and delivered [`CAMERA_LATENCY_TICKS`] later. A noise-free camera looking at an
+    /// unchanged bin would render the identical frame again, so its last result is reused
+    /// (exactly); a noisy one re-renders every [`NOISY_REFRESH_FRAMES`] frames.
     fn bin_frame(&mut self, tick: u64) -> Option<BinObs> {
-        if !tick.is_multiple_of(self.cfg.camera_period as u64) || tick < self.camera_frozen_until {
-            return None;
+        let mut out = None;
+        if let Some((at, p)) = self.pending_bin.filter(|(at, _)| tick >= *at) {
+            let _ = at;
+            self.pending_bin = None;
+            out = match p {
+                PendingBin::Cached(obs) => {
+                    self.perception.reused += 1;
+                    Some(obs)
+                }
+                PendingBin::Thread { version, cacheable } => self.cameras.bin.recv().map(|r| {
+                    let s = &mut self.perception;
+                    s.frames += 1;
+                    s.total_us += r.fuse_us as u64;
+                    s.max_us = s.max_us.max(r.fuse_us);
+                    if cacheable {
+                        self.last_bin = Some((version, r.obs));
+                    }
+                    r.obs
+                }),
+            };
+        }
+        let period = self.cfg.camera_period as u64;
+        if !tick.is_multiple_of(period) || tick < self.camera_frozen_until {
+            return out;
+        }
+        if self.pending_bin.is_some() {
+            return out;
         }
         self.frame += 1;
-        let mut heights = [0u8; MAX_CELLS];
-        let n = self.world.heights().len();
-        heights[..n].copy_from_slice(self.world.heights());
-        Some(BinObs {
-            frame: self.frame,
-            captured: tick,
-            holes: 0,
-            heights,
-        })
+        let blind = tick < self.blind_until;
+        let version = self.world.version();
+        let noisy = self.cfg.camera_noise.model.is_some();
+        let cacheable = !blind;
+        // A noisy camera renders a fresh frame of an unchanged bin every few periods only (its
+        // frames differ by noise alone; rendering one costs milliseconds of wall time).
+        let refresh = noisy && self.frame.is_multiple_of(NOISY_REFRESH_FRAMES);
+        let pending = match self.last_bin {
+            Some((v, mut obs)) if v == version && cacheable && !refresh => {
+                obs.frame = self.frame;
+                obs.captured = tick;
+                PendingBin::Cached(obs)
+            }
+            _ => {
+                let boxes = self.world.bin_boxes();
+                let mut job = BinJob {
+                    frame: self.frame,
+                    captured: tick,
+                    boxes: [BinBox {
+                        x: 0,
+                        y: 0,
+                        z: 0,
+                        size: controller::io::NO_ITEM,
+                    }; MAX_BOXES],
+                    len: boxes.len().min(MAX_BOXES) as u16,
+                    blind,
+                };
+                for (d, b) in job.boxes.iter_mut().zip(boxes) {
+                    *d = *b;
+                }
+                if !self.cameras.bin.send(job) {
+                    log::warn!("sim cell: the bin camera thread is gone");
+                    return out;
+                }
+                PendingBin::Thread { version, cacheable }
+            }
+        };
+        self.pending_bin = Some((tick + CAMERA_LATENCY_TICKS, pending));
+        out
+    }
+
+    /// The conveyor camera: once an item is at the pick position, frames are rendered and
+    /// measured until one measurement succeeds; that measurement is then reported every
+    /// `camera_period` ticks while the item stays there.
+    fn item_frame(&mut self, tick: u64) -> Option<ItemObs> {
+        let arrival = self.world.arrivals();
+        if let Some((_, of)) = self.pending_item.filter(|(at, _)| tick >= *at) {
+            self.pending_item = None;
+            if let Some(Some(item)) = self.cameras.conveyor.recv() {
+                if of == arrival {
+                    self.measured = Some((of, item));
+                }
+            }
+        }
+        if !tick.is_multiple_of(self.cfg.camera_period as u64) {
+            return None;
+        }
+        let at_pick = self.world.at_pick()?;
+        match self.measured {
+            Some((a, item)) if a == arrival => Some(ItemObs {
+                frame: self.frame,
+                item,
+            }),
+            _ => {
+                if self.pending_item.is_none() {
+                    let job = ItemJob {
+                        frame: self.frame,
+                        item: at_pick,
+                        blind: tick < self.blind_until,
+                    };
+                    if self.cameras.conveyor.send(job) {
+                        self.pending_item = Some((tick + CAMERA_LATENCY_TICKS, arrival));
+                    }
+                }
+                None
+            }
+        }
     }
 }
 
@@ -280,13 +438,7 @@ impl BinCamera for SimCell {
 
 impl ConveyorCamera for SimCell {
     fn poll_item(&mut self, tick: u64) -> Option<ItemObs> {
-        if !tick.is_multiple_of(self.cfg.camera_period as u64) {
-            return None;
-        }
-        self.world.at_pick().map(|item| ItemObs {
-            frame: self.frame,
-            item,
-        })
+        self.item_frame(tick)
     }
 }
 

@@ -59,7 +59,8 @@ impl SimSession {
                 unpack: spec.unpack,
                 seed: spec.seed,
                 env: spec.env,
-                manifests: spec.cell.manifests.clone(),
+                // The orders' sizes only: items become known as the conveyor camera measures them.
+                orders: spec.cell.manifests.iter().map(|m| m.len()).collect(),
             },
             Some(2),
         )?;

@@ -47,6 +47,13 @@ pub struct World {
     pub misplaced: u32,
     pub finished: Vec<FinishedBin>,
     spare: Vec<Vec<BinBox>>,
+    /// Counts changes of the bin's contents (the bin camera re-renders only after one).
+    version: u64,
+    /// Counts items arriving at the pick position.
+    arrivals: u64,
+    /// Fault: the next item released into the bin lands shifted by this many cells.
+    displace_next: Option<(i8, i8)>,
+    pub displaced: u32,
 }
 
 /// Tolerance of "the cup touches the top face" (m).
@@ -82,7 +89,27 @@ impl World {
             misplaced: 0,
             finished: Vec::with_capacity(n),
             spare: (0..n).map(|_| Vec::with_capacity(MAX_CELLS)).collect(),
+            version: 0,
+            arrivals: 0,
+            displace_next: None,
+            displaced: 0,
         }
+    }
+
+    /// Changes so far of the bin's contents.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Items that arrived at the pick position so far.
+    pub fn arrivals(&self) -> u64 {
+        self.arrivals
+    }
+
+    /// The next item released into the bin lands `(dx, dy)` cells off where the cup put it
+    /// (kept inside the bin).
+    pub fn displace_next(&mut self, dx: i8, dy: i8) {
+        self.displace_next = Some((dx, dy));
     }
 
     pub fn heights(&self) -> &[u8] {
@@ -117,6 +144,7 @@ impl World {
     }
 
     fn recompute(&mut self) {
+        self.version += 1;
         let w = self.g.bin.w as usize;
         self.heights.iter_mut().for_each(|h| *h = 0);
         for b in &self.bin {
@@ -191,6 +219,7 @@ impl World {
                     self.conveyor_progress += 1;
                     if self.conveyor_progress >= conveyor_ticks {
                         self.at_pick = Some(seq[self.next]);
+                        self.arrivals += 1;
                         self.next += 1;
                         self.conveyor_progress = 0;
                     }
@@ -269,7 +298,13 @@ impl World {
         if self.cell_under(tcp).is_some() {
             let fx = (tcp[0] - g.bin_origin[0]) / g.grid_m - item.l as f64 / 2.0;
             let fy = (tcp[1] - g.bin_origin[1]) / g.grid_m - item.w as f64 / 2.0;
-            let (x, y) = (fx.round().max(0.0) as u8, fy.round().max(0.0) as u8);
+            let (mut fx, mut fy) = (fx.round(), fy.round());
+            if let Some((dx, dy)) = self.displace_next.take() {
+                fx += dx as f64;
+                fy += dy as f64;
+                self.displaced += 1;
+            }
+            let (x, y) = (fx.max(0.0) as u8, fy.max(0.0) as u8);
             let (x, y) = (
                 x.min(g.bin.l.saturating_sub(item.l)),
                 y.min(g.bin.w.saturating_sub(item.w)),

@@ -1,0 +1,219 @@
+//! The planner's online bin model: fed one measured item at a time it makes exactly the
+//! decisions of the MDP that knows the whole sequence; reconciled with a camera heightmap it
+//! follows a slipped item, enters obstacles, and refuses a bin it cannot explain.
+
+use controller::io::HOLE;
+use controller::online_bin::{Next, OnlineBin, Reconciled, OBSTACLE_SEQ};
+use planner::dataset::{generate, DatasetKind};
+use planner::geometry::{BinDims, Item, MAX_CELLS};
+use planner::heuristics;
+use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+use planner::{Heightmap, Rule};
+
+fn env_cfg(buffer: usize, heuristic_masks: bool) -> EnvConfig {
+    EnvConfig {
+        dims: BinDims::STANDARD,
+        rule: Rule::Code,
+        rotation: false,
+        buffer,
+        heuristic_masks,
+        ..EnvConfig::default()
+    }
+}
+
+/// Plays a sequence online: the model sees an item only when it asks for it.
+fn online_actions(
+    cfg: EnvConfig,
+    seq: &[Item],
+    policy: &str,
+    rule: UnpackRule,
+    seed: u64,
+) -> Vec<Action> {
+    let p = heuristics::by_name(policy, seed, cfg.min_item_side).unwrap();
+    let mut m = OnlineBin::new(cfg, seq.len(), p, rule, seed);
+    let mut out = Vec::new();
+    let mut next_item = 0;
+    loop {
+        match m.next_action() {
+            Next::Fetch => {
+                assert_eq!(m.arrive(seq[next_item]), Some(next_item as u32));
+                next_item += 1;
+            }
+            Next::Act(a, _, _) => out.push(a),
+            Next::Done => break,
+        }
+    }
+    out
+}
+
+fn offline_actions(
+    cfg: EnvConfig,
+    seq: &[Item],
+    policy: &str,
+    rule: UnpackRule,
+    seed: u64,
+) -> Vec<Action> {
+    let p = heuristics::by_name(policy, seed, cfg.min_item_side).unwrap();
+    let mut env = PackUnpackEnv::new(cfg);
+    env.reset(seq.to_vec());
+    let mut agent = HeuristicAgent::new(p, rule, seed);
+    agent.reset(&env);
+    let mut out = Vec::new();
+    while !env.is_done() {
+        let Some(a) = agent.act(&env) else { break };
+        env.step(a).unwrap();
+        out.push(a);
+    }
+    out
+}
+
+#[test]
+fn online_decisions_equal_the_mdp_on_the_whole_sequence() {
+    let mut unpacks = 0;
+    for (k, kind) in [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3]
+        .into_iter()
+        .enumerate()
+    {
+        for s in 0..4u64 {
+            let seq = generate(kind, BinDims::STANDARD, 100 + s);
+            for policy in heuristics::NAMES {
+                for rule in [UnpackRule::None, UnpackRule::Random, UnpackRule::Greedy] {
+                    let masks = s % 2 == 1;
+                    let cfg = env_cfg(2 + k, masks);
+                    let seed = s * 7 + k as u64;
+                    let on = online_actions(cfg, &seq, policy, rule, seed);
+                    let off = offline_actions(cfg, &seq, policy, rule, seed);
+                    assert_eq!(on, off, "{kind:?} seq {s} {policy} {rule:?}");
+                    unpacks += on
+                        .iter()
+                        .filter(|a| matches!(a, Action::Unpack { .. }))
+                        .count();
+                }
+            }
+        }
+    }
+    assert!(unpacks > 50, "the comparison covers unpacking ({unpacks})");
+}
+
+fn heights(m: &OnlineBin) -> [u8; MAX_CELLS] {
+    let mut h = [0u8; MAX_CELLS];
+    controller::online_bin::heights_of(m.bin(), &mut h);
+    h
+}
+
+/// A model with two items packed by first-fit, both on the floor: a 1×1×3 post and a 2×2×1
+/// (which cannot rest on the post).
+fn two_items() -> (OnlineBin, u32) {
+    let p = heuristics::by_name("first-fit", 0, 1).unwrap();
+    let mut m = OnlineBin::new(env_cfg(2, false), 5, p, UnpackRule::Greedy, 0);
+    let mut last = 0;
+    for item in [Item::new(1, 1, 3), Item::new(2, 2, 1)] {
+        assert_eq!(m.next_action(), Next::Fetch);
+        m.arrive(item).unwrap();
+        match m.next_action() {
+            Next::Act(Action::Pack { .. }, it, _) => last = it.seq,
+            o => panic!("{o:?}"),
+        }
+    }
+    assert!(m.bin().items().iter().all(|i| i.placement.z == 0));
+    (m, last)
+}
+
+#[test]
+fn a_slipped_item_is_found_and_followed() {
+    let (mut m, last) = two_items();
+    let before = m
+        .bin()
+        .items()
+        .iter()
+        .find(|i| i.seq == last)
+        .unwrap()
+        .placement;
+    // The camera sees the last item one cell further along y (and one cell is a hole).
+    let mut seen = heights(&m);
+    let w = 10usize;
+    for x in before.x as usize..(before.x + before.size.l) as usize {
+        for y in before.y as usize..(before.y + before.size.w) as usize {
+            seen[x * w + y] = 0;
+        }
+        for y in before.y as usize + 1..(before.y + before.size.w) as usize + 1 {
+            seen[x * w + y] = 1;
+        }
+    }
+    seen[9 * w + 9] = HOLE;
+    match m.reconcile(&seen, Some(last), 2) {
+        Reconciled::Explained {
+            moved: Some((seq, p)),
+            obstacles: 0,
+        } => {
+            assert_eq!(seq, last);
+            assert_eq!((p.x, p.y, p.z), (before.x, before.y + 1, 0));
+        }
+        o => panic!("{o:?}"),
+    }
+    let now = heights(&m);
+    for k in 0..100 {
+        if seen[k] != HOLE {
+            assert_eq!(now[k], seen[k], "cell {k}");
+        }
+    }
+    // The next item is placed on the model that explains the frame.
+    assert_eq!(m.next_action(), Next::Fetch);
+    m.arrive(Item::new(2, 2, 2)).unwrap();
+    let Next::Act(Action::Pack { .. }, _, p) = m.next_action() else {
+        panic!("packs")
+    };
+    let mut obs = seen;
+    obs[99] = now[99];
+    let hm = Heightmap::from_rows(
+        BinDims::STANDARD,
+        &obs[..100].chunks(10).collect::<Vec<_>>(),
+    );
+    let z = Rule::Code.check(&hm, p.size, p.x as usize, p.y as usize);
+    assert_eq!(z, Some(p.z), "feasible on the observed heightmap: {p:?}");
+}
+
+#[test]
+fn an_unknown_obstacle_is_entered_and_never_unpacked() {
+    let (mut m, last) = two_items();
+    let mut seen = heights(&m);
+    seen[99] = 4; // something 4 high in the far corner
+    let r = m.reconcile(&seen, Some(last), 2);
+    assert_eq!(
+        r,
+        Reconciled::Explained {
+            moved: None,
+            obstacles: 1
+        }
+    );
+    assert_eq!(heights(&m)[99], 4);
+    let obstacle = m
+        .bin()
+        .items()
+        .iter()
+        .find(|i| i.seq >= OBSTACLE_SEQ)
+        .unwrap();
+    assert_eq!((obstacle.placement.x, obstacle.placement.y), (9, 9));
+}
+
+#[test]
+fn a_missing_item_cannot_be_explained() {
+    let (mut m, last) = two_items();
+    let mut seen = heights(&m);
+    // The first item (not the one placed last) is gone.
+    let first = m
+        .bin()
+        .items()
+        .iter()
+        .find(|i| i.seq != last)
+        .unwrap()
+        .placement;
+    seen[first.x as usize * 10 + first.y as usize] = 0;
+    let items_before = m.bin().items().len();
+    assert_eq!(m.reconcile(&seen, Some(last), 2), Reconciled::Unexplained);
+    assert_eq!(
+        m.bin().items().len(),
+        items_before,
+        "the model is left alone"
+    );
+}
