@@ -12,17 +12,117 @@ pub struct RobotSection {
     pub host: String,
     #[serde(default = "default_rtde_port")]
     pub rtde_port: u16,
+    /// Where our URScript program is sent (the secondary interface).
+    #[serde(default = "default_script_port")]
+    pub script_port: u16,
+    /// The dashboard server (used to stop the program at shutdown).
+    #[serde(default = "default_dashboard_port")]
+    pub dashboard_port: u16,
 }
 
 fn default_rtde_port() -> u16 {
     30004
 }
 
+fn default_script_port() -> u16 {
+    30002
+}
+
+fn default_dashboard_port() -> u16 {
+    29999
+}
+
+/// Where depth frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraSource {
+    /// The two D435i (needs the binary built with the cargo feature `realsense`).
+    #[default]
+    Realsense,
+    /// Hardware-in-the-loop: a simulated conveyor, photo-eye, vacuum sensor and cameras
+    /// (rendered and fused through the real perception path) around the real robot link.
+    Sim,
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSection {
+    #[serde(default)]
+    pub source: CameraSource,
     pub bin_serial: String,
     pub conveyor_serial: String,
+}
+
+/// What the planner plays.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerSection {
+    #[serde(default = "default_policy")]
+    pub policy: String,
+    #[serde(default = "default_unpack")]
+    pub unpack: String,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+fn default_policy() -> String {
+    "first-fit".into()
+}
+
+fn default_unpack() -> String {
+    "greedy".into()
+}
+
+impl Default for PlannerSection {
+    fn default() -> Self {
+        PlannerSection {
+            policy: default_policy(),
+            unpack: default_unpack(),
+            seed: 0,
+        }
+    }
+}
+
+/// The orders the cell packs: how many bins, and how many items each bin's order has (the
+/// items themselves are known only when the conveyor camera measures them).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OrdersSection {
+    pub bins: u32,
+    pub items_per_bin: u16,
+}
+
+impl Default for OrdersSection {
+    fn default() -> Self {
+        OrdersSection {
+            bins: 1,
+            items_per_bin: 40,
+        }
+    }
+}
+
+/// The simulated peripherals of `cameras.source = "sim"`: which generated items the simulated
+/// conveyor brings (one sequence per bin of `orders`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimSection {
+    #[serde(default = "default_dataset")]
+    pub dataset: String,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+fn default_dataset() -> String {
+    "data1".into()
+}
+
+impl Default for SimSection {
+    fn default() -> Self {
+        SimSection {
+            dataset: default_dataset(),
+            seed: 0,
+        }
+    }
 }
 
 /// `cell.toml`.
@@ -30,8 +130,17 @@ pub struct CameraSection {
 #[serde(deny_unknown_fields)]
 pub struct CellConfig {
     pub calibration: PathBuf,
+    /// The binary cycle log of the run (none if absent).
+    #[serde(default)]
+    pub log: Option<PathBuf>,
     pub robot: RobotSection,
     pub cameras: CameraSection,
+    #[serde(default)]
+    pub planner: PlannerSection,
+    #[serde(default)]
+    pub orders: OrdersSection,
+    #[serde(default)]
+    pub sim: SimSection,
     pub controller: ControllerConfig,
 }
 
@@ -81,8 +190,33 @@ impl CellConfig {
         if cfg.robot.host.parse::<std::net::IpAddr>().is_err() {
             return Err(field("robot.host", "must be an IP address"));
         }
-        if cfg.robot.rtde_port == 0 {
-            return Err(field("robot.rtde_port", "must not be 0"));
+        for (name, port) in [
+            ("robot.rtde_port", cfg.robot.rtde_port),
+            ("robot.script_port", cfg.robot.script_port),
+            ("robot.dashboard_port", cfg.robot.dashboard_port),
+        ] {
+            if port == 0 {
+                return Err(field(name, "must not be 0"));
+            }
+        }
+        if cfg
+            .planner
+            .unpack
+            .parse::<planner::mdp::UnpackRule>()
+            .is_err()
+        {
+            return Err(field("planner.unpack", "none, random or greedy"));
+        }
+        if planner::heuristics::by_name(&cfg.planner.policy, 0, 1).is_none() {
+            return Err(field("planner.policy", "not a known heuristic"));
+        }
+        if cfg.orders.bins == 0 {
+            return Err(field("orders.bins", "must be ≥ 1"));
+        }
+        if cfg.orders.items_per_bin == 0
+            || cfg.orders.items_per_bin as usize > crate::ledger::MAX_ITEMS
+        {
+            return Err(field("orders.items_per_bin", "must be in 1..=256"));
         }
         if cfg.cameras.bin_serial.is_empty() {
             return Err(field("cameras.bin_serial", "must not be empty"));
@@ -100,6 +234,13 @@ impl CellConfig {
 
     /// Loads the file and checks that its calibration loads and fits the bin.
     pub fn load(path: &Path) -> Result<CellConfig, CellConfigError> {
+        Self::load_with_calibration(path).map(|(c, _)| c)
+    }
+
+    /// [`CellConfig::load`], also returning the calibration it names.
+    pub fn load_with_calibration(
+        path: &Path,
+    ) -> Result<(CellConfig, calibration::CalibrationFile), CellConfigError> {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| CellConfigError::Io {
             path: p.clone(),
@@ -136,6 +277,17 @@ impl CellConfig {
                 cal.grid_unit_m, cfg.controller.geometry.grid_m
             )));
         }
-        Ok(cfg)
+        Ok((cfg, cal))
+    }
+
+    /// A relative `log` path is taken from the config file's folder.
+    pub fn log_path(&self, config_path: &Path) -> Option<PathBuf> {
+        self.log.as_ref().map(|l| {
+            if l.is_relative() {
+                config_path.parent().unwrap_or(Path::new(".")).join(l)
+            } else {
+                l.clone()
+            }
+        })
     }
 }

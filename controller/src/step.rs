@@ -402,6 +402,13 @@ impl Controller {
             self.set_phase(Phase::Finished);
             return;
         }
+        if self.shutdown {
+            // Asked to stop while stopped safely for another reason: nothing moves; stop the
+            // robot program and end.
+            self.stop_program = true;
+            self.set_phase(Phase::Finished);
+            return;
+        }
         if !(inp.signals.resume && robot_ok(&inp.robot) && self.missed == 0) {
             return;
         }

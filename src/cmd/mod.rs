@@ -6,5 +6,6 @@ pub mod heightmap;
 pub mod pun_eval;
 pub mod replay;
 pub mod run;
+pub mod run_real;
 pub mod sim_ur5;
 pub mod train;

@@ -109,7 +109,7 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     match (&args.config, args.sim) {
-        (Some(path), false) => real::run(path),
+        (Some(path), false) => super::run_real::run(path, args.record.as_deref()),
         (None, true) => run_sim(&args),
         _ => bail!("give exactly one of --sim and --config FILE"),
     }
@@ -331,29 +331,5 @@ mod png {
         chunk(&mut out, b"IDAT", &z);
         chunk(&mut out, b"IEND", &[]);
         out
-    }
-}
-
-/// The real cell.
-mod real {
-    use std::path::Path;
-
-    use controller::cell_config::CellConfig;
-
-    pub fn run(path: &Path) -> anyhow::Result<()> {
-        let cfg = CellConfig::load(path)?;
-        log::info!(
-            "{}: valid; robot {}:{}, cameras {} / {}",
-            path.display(),
-            cfg.robot.host,
-            cfg.robot.rtde_port,
-            cfg.cameras.bin_serial,
-            cfg.cameras.conveyor_serial
-        );
-        anyhow::bail!(
-            "{}: the configuration is valid, but the real-cell run loop (RealSense heightmaps, \
-             conveyor manifest, SIGTERM handling) is not wired up in this build; use --sim",
-            path.display()
-        )
     }
 }

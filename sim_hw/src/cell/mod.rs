@@ -6,6 +6,7 @@
 //!
 //! Everything advances with the control ticks, so a run is a pure function of its settings.
 
+pub mod hil;
 pub mod perception;
 pub mod session;
 mod world;
@@ -495,13 +496,13 @@ impl SimCell {
 
 /// The simulated arm's inverse kinematics, on a thread of its own: it is the robot
 /// controller's work (and allocates), not the control thread's.
-struct IkThread {
+pub(crate) struct IkThread {
     tx: std::sync::mpsc::SyncSender<[f64; 6]>,
     rx: std::sync::mpsc::Receiver<Option<[f64; 6]>>,
 }
 
 impl IkThread {
-    fn spawn() -> std::io::Result<IkThread> {
+    pub(crate) fn spawn() -> std::io::Result<IkThread> {
         let (tx, req) = std::sync::mpsc::sync_channel::<[f64; 6]>(1);
         let (ans, rx) = std::sync::mpsc::sync_channel(1);
         std::thread::Builder::new()
@@ -521,7 +522,7 @@ impl IkThread {
     }
 
     /// The joint solution nearest the home pose (waits for it: lockstep).
-    fn solve(&self, pose: [f64; 6]) -> Option<[f64; 6]> {
+    pub(crate) fn solve(&self, pose: [f64; 6]) -> Option<[f64; 6]> {
         self.tx.send(pose).ok()?;
         self.rx.recv().ok().flatten()
     }

@@ -182,6 +182,11 @@ impl<J: Send + 'static, R: Send + 'static> Worker<J, R> {
     pub fn recv(&self) -> Option<R> {
         self.rx.recv().ok()
     }
+
+    /// The next result if it is ready (real time: never waits).
+    pub fn try_recv(&self) -> Option<R> {
+        self.rx.try_recv().ok()
+    }
 }
 
 /// Renders and fuses bin frames.

@@ -1,0 +1,484 @@
+//! `cell run --config cell.toml`: the real cell.
+//!
+//! The robot over RTDE (`drivers::cell_link::UrLink`: state in, the register protocol of our
+//! URScript program, suction and conveyor on its digital outputs); our program is sent to the
+//! script port at start. Cameras: the two D435i when built with the cargo feature `realsense`
+//! (each on a capture thread that fuses or measures and hands the control loop a fixed-size
+//! value, latest wins), or `cameras.source = "sim"` for hardware in the loop (simulated
+//! conveyor, vacuum sensor and rendered cameras around the real robot link).
+//!
+//! Signals: SIGTERM or SIGINT asks for a safe stop — the move under way finishes, the robot
+//! program is stopped (register protocol, then the dashboard's `stop`), the cycle log is
+//! flushed, exit 0. SIGUSR1 is the operator's resume after a safe stop.
+
+use std::net::{IpAddr, SocketAddr};
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use controller::cell_config::{CameraSource, CellConfig};
+use controller::hw::Hardware;
+use controller::logger::LogSender;
+use controller::planner_thread::{PlannerLink, PlannerSpec};
+use controller::replay::LogHeader;
+use controller::runner::Runner;
+use controller::step::{Controller, Phase};
+use drivers::cell_link::UrLink;
+use drivers::rtde::ClientConfig;
+use drivers::urscript::{send_program, ProgramParams};
+use planner::geometry::BinDims;
+use planner::mdp::{EnvConfig, UnpackRule};
+use planner::Rule;
+use sim_hw::cell::hil::{HilCell, PanelFlags};
+use sim_hw::cell::perception::Cameras;
+use sim_hw::cell::CameraNoise;
+
+pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
+    let (cfg, cal) = CellConfig::load_with_calibration(path)?;
+    let c = &cfg.controller;
+    log::info!(
+        "{}: valid; robot {}:{}, cameras {:?} ({} / {})",
+        path.display(),
+        cfg.robot.host,
+        cfg.robot.rtde_port,
+        cfg.cameras.source,
+        cfg.cameras.bin_serial,
+        cfg.cameras.conveyor_serial
+    );
+    let dims = c.geometry.bin;
+    let unpack: UnpackRule = cfg.planner.unpack.parse().map_err(anyhow::Error::msg)?;
+    // Refuse an unusable camera source before touching the robot.
+    let manifests = match cfg.cameras.source {
+        CameraSource::Realsense => {
+            if !cfg!(feature = "realsense") {
+                bail!(
+                    "{}: cameras.source = \"realsense\" needs the RealSense cameras, but this \
+                     binary was built without the cargo feature `realsense`: rebuild with \
+                     `cargo build --release --features realsense` (librealsense 2.56), or set \
+                     cameras.source = \"sim\" for hardware in the loop",
+                    path.display()
+                );
+            }
+            None
+        }
+        CameraSource::Sim => {
+            let (_, _, seqs) = super::eval::load_sequences(
+                &cfg.sim.dataset,
+                cfg.orders.bins as usize,
+                cfg.sim.seed,
+                dims,
+                false,
+                false,
+            )?;
+            Some(seqs)
+        }
+    };
+    let orders: Vec<usize> = match &manifests {
+        Some(m) => m.iter().map(|s| s.len()).collect(),
+        None => vec![cfg.orders.items_per_bin as usize; cfg.orders.bins as usize],
+    };
+    let flags = PanelFlags::default();
+    signals::install(&flags)?;
+
+    let host: IpAddr = cfg.robot.host.parse().context("robot.host")?;
+    let (rtde_port, script_port) = (cfg.robot.rtde_port, cfg.robot.script_port);
+    let (period_s, move_timeout) = (c.period_s, c.move_timeout_ticks);
+    // Called last, right before the loop: the robot's data stream must not queue up unread,
+    // and the program arms its heartbeat watchdog as soon as it starts.
+    let connect = move || -> anyhow::Result<UrLink> {
+        let link = UrLink::connect(
+            SocketAddr::new(host, rtde_port),
+            ClientConfig {
+                read_timeout: Duration::from_millis((period_s * 1000.0 * 2.0).ceil() as u64),
+                ..ClientConfig::default()
+            },
+            1.0 / period_s,
+            move_timeout,
+        )
+        .with_context(|| format!("RTDE {host}:{rtde_port}"))?;
+        let params = ProgramParams::default();
+        send_program(
+            SocketAddr::new(host, script_port),
+            &params,
+            Duration::from_secs(5),
+        )
+        .with_context(|| format!("sending our program to {host}:{script_port}"))?;
+        println!(
+            "cell: connected to {host}:{rtde_port}, program {} sent; SIGTERM stops",
+            params.name
+        );
+        Ok(link)
+    };
+    let planner = PlannerLink::spawn(
+        PlannerSpec {
+            policy: cfg.planner.policy.clone(),
+            unpack,
+            seed: cfg.planner.seed,
+            env: EnvConfig {
+                dims: BinDims {
+                    l: dims.l,
+                    w: dims.w,
+                    h: dims.h,
+                },
+                rule: Rule::Code,
+                rotation: false,
+                buffer: c.buffer,
+                heuristic_masks: false,
+                min_item_side: 1,
+                ..EnvConfig::default()
+            },
+            orders,
+        },
+        None,
+    )?;
+    let log_path = record.map(Path::to_path_buf).or_else(|| cfg.log_path(path));
+    let log = match &log_path {
+        Some(p) => {
+            let header = LogHeader {
+                config: c.clone(),
+                run: serde_json::json!({
+                    "policy": cfg.planner.policy,
+                    "seed": cfg.planner.seed,
+                    "bins": cfg.orders.bins,
+                    "cameras": format!("{:?}", cfg.cameras.source),
+                }),
+            };
+            let f =
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            Some(LogSender::spawn(
+                f,
+                serde_json::to_string(&header)?,
+                1 << 16,
+            )?)
+        }
+        None => None,
+    };
+    let ctrl = Controller::new(c.clone());
+    let dashboard = SocketAddr::new(host, cfg.robot.dashboard_port);
+    match manifests {
+        Some(m) => {
+            let cameras = Cameras::start(&c.geometry, CameraNoise::none())?;
+            let hw = HilCell::new(connect()?, c.geometry.clone(), m, flags.clone(), cameras)?;
+            drive(Runner::new(hw, ctrl, planner, log), c.period_s, dashboard)
+        }
+        None => real_cameras::run(&cfg, &cal, connect, ctrl, planner, log, flags, dashboard),
+    }
+}
+
+/// The control loop until every bin is done or a stop was asked for; then the robot program
+/// is stopped and the log closed.
+fn drive<H: Hardware>(
+    mut r: Runner<H>,
+    period_s: f64,
+    dashboard: SocketAddr,
+) -> anyhow::Result<()> {
+    let mut reported = 0;
+    while r.ctrl.phase != Phase::Finished {
+        r.cycle();
+        if r.ctrl.bins_done > reported {
+            reported = r.ctrl.bins_done;
+            let b = r.ctrl.last_report;
+            println!(
+                "bin {:>3}: uti {:.3}  items {:>3}  unpacks {:>2}  {:>7.1} s  faults {}",
+                b.bin,
+                b.uti,
+                b.items,
+                b.unpacks,
+                b.ticks as f64 * period_s,
+                b.faults
+            );
+        }
+    }
+    // The step asked the program to quit (register protocol) on its way to Finished; send a
+    // few more cycles' worth of that, then stop it from the dashboard as well.
+    for _ in 0..10 {
+        r.cycle();
+    }
+    stop_program(dashboard);
+    let c = &r.ctrl;
+    println!(
+        "cell: stopped ({}), {} bins done, {} safe stops",
+        c.interlock.map_or("finished", |i| i.name()),
+        c.bins_done,
+        c.trips
+    );
+    if let Some(log) = r.log.take() {
+        let dropped = log.dropped();
+        let n = log.finish().context("flushing the cycle log")?;
+        println!("cell: log {n} records, {dropped} dropped");
+    }
+    Ok(())
+}
+
+fn stop_program(addr: SocketAddr) {
+    match drivers::dashboard::DashboardClient::connect(addr, Duration::from_secs(2)) {
+        Ok(mut d) => {
+            if let Err(e) = d.stop() {
+                log::warn!("dashboard stop: {e}");
+            }
+        }
+        Err(e) => log::warn!("dashboard {addr}: {e}"),
+    }
+}
+
+#[cfg(not(feature = "realsense"))]
+mod real_cameras {
+    use super::*;
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        _cfg: &CellConfig,
+        _cal: &calibration::CalibrationFile,
+        _connect: impl FnOnce() -> anyhow::Result<UrLink>,
+        _ctrl: Controller,
+        _planner: PlannerLink,
+        _log: Option<LogSender>,
+        _flags: PanelFlags,
+        _dashboard: SocketAddr,
+    ) -> anyhow::Result<()> {
+        bail!("built without the cargo feature `realsense`")
+    }
+}
+
+/// The two D435i: capture threads that fuse (bin) or measure (conveyor) each frame and hand
+/// the control loop the newest fixed-size result.
+#[cfg(feature = "realsense")]
+mod real_cameras {
+    use super::*;
+    use calibration::{FusionParams, HeightmapFusion, ItemMeasurer, ItemParams};
+    use controller::hw::{BinCamera, CellPanel, Conveyor, ConveyorCamera, RobotLink, Suction};
+    use controller::io::{BinObs, CellSignals, ItemObs, Outputs, RobotInputs, HOLE};
+    use crossbeam_channel::{bounded, Receiver, Sender};
+    use drivers::realsense::{DepthCamera, DepthStreamConfig};
+    use planner::geometry::{Item, MAX_CELLS};
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::Arc;
+
+    /// Latest-value hand-off: a full slot is emptied before the newer value goes in.
+    fn hand_over<T>(tx: &Sender<T>, rx: &Receiver<T>, v: T) {
+        if tx.is_full() {
+            let _ = rx.try_recv();
+        }
+        let _ = tx.try_send(v);
+    }
+
+    struct RealCell {
+        link: UrLink,
+        bin: Receiver<BinObs>,
+        item: Receiver<ItemObs>,
+        tick: Arc<AtomicU64>,
+        flags: PanelFlags,
+        exchange: bool,
+    }
+
+    impl RobotLink for RealCell {
+        fn read_state(&mut self, tick: u64, out: &mut RobotInputs) {
+            self.tick.store(tick, Ordering::Relaxed);
+            self.link.read_state(tick, out);
+        }
+        fn write_command(&mut self, out: &Outputs) {
+            self.link.write_command(out);
+        }
+    }
+    impl BinCamera for RealCell {
+        fn poll_bin(&mut self, _tick: u64) -> Option<BinObs> {
+            self.bin.try_recv().ok()
+        }
+    }
+    impl ConveyorCamera for RealCell {
+        fn poll_item(&mut self, _tick: u64) -> Option<ItemObs> {
+            self.item.try_recv().ok()
+        }
+    }
+    impl Conveyor for RealCell {
+        fn set_running(&mut self, on: bool) {
+            self.link.set_running(on);
+        }
+    }
+    impl Suction for RealCell {
+        fn set_suction(&mut self, on: bool) {
+            self.link.set_suction(on);
+        }
+    }
+    impl CellPanel for RealCell {
+        fn signals(&mut self, _tick: u64) -> CellSignals {
+            // The operator confirms an exchanged bin with SIGUSR1 too (resume).
+            let resume = self.flags.resume.swap(false, Ordering::Relaxed);
+            CellSignals {
+                shutdown: self.flags.shutdown.load(Ordering::Relaxed),
+                resume,
+                bin_ready: self.exchange && resume,
+            }
+        }
+        fn set_exchange_request(&mut self, on: bool) {
+            if on && !self.exchange {
+                log::info!("bin full: exchange it, then send SIGUSR1");
+            }
+            self.exchange = on;
+        }
+    }
+
+    fn stream_of(i: &calibration::Intrinsics) -> DepthStreamConfig {
+        DepthStreamConfig {
+            width: i.width,
+            height: i.height,
+            fps: 30,
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        cfg: &CellConfig,
+        cal: &calibration::CalibrationFile,
+        connect: impl FnOnce() -> anyhow::Result<UrLink>,
+        ctrl: Controller,
+        planner: PlannerLink,
+        log: Option<LogSender>,
+        flags: PanelFlags,
+        dashboard: SocketAddr,
+    ) -> anyhow::Result<()> {
+        let tick = Arc::new(AtomicU64::new(0));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut fusion = HeightmapFusion::from_calibration(cal, FusionParams::default())?;
+        let mut measurer = ItemMeasurer::from_calibration(cal, ItemParams::default())?;
+        let mut bin_cam = DepthCamera::open(
+            &cfg.cameras.bin_serial,
+            stream_of(&cal.bin_camera.intrinsics),
+            None,
+        )?;
+        let mut conv_cam = DepthCamera::open(
+            &cfg.cameras.conveyor_serial,
+            stream_of(&cal.conveyor_camera.intrinsics),
+            None,
+        )?;
+        let cells = cal.bin.size_cells[0] as usize * cal.bin.size_cells[1] as usize;
+        let (btx, brx) = bounded::<BinObs>(1);
+        let (itx, irx) = bounded::<ItemObs>(1);
+        let threads = {
+            let (tick, bin_stop, brx2) = (tick.clone(), stop.clone(), brx.clone());
+            let bin = std::thread::Builder::new()
+                .name("bin-camera".into())
+                .spawn(move || {
+                    let mut frame = 0u32;
+                    while !bin_stop.load(Ordering::Relaxed) {
+                        let captured = tick.load(Ordering::Relaxed);
+                        let r = bin_cam.next_frame(Duration::from_millis(500), |f| {
+                            fusion.fuse(f).map(|hm| {
+                                let mut obs = BinObs {
+                                    frame,
+                                    captured,
+                                    holes: 0,
+                                    heights: [HOLE; MAX_CELLS],
+                                };
+                                for k in 0..cells.min(hm.heights.len()) {
+                                    if hm.invalid[k] {
+                                        obs.holes += 1;
+                                    } else {
+                                        obs.heights[k] = hm.heights[k].min(254) as u8;
+                                    }
+                                }
+                                obs
+                            })
+                        });
+                        match r {
+                            Ok(Ok(obs)) => {
+                                frame = frame.wrapping_add(1);
+                                hand_over(&btx, &brx2, obs);
+                            }
+                            Ok(Err(e)) => log::warn!("bin camera fusion: {e}"),
+                            Err(e) => log::warn!("bin camera: {e}"),
+                        }
+                    }
+                })?;
+            let (conv_stop, irx2) = (stop.clone(), irx.clone());
+            let conv = std::thread::Builder::new()
+                .name("conveyor-camera".into())
+                .spawn(move || {
+                    let mut frame = 0u32;
+                    while !conv_stop.load(Ordering::Relaxed) {
+                        let r = conv_cam
+                            .next_frame(Duration::from_millis(500), |f| measurer.measure(f));
+                        if let Ok(Ok(m)) = r {
+                            frame = frame.wrapping_add(1);
+                            let [l, w, h] = m.size_cells.map(|v| v.min(255) as u8);
+                            let across = m.yaw_rad.abs() > std::f64::consts::FRAC_PI_4;
+                            let item = if across {
+                                Item::new(w, l, h)
+                            } else {
+                                Item::new(l, w, h)
+                            };
+                            hand_over(&itx, &irx2, ItemObs { frame, item });
+                        }
+                    }
+                })?;
+            [bin, conv]
+        };
+        let hw = RealCell {
+            link: connect()?,
+            bin: brx,
+            item: irx,
+            tick,
+            flags,
+            exchange: false,
+        };
+        let r = drive(
+            Runner::new(hw, ctrl, planner, log),
+            cfg.controller.period_s,
+            dashboard,
+        );
+        stop.store(true, Ordering::Relaxed);
+        for t in threads {
+            let _ = t.join();
+        }
+        r
+    }
+}
+
+/// SIGTERM/SIGINT (stop) and SIGUSR1 (resume). The handlers (signal-hook) only set flags the
+/// control loop reads; the signals are blocked on every thread but one watcher thread, so no
+/// socket read of the control loop is ever interrupted (a read with a timeout is not restarted
+/// after a handler runs: it would fail with EINTR and look like a lost link).
+mod signals {
+    use super::PanelFlags;
+    use signal_hook::consts::{SIGINT, SIGTERM, SIGUSR1};
+
+    fn mask(how: libc::c_int) -> std::io::Result<()> {
+        // SAFETY: FFI edge. `set` is a plain C struct that sigemptyset initialises before any
+        // other use; every pointer passed lives for the duration of its call, and
+        // pthread_sigmask only changes the calling thread's signal mask.
+        let rc = unsafe {
+            let mut set: libc::sigset_t = std::mem::zeroed();
+            libc::sigemptyset(&mut set);
+            for s in [SIGINT, SIGTERM, SIGUSR1] {
+                libc::sigaddset(&mut set, s);
+            }
+            libc::pthread_sigmask(how, &set, std::ptr::null_mut())
+        };
+        if rc == 0 {
+            Ok(())
+        } else {
+            Err(std::io::Error::from_raw_os_error(rc))
+        }
+    }
+
+    /// Installs the handlers and the watcher thread; call before any other thread starts
+    /// (threads inherit the blocked mask).
+    pub fn install(flags: &PanelFlags) -> std::io::Result<()> {
+        for s in [SIGTERM, SIGINT] {
+            signal_hook::flag::register(s, flags.shutdown.clone())?;
+        }
+        signal_hook::flag::register(SIGUSR1, flags.resume.clone())?;
+        mask(libc::SIG_BLOCK)?;
+        std::thread::Builder::new()
+            .name("signals".into())
+            .spawn(|| {
+                if let Err(e) = mask(libc::SIG_UNBLOCK) {
+                    log::warn!("signal watcher: {e}");
+                }
+                loop {
+                    std::thread::park();
+                }
+            })?;
+        Ok(())
+    }
+}

@@ -1,0 +1,210 @@
+//! `cell run --config` against the simulated UR5 (`cell sim-ur5`, real time, loopback RTDE,
+//! dashboard and script ports) with `cameras.source = "sim"`: the real-cell run loop with
+//! simulated peripherals. SIGTERM mid-run ends it cleanly: exit 0, the robot program stopped,
+//! the cycle log complete (it replays).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use controller::config::ControllerConfig;
+use planner::geometry::BinDims;
+
+struct Killer(Child);
+impl Drop for Killer {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn dir() -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("cell-hil-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Starts `cell sim-ur5` on free ports; returns it and (rtde, dashboard, script).
+fn sim_ur5() -> (Killer, [u16; 3]) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args([
+            "sim-ur5",
+            "--rtde-port",
+            "0",
+            "--dashboard-port",
+            "0",
+            "--script-port",
+            "0",
+        ])
+        .arg("--powered")
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = child.stdout.take().unwrap();
+    let mut line = String::new();
+    BufReader::new(out).read_line(&mut line).unwrap();
+    let port = |k: &str| -> u16 {
+        line.split_whitespace()
+            .find_map(|w| w.strip_prefix(k))
+            .and_then(|p| p.parse().ok())
+            .unwrap_or_else(|| panic!("{k} in {line:?}"))
+    };
+    let ports = [port("rtde="), port("dashboard="), port("script=")];
+    (Killer(child), ports)
+}
+
+#[derive(serde::Serialize)]
+struct Wrapper<'a> {
+    controller: &'a ControllerConfig,
+}
+
+/// The simulated cell's layout for a standalone `cell sim-ur5`, whose safety limits keep the
+/// tool above z = −0.05 m: a 10×10×4 bin (3 cm cells), everything raised by 0.26 m.
+fn hil_controller() -> ControllerConfig {
+    let mut c = ControllerConfig::sim_default(BinDims { l: 10, w: 10, h: 4 }, 2);
+    let g = &mut c.geometry;
+    let up = 0.26;
+    g.bin_origin[2] += up;
+    g.conveyor_pick[2] += up;
+    g.reject[2] += up;
+    for s in &mut g.buffer_slots {
+        s[2] += up;
+    }
+    for z in &mut g.zones {
+        z.min[2] += up;
+        z.max[2] += up;
+    }
+    c
+}
+
+/// A `cell.toml` for that layout, its calibration beside it.
+fn write_config(d: &std::path::Path, ports: [u16; 3], source: &str) -> std::path::PathBuf {
+    let controller = hil_controller();
+    sim_hw::cell::perception::sim_calibration(&controller.geometry)
+        .save(&d.join("calibration.toml"))
+        .unwrap();
+    let text = format!(
+        "calibration = \"calibration.toml\"\nlog = \"cycle.log\"\n\n\
+         [robot]\nhost = \"127.0.0.1\"\nrtde_port = {}\ndashboard_port = {}\nscript_port = {}\n\n\
+         [cameras]\nsource = \"{source}\"\nbin_serial = \"sim-bin\"\nconveyor_serial = \"sim-conveyor\"\n\n\
+         [orders]\nbins = 2\nitems_per_bin = 40\n\n{}",
+        ports[0],
+        ports[1],
+        ports[2],
+        toml::to_string(&Wrapper {
+            controller: &controller
+        })
+        .unwrap()
+    );
+    let p = d.join("cell.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn dashboard(port: u16, cmd: &str) -> String {
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    let mut d = drivers::dashboard::DashboardClient::connect(addr, Duration::from_secs(2)).unwrap();
+    d.send(cmd).unwrap()
+}
+
+#[test]
+fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
+    let (_sim, ports) = sim_ur5();
+    let d = dir();
+    let cfg = write_config(&d, ports, "sim");
+    let mut cell = Killer(
+        Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args(["run", "--config"])
+            .arg(&cfg)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    // Let it pick and place for a while (simulated UR5 in real time).
+    let log = d.join("cycle.log");
+    let started = Instant::now();
+    std::thread::sleep(Duration::from_secs(8));
+    assert!(cell.0.try_wait().unwrap().is_none(), "still running");
+    assert_eq!(
+        dashboard(ports[1], "programState")
+            .split_whitespace()
+            .next(),
+        Some("PLAYING")
+    );
+    let pid = cell.0.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let status = loop {
+        if let Some(s) = cell.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "exits after SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(&mut cell.0.stdout.take().unwrap(), &mut stdout).unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut stderr).unwrap();
+    println!("{stdout}");
+    assert!(status.success(), "exit {status:?}\n{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("stopped (shutdown)") || stdout.contains("stopped ("),
+        "{stdout}"
+    );
+    // The robot program is stopped.
+    let state = dashboard(ports[1], "programState");
+    assert!(state.starts_with("STOPPED"), "{state}");
+    // The log is complete: it reads to the end, replays identically, and ends finished.
+    let bytes = std::fs::read(&log).unwrap();
+    let outcome = controller::replay::replay(std::io::Cursor::new(&bytes)).unwrap();
+    assert!(
+        matches!(outcome, controller::replay::ReplayOutcome::Identical { cycles } if cycles > 1000),
+        "{outcome:?}"
+    );
+    let mut r = controller::record::LogReader::open(std::io::Cursor::new(&bytes)).unwrap();
+    let mut last = None;
+    let mut moves = 0;
+    while let Some(rec) = r.next_record().unwrap() {
+        if let controller::record::LogRecord::Cycle(c) = rec {
+            moves += (c.command == 1) as u32;
+            last = Some(c);
+        }
+    }
+    let last = last.unwrap();
+    assert_eq!(last.phase, controller::Phase::Finished.code());
+    assert!(moves >= 2, "it moved before the stop ({moves} moves)");
+    assert!(
+        last.out_flags & (1 << 3) != 0,
+        "the last cycle asks the program to stop"
+    );
+}
+
+#[test]
+fn realsense_source_without_the_feature_is_refused_by_name() {
+    if cfg!(feature = "realsense") {
+        return;
+    }
+    let d = dir().join("rs");
+    std::fs::create_dir_all(&d).unwrap();
+    let cfg = write_config(&d, [30004, 29999, 30002], "realsense");
+    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("`realsense`") && e.contains("--features realsense"),
+        "{e}"
+    );
+}
