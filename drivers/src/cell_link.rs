@@ -149,9 +149,8 @@ impl RobotLink for UrLink {
                 }
             }
             Some(MotionCommand::Stop { a }) => {
-                // Abandon whatever is in progress and stop.
-                self.host = HostProtocol::new(self.host.sequence(), 0);
-                let _ = self.host.request(Request::Stop { a });
+                // Abandon whatever is in progress and stop; the program interrupts a move.
+                self.host.interrupt(a);
             }
             None => {}
         }

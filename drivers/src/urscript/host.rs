@@ -7,9 +7,13 @@
 //! arguments in one package, wait until the acknowledgement equals the sequence number and the
 //! state is done, write command 0, wait until ready. Aborts on a safety stop, the runtime
 //! not playing, or the robot not running.
+//!
+//! A Stop does not wait for ready: the program takes it while a move is running (busy), kills
+//! the move and decelerates. [`HostProtocol::interrupt`] replaces a command in progress by one.
 
 use crate::rtde::{InputValues, RobotState};
 
+use super::program::DEFAULT_STOP_DECEL;
 use super::protocol::{self as p, Command, ScriptState};
 
 /// Safety status bits that mean the robot is stopped by safety (protective, safeguard,
@@ -27,7 +31,9 @@ pub enum Request {
     MoveJ { q: [f64; 6], v: f64, a: f64 },
     /// Linear move of the tool to `pose` (x y z m, rotation vector rad) at `v` m/s, `a` m/s².
     MoveL { pose: [f64; 6], v: f64, a: f64 },
-    /// Stop the current motion with deceleration `a`.
+    /// Stop the current motion with deceleration `a` (rad/s² after a joint move, m/s² after a
+    /// linear one). A value that is not a positive number is sent as [`DEFAULT_STOP_DECEL`]:
+    /// a stop always decelerates.
     Stop { a: f64 },
     /// Suction on or off.
     Suction(bool),
@@ -51,7 +57,13 @@ impl Request {
                 r[p::IN_SPEED] = v;
                 r[p::IN_ACCEL] = a;
             }
-            Request::Stop { a } => r[p::IN_ACCEL] = a,
+            Request::Stop { a } => {
+                r[p::IN_ACCEL] = if a > 0.0 && a.is_finite() {
+                    a
+                } else {
+                    DEFAULT_STOP_DECEL
+                }
+            }
             Request::Suction(on) => r[p::IN_ARG] = if on { 1.0 } else { 0.0 },
         }
     }
@@ -148,6 +160,13 @@ impl HostProtocol {
         }
     }
 
+    /// Stops now: a command in progress is abandoned (a move being executed is interrupted by
+    /// the program and decelerated with `a`) and a Stop takes its place. Sequence number,
+    /// heartbeat and timeout carry on.
+    pub fn interrupt(&mut self, a: f64) {
+        self.set_phase(Phase::WaitReady(Request::Stop { a }));
+    }
+
     fn set_phase(&mut self, phase: Phase) {
         self.phase = phase;
         self.ticks_in_phase = 0;
@@ -194,7 +213,10 @@ impl HostProtocol {
         match self.phase {
             Phase::Idle => HostEvent::Idle,
             Phase::WaitReady(r) => {
-                if script == ScriptState::Ready {
+                // The program takes a Stop while busy with a move; anything else waits.
+                let takes = script == ScriptState::Ready
+                    || (script == ScriptState::Busy && matches!(r, Request::Stop { .. }));
+                if takes {
                     self.seq = next_seq(self.seq, ack);
                     out.int_registers[p::IN_COMMAND] = r.command().code();
                     out.int_registers[p::IN_SEQUENCE] = self.seq;
@@ -370,10 +392,68 @@ mod tests {
     }
 
     #[test]
+    fn interrupt_sends_stop_while_the_program_is_busy_with_a_move() {
+        let mut h = HostProtocol::new(0, 0);
+        let mut out = InputValues::default();
+        h.request(Request::MoveJ {
+            q: [0.5; 6],
+            v: 1.0,
+            a: 2.0,
+        })
+        .unwrap();
+        h.tick(&running(ScriptState::Ready, 0), &mut out);
+        assert_eq!(out.int_registers[p::IN_COMMAND], Command::MoveJ.code());
+        assert_eq!(
+            h.tick(&running(ScriptState::Busy, 1), &mut out),
+            HostEvent::Busy
+        );
+        h.interrupt(3.0);
+        // Busy with the move: the stop goes out at once, with a fresh sequence number.
+        assert_eq!(
+            h.tick(&running(ScriptState::Busy, 1), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(out.int_registers[p::IN_COMMAND], Command::Stop.code());
+        assert_eq!(out.int_registers[p::IN_SEQUENCE], 2);
+        assert_eq!(out.double_registers[p::IN_ACCEL], 3.0);
+        // The move's own completion is not taken for the stop's.
+        assert_eq!(
+            h.tick(&running(ScriptState::Done, 1), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(
+            h.tick(&running(ScriptState::Busy, 2), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(
+            h.tick(&running(ScriptState::Done, 2), &mut out),
+            HostEvent::Done
+        );
+        assert_eq!(out.int_registers[p::IN_COMMAND], 0);
+    }
+
+    #[test]
+    fn only_stop_skips_waiting_for_ready() {
+        let mut h = HostProtocol::new(0, 0);
+        let mut out = InputValues::default();
+        h.request(Request::Suction(true)).unwrap();
+        h.tick(&running(ScriptState::Busy, 0), &mut out);
+        assert_eq!(out.int_registers[p::IN_COMMAND], 0);
+        // A stop whose deceleration is not a positive number still decelerates.
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let mut h = HostProtocol::new(0, 0);
+            h.request(Request::Stop { a: bad }).unwrap();
+            h.tick(&running(ScriptState::Busy, 0), &mut out);
+            assert_eq!(out.int_registers[p::IN_COMMAND], Command::Stop.code());
+            assert_eq!(out.double_registers[p::IN_ACCEL], DEFAULT_STOP_DECEL);
+        }
+    }
+
+    #[test]
     fn timeout_counts_ticks() {
         let mut h = HostProtocol::new(0, 3);
         let mut out = InputValues::default();
-        h.request(Request::Stop { a: 1.0 }).unwrap();
+        h.request(Request::Suction(false)).unwrap();
         for _ in 0..3 {
             assert_eq!(
                 h.tick(&running(ScriptState::Busy, 0), &mut out),

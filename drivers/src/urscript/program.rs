@@ -28,7 +28,17 @@ impl Default for ProgramParams {
 }
 
 /// The first line after `def`: identifies our program and its protocol version.
-pub const MARKER: &str = "# cell register protocol v1";
+///
+/// v2: moves run in a mover thread, so the main loop keeps serving the registers during a
+/// move and a Stop (or Quit) interrupts it.
+pub const MARKER: &str = "# cell register protocol v2";
+
+/// Deceleration the program uses for a Stop whose argument is not a positive number
+/// (rad/s² after a joint move, m/s² after a linear one).
+pub const DEFAULT_STOP_DECEL: f64 = 2.0;
+
+/// Name of the URScript thread that executes one move.
+pub const MOVER_THREAD: &str = "cell_mover";
 
 impl ProgramParams {
     /// Checks the parameters can form a valid program.
@@ -42,6 +52,9 @@ impl ProgramParams {
         if !name_ok {
             return Err("program name must be an identifier");
         }
+        if self.name == MOVER_THREAD {
+            return Err("program name is taken by the mover thread");
+        }
         if !(self.watchdog_hz.is_finite() && self.watchdog_hz >= 0.0) {
             return Err("watchdog frequency must be finite and non-negative");
         }
@@ -52,16 +65,41 @@ impl ProgramParams {
     }
 
     /// The program's URScript text.
+    ///
+    /// Structure: the main loop calls `sync()` once per cycle and never executes a motion
+    /// itself. A move command starts the mover thread (`run`), which performs the one
+    /// `movej`/`movel` and sets `mv_done`; the main loop reports done when it sees that. While a
+    /// move runs, only Stop and Quit are taken: they `kill` the thread and decelerate with
+    /// `stopj`/`stopl` (matching the interrupted move). Any other command waits,
+    /// unacknowledged, until the move has ended. The heartbeat watchdog is the controller's
+    /// (`rtde_set_watchdog`) and stops the program, thread included, whatever it is doing.
     pub fn render(&self) -> String {
-        let mut s = String::with_capacity(4096);
+        let mut s = String::with_capacity(6144);
         let reg = |i: usize| format!("read_input_float_register({i})");
         let six: Vec<String> = (0..6).map(|i| reg(p::IN_TARGET + i)).collect();
         let six = six.join(", ");
+        let pose: Vec<String> = (0..6).map(|i| format!("mv_target[{i}]")).collect();
+        let pose = pose.join(", ");
         // Writing to a String cannot fail.
         let _ = write!(
             s,
             "def {name}():\n\
              \x20 {MARKER}\n\
+             \x20 mv_kind = {movej}\n\
+             \x20 mv_target = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n\
+             \x20 mv_v = 0.0\n\
+             \x20 mv_a = 0.0\n\
+             \x20 mv_done = False\n\
+             \x20 thread {mover}():\n\
+             \x20   if mv_kind == {movel}:\n\
+             \x20     movel(p[{pose}], a=mv_a, v=mv_v)\n\
+             \x20   else:\n\
+             \x20     movej(mv_target, a=mv_a, v=mv_v)\n\
+             \x20   end\n\
+             \x20   mv_done = True\n\
+             \x20 end\n\
+             \x20 mv_thr = 0\n\
+             \x20 moving = False\n\
              \x20 write_output_integer_register({st}, 0)\n\
              \x20 rtde_set_watchdog(\"input_int_register_{hb}\", {wd}, \"stop\")\n\
              \x20 ack = read_input_integer_register({seqr})\n\
@@ -72,27 +110,48 @@ impl ProgramParams {
              \x20 while True:\n\
              \x20   cmd = read_input_integer_register({cmdr})\n\
              \x20   seq = read_input_integer_register({seqr})\n\
+             \x20   if moving and mv_done:\n\
+             \x20     join mv_thr\n\
+             \x20     moving = False\n\
+             \x20     state = {done}\n\
+             \x20     write_output_integer_register({st}, state)\n\
+             \x20   end\n\
              \x20   if cmd == {idle}:\n\
              \x20     if state == {done} or state == {error}:\n\
              \x20       state = {ready}\n\
              \x20       write_output_integer_register({err}, {none})\n\
              \x20       write_output_integer_register({st}, state)\n\
              \x20     end\n\
-             \x20   elif seq != ack:\n\
+             \x20   elif seq != ack and (not moving or cmd == {stop} or cmd == {quit}):\n\
              \x20     ack = seq\n\
              \x20     write_output_integer_register({ackr}, ack)\n\
              \x20     state = {busy}\n\
              \x20     write_output_integer_register({st}, state)\n\
              \x20     v = read_input_float_register({speed})\n\
              \x20     a = read_input_float_register({accel})\n\
-             \x20     if cmd == {movej}:\n\
-             \x20       movej([{six}], a=a, v=v)\n\
-             \x20       state = {done}\n\
-             \x20     elif cmd == {movel}:\n\
-             \x20       movel(p[{six}], a=a, v=v)\n\
-             \x20       state = {done}\n\
+             \x20     if cmd == {stop} or cmd == {quit}:\n\
+             \x20       if not (a > 0):\n\
+             \x20         a = {stop_a}\n\
+             \x20       end\n\
+             \x20       if moving:\n\
+             \x20         kill mv_thr\n\
+             \x20         moving = False\n\
+             \x20       end\n\
+             \x20       if mv_kind == {movel}:\n\
+             \x20         stopl(a)\n\
+             \x20       else:\n\
+             \x20         stopj(a)\n\
+             \x20       end\n\
+             \x20     end\n\
+             \x20     if cmd == {movej} or cmd == {movel}:\n\
+             \x20       mv_kind = cmd\n\
+             \x20       mv_target = [{six}]\n\
+             \x20       mv_v = v\n\
+             \x20       mv_a = a\n\
+             \x20       mv_done = False\n\
+             \x20       mv_thr = run {mover}()\n\
+             \x20       moving = True\n\
              \x20     elif cmd == {stop}:\n\
-             \x20       stopj(a)\n\
              \x20       state = {done}\n\
              \x20     elif cmd == {suction}:\n\
              \x20       set_standard_digital_out({so}, read_input_float_register({arg}) != 0)\n\
@@ -111,6 +170,7 @@ impl ProgramParams {
              end\n\
              {name}()\n",
             name = self.name,
+            mover = MOVER_THREAD,
             st = p::OUT_STATE,
             ackr = p::OUT_ACK,
             err = p::OUT_ERROR,
@@ -122,6 +182,7 @@ impl ProgramParams {
             arg = p::IN_ARG,
             wd = self.watchdog_hz,
             so = self.suction_output,
+            stop_a = fmt_float(DEFAULT_STOP_DECEL),
             none = error_code::NONE,
             unknown = error_code::UNKNOWN_COMMAND,
             ready = ScriptState::Ready.code(),
@@ -136,6 +197,16 @@ impl ProgramParams {
             quit = Command::Quit.code(),
         );
         s
+    }
+}
+
+/// A float literal URScript reads as a float (`2.0`, not `2`).
+fn fmt_float(x: f64) -> String {
+    let t = format!("{x}");
+    if t.contains(['.', 'e', 'E']) {
+        t
+    } else {
+        format!("{t}.0")
     }
 }
 
@@ -163,6 +234,47 @@ pub fn parse_header(text: &str) -> Option<(String, f64)> {
 mod tests {
     use super::*;
 
+    fn indent(l: &str) -> usize {
+        l.len() - l.trim_start().len()
+    }
+
+    /// The body of the first block whose header line (trimmed) starts with `header`: the lines
+    /// up to its closing `end` at the header's indentation, nested blocks included.
+    fn block<'a>(text: &'a str, header: &str) -> Vec<&'a str> {
+        let lines: Vec<&str> = text.lines().collect();
+        let Some(at) = lines.iter().position(|l| l.trim().starts_with(header)) else {
+            panic!("no block `{header}` in\n{text}");
+        };
+        let ind = indent(lines[at]);
+        let body: Vec<&str> = lines[at + 1..]
+            .iter()
+            .take_while(|l| !(indent(l) == ind && l.trim() == "end"))
+            .copied()
+            .collect();
+        assert!(
+            at + 1 + body.len() < lines.len(),
+            "block `{header}` has no `end`"
+        );
+        body
+    }
+
+    fn has(lines: &[&str], prefix: &str) -> bool {
+        lines.iter().any(|l| l.trim().starts_with(prefix))
+    }
+
+    fn position(lines: &[&str], prefix: &str) -> Option<usize> {
+        lines.iter().position(|l| l.trim().starts_with(prefix))
+    }
+
+    fn text() -> String {
+        ProgramParams {
+            name: "cell_program".into(),
+            watchdog_hz: 12.5,
+            suction_output: 0,
+        }
+        .render()
+    }
+
     #[test]
     fn program_uses_the_protocol_registers_and_parses_back() {
         let params = ProgramParams {
@@ -177,13 +289,18 @@ mod tests {
         assert!(text.contains("rtde_set_watchdog(\"input_int_register_26\", 12.5, \"stop\")"));
         assert!(text.contains("cmd = read_input_integer_register(24)"));
         assert!(text.contains("seq = read_input_integer_register(25)"));
-        assert!(text.contains("movel(p[read_input_float_register(24), read_input_float_register(25), read_input_float_register(26), read_input_float_register(27), read_input_float_register(28), read_input_float_register(29)], a=a, v=v)"));
+        assert!(text.contains("mv_target = [read_input_float_register(24), read_input_float_register(25), read_input_float_register(26), read_input_float_register(27), read_input_float_register(28), read_input_float_register(29)]"));
+        assert!(text.contains("movel(p[mv_target[0], mv_target[1], mv_target[2], mv_target[3], mv_target[4], mv_target[5]], a=mv_a, v=mv_v)"));
         assert!(text.contains("set_standard_digital_out(0, read_input_float_register(33) != 0)"));
-        // Balanced blocks: every def/while/if opens one `end`.
+        // Balanced blocks: every def/thread/while/if opens one `end`.
         let opens = text
             .lines()
             .map(str::trim)
-            .filter(|l| l.starts_with("def ") || l.starts_with("while ") || l.starts_with("if "))
+            .filter(|l| {
+                ["def ", "thread ", "while ", "if "]
+                    .iter()
+                    .any(|k| l.starts_with(k))
+            })
             .count();
         let ends = text.lines().filter(|l| l.trim() == "end").count();
         assert_eq!(opens, ends);
@@ -191,10 +308,72 @@ mod tests {
     }
 
     #[test]
+    fn moves_run_in_a_mover_thread_not_in_the_main_loop() {
+        let text = text();
+        let mover = block(&text, "thread cell_mover():");
+        assert!(has(&mover, "movej("), "{mover:?}");
+        assert!(has(&mover, "movel("), "{mover:?}");
+        assert!(has(&mover, "mv_done = True"));
+        // No motion command anywhere outside the thread body.
+        let outside: Vec<&str> = text
+            .lines()
+            .filter(|l| !mover.contains(l))
+            .filter(|l| l.contains("movej(") || l.contains("movel("))
+            .collect();
+        assert!(outside.is_empty(), "motion outside the mover: {outside:?}");
+        // The main loop syncs every cycle, starts the thread per move and collects it.
+        let main = block(&text, "while True:");
+        let loop_indent = main.first().map(|l| indent(l)).unwrap_or(0);
+        assert!(
+            main.iter()
+                .any(|l| indent(l) == loop_indent && l.trim() == "sync()"),
+            "sync() at the loop's own level"
+        );
+        assert!(has(&main, "mv_thr = run cell_mover()"));
+        let collect = block(&text, "if moving and mv_done:");
+        assert!(has(&collect, "join mv_thr"));
+        assert!(has(&collect, "moving = False"));
+        assert!(text.find("thread cell_mover():") < text.find("while True:"));
+    }
+
+    #[test]
+    fn stop_and_quit_kill_the_mover_then_decelerate() {
+        let text = text();
+        // While a move runs, the loop takes only Stop (3) and Quit (255).
+        assert!(text.contains("elif seq != ack and (not moving or cmd == 3 or cmd == 255):"));
+        let stop = block(&text, "if cmd == 3 or cmd == 255:");
+        let stop_text = stop.join("\n");
+        let kill = block(&stop_text, "if moving:");
+        assert!(has(&kill, "kill mv_thr"));
+        assert!(has(&kill, "moving = False"));
+        let k = position(&stop, "kill mv_thr").unwrap();
+        let sl = position(&stop, "stopl(a)").expect("stopl after a linear move");
+        let sj = position(&stop, "stopj(a)").expect("stopj after a joint move");
+        assert!(k < sl && k < sj, "kill before the stop: {stop:?}");
+        // A stop without a usable deceleration still decelerates, at the default.
+        let guard = block(&stop_text, "if not (a > 0):");
+        let guard: Vec<&str> = guard.iter().map(|l| l.trim()).collect();
+        assert_eq!(guard, ["a = 2.0"]);
+        // Quit leaves the loop only after the stop.
+        let main = block(&text, "while True:");
+        let after = main
+            .iter()
+            .skip_while(|l| l.trim() != "if cmd == 3 or cmd == 255:")
+            .collect::<Vec<_>>();
+        assert!(after.iter().any(|l| l.trim() == "break"));
+    }
+
+    #[test]
     fn invalid_parameters_are_rejected() {
         let d = ProgramParams::default;
         assert!(ProgramParams {
             name: "bad name".into(),
+            ..d()
+        }
+        .validate()
+        .is_err());
+        assert!(ProgramParams {
+            name: MOVER_THREAD.into(),
             ..d()
         }
         .validate()
@@ -212,5 +391,7 @@ mod tests {
         .validate()
         .is_err());
         assert_eq!(parse_header("def other():\n  textmsg(1)\nend\n"), None);
+        assert_eq!(fmt_float(2.0), "2.0");
+        assert_eq!(fmt_float(0.25), "0.25");
     }
 }

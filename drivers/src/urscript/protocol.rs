@@ -100,4 +100,6 @@ pub mod error_code {
     pub const UNREACHABLE: i32 = 3;
     /// The move was interrupted by a safety stop.
     pub const SAFETY_STOP: i32 = 4;
+    /// A speed, acceleration or target is not a usable number (NaN, infinite, not positive).
+    pub const BAD_ARGUMENT: i32 = 5;
 }
