@@ -269,6 +269,76 @@ fn protective_stop_mid_move_is_seen_by_the_host() {
 }
 
 #[test]
+fn stop_mid_move_decelerates_the_arm_short_of_the_target() {
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let mut s = connect(&h, 500.0);
+    let mut host = HostProtocol::new(0, 20_000);
+    start_program(&h, &mut s, &mut host);
+    let mut target = HOME_Q;
+    target[0] += 2.0;
+    host.request(Request::MoveJ {
+        q: target,
+        v: 1.0,
+        a: 2.0,
+    })
+    .unwrap();
+    // 0.5 s to reach 1 rad/s, then cruise: well inside the move after 400 cycles.
+    for _ in 0..400 {
+        assert_eq!(s.cycle(&mut host), HostEvent::Busy);
+    }
+    assert!(h.state().moving);
+    let period = 0.002;
+    let v_at_stop = s.state.actual_qd[0];
+    assert!((v_at_stop - 1.0).abs() < 1e-6, "cruising: {v_at_stop}");
+    let q_at_stop = s.state.actual_q[0];
+    let decel = 4.0;
+    host.interrupt(decel);
+    let mut prev_v = v_at_stop;
+    let mut cycles = 0;
+    let ev = loop {
+        let ev = s.cycle(&mut host);
+        cycles += 1;
+        let v = s.state.actual_qd[0];
+        // Bounded deceleration, never an instant halt.
+        assert!(
+            prev_v - v <= decel * period + 1e-6,
+            "cycle {cycles}: speed {prev_v} -> {v}"
+        );
+        prev_v = v;
+        if ev != HostEvent::Busy {
+            break ev;
+        }
+        assert!(cycles < 2000, "the stop never completed");
+    };
+    // The host saw its stop acknowledged and done only once the arm was at rest.
+    assert_eq!(ev, HostEvent::Done);
+    assert_eq!(s.state.output_int_register(25), host.sequence());
+    assert!(!h.state().moving);
+    let t_stop = v_at_stop / decel;
+    assert!(
+        (cycles as f64 - t_stop / period).abs() <= 3.0,
+        "{cycles} cycles to stop, expected about {}",
+        t_stop / period
+    );
+    let braked = s.state.actual_q[0] - q_at_stop;
+    let expected = v_at_stop * v_at_stop / (2.0 * decel);
+    assert!(
+        (braked - expected).abs() < 0.01,
+        "braked over {braked} rad, expected {expected}"
+    );
+    assert!(
+        s.state.actual_q[0] < target[0] - 0.5,
+        "stopped short of the target"
+    );
+    // Back to ready, the program takes the next command.
+    while host.is_busy() {
+        s.cycle(&mut host);
+    }
+    host.request(Request::Suction(true)).unwrap();
+    assert_eq!(s.run(&mut host, 100).0, HostEvent::Done);
+}
+
+#[test]
 fn target_outside_limits_protective_stops_and_reports_error() {
     let h = sim(Clock::Lockstep, ControllerModel::ESeries);
     let mut s = connect(&h, 500.0);

@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 
 use drivers::rtde::ControllerVersion;
 
-pub use robot::{Limits, Robot};
+pub use robot::{Limits, LimitsError, Robot};
 
 /// The controller generation the simulator pretends to be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -212,7 +212,13 @@ pub struct SimHandle {
 }
 
 /// Starts a simulator: binds the three ports and starts its threads.
+///
+/// Limits no move could respect are refused ([`std::io::ErrorKind::InvalidInput`] carrying a
+/// [`LimitsError`]).
 pub fn spawn(cfg: SimConfig) -> std::io::Result<SimHandle> {
+    cfg.limits
+        .validate()
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
     let rtde = TcpListener::bind((cfg.bind_ip, cfg.rtde_port))?;
     let dash = TcpListener::bind((cfg.bind_ip, cfg.dashboard_port))?;
     let script = TcpListener::bind((cfg.bind_ip, cfg.script_port))?;

@@ -3,10 +3,11 @@
 
 use drivers::io::{PHOTO_EYE_INPUT, SUCTION_OUTPUT, VACUUM_INPUT};
 use drivers::rtde::InputValues;
+use drivers::urscript::program::DEFAULT_STOP_DECEL;
 use drivers::urscript::protocol::{self as proto, error_code, Command, ScriptState};
 
 use super::kinematics::{forward, from_pose_vector, inverse_nearest};
-use super::motion::{tcp_pose, Motion};
+use super::motion::{tcp_pose, Motion, MotionFault, Path};
 
 /// `robot_mode` values.
 pub mod robot_mode {
@@ -44,6 +45,69 @@ pub struct Limits {
     pub max_tcp_accel: f64,
 }
 
+/// The smallest speed or acceleration a move is planned with.
+pub const MIN_RATE: f64 = 1e-3;
+
+/// A [`Limits`] value no move could respect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum LimitsError {
+    #[error("limit `{0}` is not a finite number")]
+    NotFinite(&'static str),
+    #[error("limit `{0}`: minimum above maximum")]
+    Inverted(&'static str),
+    #[error("limit `{0}` is below the smallest rate {MIN_RATE}")]
+    TooSmall(&'static str),
+}
+
+impl Limits {
+    /// Checks every bound is finite, every minimum at most its maximum and every rate at least
+    /// [`MIN_RATE`].
+    pub fn validate(&self) -> Result<(), LimitsError> {
+        let pairs = self
+            .joint_min
+            .iter()
+            .zip(&self.joint_max)
+            .map(|p| ("joint_min/joint_max", p))
+            .chain(
+                self.tcp_min
+                    .iter()
+                    .zip(&self.tcp_max)
+                    .map(|p| ("tcp_min/tcp_max", p)),
+            );
+        for (name, (lo, hi)) in pairs {
+            if !(lo.is_finite() && hi.is_finite()) {
+                return Err(LimitsError::NotFinite(name));
+            }
+            if lo > hi {
+                return Err(LimitsError::Inverted(name));
+            }
+        }
+        for (name, rate) in [
+            ("max_joint_speed", self.max_joint_speed),
+            ("max_joint_accel", self.max_joint_accel),
+            ("max_tcp_speed", self.max_tcp_speed),
+            ("max_tcp_accel", self.max_tcp_accel),
+        ] {
+            if !rate.is_finite() {
+                return Err(LimitsError::NotFinite(name));
+            }
+            if rate < MIN_RATE {
+                return Err(LimitsError::TooSmall(name));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `x` limited to `lo..=hi`, or `None` where `f64::clamp` would panic (a NaN bound, `lo > hi`)
+/// or `x` itself is NaN.
+pub fn bounded(x: f64, lo: f64, hi: f64) -> Option<f64> {
+    if x.is_nan() || lo.is_nan() || hi.is_nan() || lo > hi {
+        return None;
+    }
+    Some(x.max(lo).min(hi))
+}
+
 impl Default for Limits {
     fn default() -> Self {
         let two_pi = 2.0 * std::f64::consts::PI;
@@ -67,6 +131,8 @@ pub struct Program {
     pub watchdog_hz: f64,
     /// Seconds since an input package last set the heartbeat register.
     pub heartbeat_age: f64,
+    /// Quit arrived during a move: the program ends once the arm has braked to rest.
+    pub quitting: bool,
 }
 
 /// The whole simulated controller state.
@@ -175,7 +241,7 @@ impl Robot {
             (self.configurable_outputs & !m) | (v.configurable_digital_output & m);
         let m = v.tool_digital_output_mask;
         self.tool_outputs = (self.tool_outputs & !m) | (v.tool_digital_output & m);
-        if v.speed_slider_mask & 1 != 0 {
+        if v.speed_slider_mask & 1 != 0 && v.speed_slider_fraction.is_finite() {
             self.speed_slider = v.speed_slider_fraction.clamp(0.0, 1.0);
         }
     }
@@ -188,6 +254,7 @@ impl Robot {
         self.program = Some(Program {
             watchdog_hz,
             heartbeat_age: 0.0,
+            quitting: false,
         });
         self.loaded_program = Some(name.to_owned());
         self.runtime_state = runtime_state::PLAYING;
@@ -264,11 +331,63 @@ impl Robot {
         joints_ok && tcp_ok
     }
 
+    /// Speed and acceleration of a move within `max_v`, `max_a`; `None` when a request or a
+    /// limit is not a usable number.
+    fn rates(speed: f64, accel: f64, max_v: f64, max_a: f64) -> Option<(f64, f64)> {
+        Some((
+            bounded(speed, MIN_RATE, max_v)?,
+            bounded(accel, MIN_RATE, max_a)?,
+        ))
+    }
+
+    /// Starts the mover thread's move, or reports why not.
+    fn start_move(&mut self, motion: Option<Result<Motion, MotionFault>>) {
+        match motion {
+            Some(Ok(m)) => {
+                self.motion = Some(m);
+                self.set_script(ScriptState::Busy, error_code::NONE);
+            }
+            Some(Err(e)) => {
+                log::warn!("sim UR5: move refused: {e}");
+                self.set_script(ScriptState::Error, error_code::BAD_ARGUMENT);
+            }
+            None => {
+                log::warn!("sim UR5: move refused: speed, acceleration or limits unusable");
+                self.set_script(ScriptState::Error, error_code::BAD_ARGUMENT);
+            }
+        }
+    }
+
+    /// `kill` of the mover thread, then `stopj(a)`/`stopl(a)`: the move in progress brakes
+    /// along its path at `a` (the program's default for a non-positive request), bounded by
+    /// the acceleration limit of the move's kind. Returns whether a move was braking.
+    fn brake_move(&mut self, accel: f64) -> bool {
+        let l = self.limits;
+        let Some(m) = self.motion.as_mut() else {
+            return false;
+        };
+        let requested = if accel > 0.0 && accel.is_finite() {
+            accel
+        } else {
+            DEFAULT_STOP_DECEL
+        };
+        let max = match m.path() {
+            Path::Joint { .. } => l.max_joint_accel,
+            Path::Linear { .. } => l.max_tcp_accel,
+        };
+        // Unusable limits: the move's own deceleration, which is within the limits it was
+        // planned with.
+        let rate = m.brake(bounded(requested, MIN_RATE, max));
+        log::info!("sim UR5: stop during a move, braking at {rate:.3}");
+        true
+    }
+
     /// Runs one command of our program.
     fn execute(&mut self, cmd: Command) {
         let r = &self.inputs.double_registers;
         let target: [f64; 6] = std::array::from_fn(|i| r[proto::IN_TARGET + i]);
         let (speed, accel) = (r[proto::IN_SPEED], r[proto::IN_ACCEL]);
+        let l = self.limits;
         match cmd {
             Command::Idle => {}
             Command::MoveJ => {
@@ -277,10 +396,9 @@ impl Robot {
                     self.protective_stop();
                     return;
                 }
-                let v = speed.clamp(1e-3, self.limits.max_joint_speed);
-                let a = accel.clamp(1e-3, self.limits.max_joint_accel);
-                self.motion = Some(Motion::joint(self.q, target, v, a));
-                self.set_script(ScriptState::Busy, error_code::NONE);
+                let motion = Self::rates(speed, accel, l.max_joint_speed, l.max_joint_accel)
+                    .map(|(v, a)| Motion::joint(self.q, target, v, a));
+                self.start_move(motion);
             }
             Command::MoveL => {
                 let Some(goal) = inverse_nearest(&from_pose_vector(&target), &self.q) else {
@@ -292,14 +410,17 @@ impl Robot {
                     self.protective_stop();
                     return;
                 }
-                let v = speed.clamp(1e-3, self.limits.max_tcp_speed);
-                let a = accel.clamp(1e-3, self.limits.max_tcp_accel);
-                self.motion = Some(Motion::linear(&self.tcp_pose, &target, v, a));
-                self.set_script(ScriptState::Busy, error_code::NONE);
+                let motion = Self::rates(speed, accel, l.max_tcp_speed, l.max_tcp_accel)
+                    .map(|(v, a)| Motion::linear(&self.tcp_pose, &target, v, a));
+                self.start_move(motion);
             }
             Command::Stop => {
-                self.motion = None;
-                self.set_script(ScriptState::Done, error_code::NONE);
+                if self.brake_move(accel) {
+                    // Busy until the arm is at rest (the main loop is inside stopj/stopl).
+                    self.set_script(ScriptState::Busy, error_code::NONE);
+                } else {
+                    self.set_script(ScriptState::Done, error_code::NONE);
+                }
             }
             Command::Suction => {
                 let m = 1u8 << SUCTION_OUTPUT;
@@ -310,33 +431,44 @@ impl Robot {
                 }
                 self.set_script(ScriptState::Done, error_code::NONE);
             }
-            Command::Quit => self.stop_program(),
+            Command::Quit => {
+                if self.brake_move(accel) {
+                    self.set_script(ScriptState::Busy, error_code::NONE);
+                    if let Some(p) = self.program.as_mut() {
+                        p.quitting = true;
+                    }
+                } else {
+                    self.stop_program();
+                }
+            }
         }
     }
 
-    /// The register protocol, once per tick while the program plays.
+    /// The register protocol, once per tick while the program plays: the main loop of the
+    /// program. Moves run in the mover thread ([`Robot::motion`]); while one runs only Stop and
+    /// Quit are taken, any other command waits unacknowledged until the move has ended. While
+    /// a stop brakes, the main loop is inside `stopj`/`stopl` and reads nothing.
     fn run_program(&mut self) {
+        if self.motion.as_ref().is_some_and(Motion::is_braking) {
+            return;
+        }
         let cmd_code = self.inputs.int_registers[proto::IN_COMMAND];
         let seq = self.inputs.int_registers[proto::IN_SEQUENCE];
-        let state = self.script_state();
-        if cmd_code == 0 {
-            if matches!(state, ScriptState::Done | ScriptState::Error) {
+        if cmd_code == Command::Idle.code() {
+            if matches!(self.script_state(), ScriptState::Done | ScriptState::Error) {
                 self.set_script(ScriptState::Ready, error_code::NONE);
             }
             return;
         }
-        if seq == self.output_int[proto::OUT_ACK] || state == ScriptState::Busy {
-            if let (ScriptState::Busy, Some(Command::Stop)) = (state, Command::from_code(cmd_code))
-            {
-                if seq != self.output_int[proto::OUT_ACK] {
-                    self.output_int[proto::OUT_ACK] = seq;
-                    self.execute(Command::Stop);
-                }
-            }
+        if seq == self.output_int[proto::OUT_ACK] {
+            return;
+        }
+        let cmd = Command::from_code(cmd_code);
+        if self.motion.is_some() && !matches!(cmd, Some(Command::Stop | Command::Quit)) {
             return;
         }
         self.output_int[proto::OUT_ACK] = seq;
-        match Command::from_code(cmd_code) {
+        match cmd {
             Some(cmd) => self.execute(cmd),
             None => self.set_script(ScriptState::Error, error_code::UNKNOWN_COMMAND),
         }
@@ -377,6 +509,9 @@ impl Robot {
                         if done {
                             if self.script_state() == ScriptState::Busy {
                                 self.set_script(ScriptState::Done, error_code::NONE);
+                            }
+                            if self.program.as_ref().is_some_and(|p| p.quitting) {
+                                self.stop_program();
                             }
                         } else {
                             self.motion = Some(m);
@@ -485,6 +620,181 @@ mod tests {
         }
         assert_eq!(r.runtime_state, runtime_state::STOPPED);
         assert_eq!(r.watchdog_trips, 1);
+    }
+
+    /// Starts a long joint move of joint 0 and runs it `ticks` ticks; returns the target.
+    fn moving(r: &mut Robot, ticks: u32) -> [f64; 6] {
+        r.start_program("cell", 0.0).unwrap();
+        let mut target = HOME;
+        target[0] = 2.0;
+        command(r, Command::MoveJ, 1, target);
+        for _ in 0..ticks {
+            r.step(0.002);
+        }
+        assert_eq!(r.script_state(), ScriptState::Busy);
+        target
+    }
+
+    #[test]
+    fn stop_mid_move_brakes_within_the_acceleration_limit() {
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        // 1 rad/s reached after 0.5 s at 2 rad/s²; cruise a while.
+        let target = moving(&mut r, 400);
+        let v0 = r.qd[0];
+        assert!((v0 - 1.0).abs() < 1e-6, "cruising at 1 rad/s: {v0}");
+        // A far harder stop than the arm may do: braking is held to max_joint_accel (15).
+        command(&mut r, Command::Stop, 2, HOME);
+        r.inputs.double_registers[proto::IN_ACCEL] = 1000.0;
+        let mut prev = r.qd[0];
+        let mut ticks = 0;
+        loop {
+            r.step(0.002);
+            ticks += 1;
+            let dv = prev - r.qd[0];
+            assert!(
+                dv <= 15.0 * 0.002 + 1e-9,
+                "tick {ticks}: {dv} rad/s in one tick"
+            );
+            prev = r.qd[0];
+            if r.script_state() != ScriptState::Busy {
+                break;
+            }
+            assert!(ticks < 1000, "never stopped");
+        }
+        assert_eq!(r.script_state(), ScriptState::Done);
+        assert_eq!(r.output_int[proto::OUT_ACK], 2);
+        assert!(r.motion.is_none());
+        // Not an instant halt: 1 rad/s at 15 rad/s² takes 1/15 s, about 33 ticks.
+        assert!((32..=35).contains(&ticks), "{ticks} ticks");
+        assert!(r.q[0] < target[0] - 0.5, "stopped well short: {}", r.q[0]);
+        r.step(0.002);
+        assert_eq!(r.qd[0], 0.0);
+    }
+
+    #[test]
+    fn other_commands_wait_while_a_move_runs() {
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        let target = moving(&mut r, 10);
+        command(&mut r, Command::Suction, 2, HOME);
+        r.inputs.double_registers[proto::IN_ARG] = 1.0;
+        r.step(0.002);
+        assert_eq!(r.output_int[proto::OUT_ACK], 1, "not acknowledged yet");
+        assert_eq!(r.digital_outputs & (1 << SUCTION_OUTPUT), 0);
+        while r.motion.is_some() {
+            r.step(0.002);
+        }
+        assert!((r.q[0] - target[0]).abs() < 1e-9);
+        r.step(0.002);
+        assert_eq!(r.output_int[proto::OUT_ACK], 2);
+        assert_ne!(r.digital_outputs & (1 << SUCTION_OUTPUT), 0);
+    }
+
+    #[test]
+    fn quit_mid_move_brakes_then_ends_the_program() {
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        moving(&mut r, 400);
+        command(&mut r, Command::Quit, 2, HOME);
+        r.inputs.double_registers[proto::IN_ACCEL] = 4.0;
+        r.step(0.002);
+        assert!(r.program.is_some(), "still braking");
+        let mut ticks = 1;
+        while r.program.is_some() {
+            r.step(0.002);
+            ticks += 1;
+            assert!(ticks < 1000);
+        }
+        // 1 rad/s at 4 rad/s²: 0.25 s.
+        assert!((124..=127).contains(&ticks), "{ticks}");
+        assert_eq!(r.runtime_state, runtime_state::STOPPED);
+        assert!(r.motion.is_none());
+    }
+
+    #[test]
+    fn unusable_limits_and_rates_are_errors_not_panics() {
+        // `speed.clamp(1e-3, max)` panicked for a maximum below 1e-3 or NaN.
+        let limits = Limits {
+            max_joint_speed: 0.0,
+            max_tcp_accel: f64::NAN,
+            ..Limits::default()
+        };
+        assert_eq!(
+            limits.validate(),
+            Err(LimitsError::TooSmall("max_joint_speed"))
+        );
+        let mut r = Robot::new(HOME, limits, true);
+        r.start_program("cell", 0.0).unwrap();
+        let mut target = HOME;
+        target[0] = 0.5;
+        command(&mut r, Command::MoveJ, 1, target);
+        r.step(0.002);
+        assert_eq!(r.script_state(), ScriptState::Error);
+        assert_eq!(r.output_int[proto::OUT_ERROR], error_code::BAD_ARGUMENT);
+        assert!(r.motion.is_none());
+        assert_eq!(r.q, HOME);
+        r.inputs.int_registers[proto::IN_COMMAND] = 0;
+        r.step(0.002);
+        let mut pose = r.tcp_pose;
+        pose[2] -= 0.05;
+        command(&mut r, Command::MoveL, 2, pose);
+        r.step(0.002);
+        assert_eq!(r.output_int[proto::OUT_ERROR], error_code::BAD_ARGUMENT);
+        assert!(r.motion.is_none());
+
+        // NaN speed or acceleration from the host: refused, the arm stays put.
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        r.start_program("cell", 0.0).unwrap();
+        command(&mut r, Command::MoveJ, 1, target);
+        r.inputs.double_registers[proto::IN_ACCEL] = f64::NAN;
+        r.step(0.002);
+        assert_eq!(r.output_int[proto::OUT_ERROR], error_code::BAD_ARGUMENT);
+        assert_eq!(r.q, HOME);
+
+        // A stop with a NaN deceleration still brakes (at the program's default), within limits.
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        moving(&mut r, 400);
+        command(&mut r, Command::Stop, 2, HOME);
+        r.inputs.double_registers[proto::IN_ACCEL] = f64::NAN;
+        let mut ticks = 0;
+        while r.motion.is_some() {
+            r.step(0.002);
+            ticks += 1;
+            assert!(ticks < 1000);
+        }
+        // 1 rad/s at DEFAULT_STOP_DECEL (2 rad/s²): 0.5 s.
+        assert!((249..=252).contains(&ticks), "{ticks}");
+
+        // Speed slider: NaN is ignored rather than freezing the arm.
+        let v = InputValues {
+            speed_slider_mask: 1,
+            speed_slider_fraction: f64::NAN,
+            ..InputValues::default()
+        };
+        r.apply_output_masks(&v);
+        assert_eq!(r.speed_slider, 1.0);
+
+        for (spoil, err) in [
+            (
+                (|l: &mut Limits| l.joint_min[3] = f64::NAN) as fn(&mut Limits),
+                LimitsError::NotFinite("joint_min/joint_max"),
+            ),
+            (
+                |l: &mut Limits| l.tcp_min[0] = 2.0,
+                LimitsError::Inverted("tcp_min/tcp_max"),
+            ),
+            (
+                |l: &mut Limits| l.max_tcp_speed = f64::INFINITY,
+                LimitsError::NotFinite("max_tcp_speed"),
+            ),
+        ] {
+            let mut l = Limits::default();
+            spoil(&mut l);
+            assert_eq!(l.validate(), Err(err));
+        }
+        assert_eq!(Limits::default().validate(), Ok(()));
+        assert_eq!(bounded(f64::NAN, 0.0, 1.0), None);
+        assert_eq!(bounded(0.5, 1.0, 0.0), None);
+        assert_eq!(bounded(0.5, 0.0, f64::NAN), None);
+        assert_eq!(bounded(5.0, 0.0, 1.0), Some(1.0));
     }
 
     #[test]
