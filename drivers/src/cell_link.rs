@@ -168,7 +168,7 @@ impl RobotLink for UrLink {
             HostEvent::Aborted(_) => LinkEvent::Aborted,
         };
         if out.stop_program {
-            self.values.int_registers[24] = 255;
+            self.host.write_quit(&self.state, &mut self.values);
         }
         if let Err(e) = c.send_inputs(recipe, &self.values) {
             log::warn!("RTDE send failed: {e}");

@@ -451,3 +451,33 @@ fn dashboard_client_powers_up_and_recovers_from_a_protective_stop() {
     let reply = d.send("make coffee").unwrap();
     assert_eq!(reply, "could not understand: 'make coffee'");
 }
+
+#[test]
+fn ur_link_stop_program_quits_our_program() {
+    use controller::hw::RobotLink;
+    use controller::io::{Outputs, RobotInputs};
+    use drivers::cell_link::UrLink;
+
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    h.with_robot(|r| r.start_program("cell_program", 5.0))
+        .unwrap();
+    let mut link = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0).unwrap();
+    let mut inputs = RobotInputs::default();
+    let mut out = Outputs::none();
+    for tick in 0..20 {
+        link.read_state(tick, &mut inputs);
+        link.write_command(&out);
+    }
+    assert!(h.state().program_running);
+    // The program has acknowledged the sequence number the host holds (none sent yet, both
+    // 0): a Quit under that number would be ignored, so it must carry a new one.
+    assert_eq!(link.state().output_int_register(25), 0);
+    out.stop_program = true;
+    for tick in 20..25 {
+        link.read_state(tick, &mut inputs);
+        link.write_command(&out);
+    }
+    let st = h.state();
+    assert!(!st.program_running, "the program quit");
+    assert_eq!(st.runtime_state, 1);
+}

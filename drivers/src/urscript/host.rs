@@ -167,6 +167,15 @@ impl HostProtocol {
         self.set_phase(Phase::WaitReady(Request::Stop { a }));
     }
 
+    /// Writes Quit into `out` with a fresh sequence number (the program ignores a command whose
+    /// number it has acknowledged already). The program kills a move in progress, brakes and
+    /// ends. Call after [`HostProtocol::tick`] for the ticks the program should quit on.
+    pub fn write_quit(&self, state: &RobotState, out: &mut InputValues) {
+        out.int_registers[p::IN_COMMAND] = Command::Quit.code();
+        out.int_registers[p::IN_SEQUENCE] =
+            next_seq(self.seq, state.output_int_register(p::OUT_ACK));
+    }
+
     fn set_phase(&mut self, phase: Phase) {
         self.phase = phase;
         self.ticks_in_phase = 0;
@@ -447,6 +456,20 @@ mod tests {
             assert_eq!(out.int_registers[p::IN_COMMAND], Command::Stop.code());
             assert_eq!(out.double_registers[p::IN_ACCEL], DEFAULT_STOP_DECEL);
         }
+    }
+
+    #[test]
+    fn quit_carries_a_fresh_sequence_number() {
+        let mut h = HostProtocol::new(7, 0);
+        let mut out = InputValues::default();
+        let s = running(ScriptState::Ready, 7);
+        assert_eq!(h.tick(&s, &mut out), HostEvent::Idle);
+        h.write_quit(&s, &mut out);
+        assert_eq!(out.int_registers[p::IN_COMMAND], Command::Quit.code());
+        assert_eq!(out.int_registers[p::IN_SEQUENCE], 8);
+        // Never the number the program has acknowledged.
+        h.write_quit(&running(ScriptState::Ready, 8), &mut out);
+        assert_eq!(out.int_registers[p::IN_SEQUENCE], 9);
     }
 
     #[test]
