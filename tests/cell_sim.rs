@@ -289,4 +289,10 @@ fn a_displaced_item_is_reconciled_and_packing_continues_on_the_observed_bin() {
         }
     }
     assert!(reconciled && checked >= 3, "checked {checked} placements");
+    // The reconciliation is part of the recorded run: replay re-runs it identically.
+    let outcome = replay(std::io::Cursor::new(&bytes)).unwrap();
+    assert!(
+        matches!(outcome, ReplayOutcome::Identical { .. }),
+        "{outcome:?}"
+    );
 }

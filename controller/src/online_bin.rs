@@ -322,17 +322,82 @@ impl OnlineBin {
                 .zip(&seen[..n])
                 .all(|(&m, &s)| s == HOLE || s >= m)
         };
+        // Obstacles the frame no longer shows were misreadings or have gone: drop them.
+        let mut dropped = 0;
+        while let Some((x, y)) = self.bin.items().iter().enumerate().find_map(|(i, it)| {
+            let p = it.placement;
+            let s = seen[d.index(p.x as usize, p.y as usize)];
+            (it.seq >= OBSTACLE_SEQ && s != HOLE && s < p.top() && self.bin.is_uncovered(i))
+                .then_some((p.x, p.y))
+        }) {
+            if self.bin.remove_at(x, y).is_err() {
+                break;
+            }
+            dropped += 1;
+        }
         let mut moved = None;
         if !explains(&self.bin) {
+            match self.relocation(seen, last, reach) {
+                Some((it, p0, p)) => {
+                    if self.bin.remove_at(p0.x, p0.y).is_err()
+                        || self.bin.place(it.item, it.seq, p).is_err()
+                    {
+                        return Reconciled::Unexplained;
+                    }
+                    moved = Some((it.seq, p));
+                }
+                // Cells lower than the model that leave every item's top mostly as expected are
+                // misreadings (occlusion edges, sparse depth); the model stands.
+                None if self.only_misreadings(seen) => {}
+                None => return Reconciled::Unexplained,
+            }
+        }
+        self.enter_obstacles(seen, moved, dropped)
+    }
+
+    /// Whether no item's visible top is lower than the model says on more than a third of its
+    /// cells (an item missing or moved shows on much of its top; a misreading on a cell).
+    fn only_misreadings(&self, seen: &[u8]) -> bool {
+        let d = self.cfg.dims;
+        let hm = self.bin.heightmap();
+        self.bin.items().iter().all(|it| {
+            let p = it.placement;
+            let (mut exposed, mut low) = (0u32, 0u32);
+            for x in p.x..p.x + p.size.l {
+                for y in p.y..p.y + p.size.w {
+                    let s = seen[d.index(x as usize, y as usize)];
+                    if hm.get(x as usize, y as usize) == p.top() && s != HOLE {
+                        exposed += 1;
+                        low += u32::from(s < p.top());
+                    }
+                }
+            }
+            low * 3 <= exposed || it.seq >= OBSTACLE_SEQ
+        })
+    }
+
+    /// The item placed last at the position nearest where it was put (within `reach`) that
+    /// explains the frame: (the item, its placement now, its placement then).
+    fn relocation(
+        &mut self,
+        seen: &[u8],
+        last: Option<u32>,
+        reach: u8,
+    ) -> Option<(planner::PlacedItem, Placement, Placement)> {
+        let n = self.cfg.dims.cells();
+        let explains = |b: &Bin| {
+            b.heightmap().as_slice()[..n]
+                .iter()
+                .zip(&seen[..n])
+                .all(|(&m, &s)| s == HOLE || s >= m)
+        };
+        {
             // Try the last item elsewhere: smallest shift first, then by position.
-            let Some(idx) = last.and_then(|s| self.bin.items().iter().position(|p| p.seq == s))
-            else {
-                return Reconciled::Unexplained;
-            };
+            let idx = last.and_then(|s| self.bin.items().iter().position(|p| p.seq == s))?;
             let it = self.bin.items()[idx];
             let p0 = it.placement;
             if !self.bin.is_uncovered(idx) {
-                return Reconciled::Unexplained;
+                return None;
             }
             let mut best: Option<(u32, u32, Placement)> = None;
             let r = reach as i16;
@@ -368,16 +433,19 @@ impl OnlineBin {
                     }
                 }
             }
-            let Some((_, _, p)) = best else {
-                return Reconciled::Unexplained;
-            };
-            if self.bin.remove_at(p0.x, p0.y).is_err()
-                || self.bin.place(it.item, it.seq, p).is_err()
-            {
-                return Reconciled::Unexplained;
-            }
-            moved = Some((it.seq, p));
+            best.map(|(_, _, p)| (it, p0, p))
         }
+    }
+
+    /// Enters what the frame shows higher than the model as obstacle columns and brings the
+    /// masks and the policy up to the changed model.
+    fn enter_obstacles(
+        &mut self,
+        seen: &[u8],
+        moved: Option<(u32, Placement)>,
+        dropped: u32,
+    ) -> Reconciled {
+        let d = self.cfg.dims;
         // What is still higher than the model is an obstacle column of its own.
         let mut added = 0;
         for x in 0..d.l {
@@ -402,7 +470,7 @@ impl OnlineBin {
                 }
             }
         }
-        if moved.is_some() || added > 0 {
+        if moved.is_some() || added > 0 || dropped > 0 {
             self.masker.removed(&self.bin);
             self.policy.removed(&self.bin);
             self.refresh();

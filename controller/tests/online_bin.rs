@@ -217,3 +217,41 @@ fn a_missing_item_cannot_be_explained() {
         "the model is left alone"
     );
 }
+
+#[test]
+fn a_cell_misread_low_is_not_a_missing_item_and_a_vanished_obstacle_is_dropped() {
+    // A 2×2 top read one lower on one of its four cells: a misreading, the model stands.
+    let (mut m, last) = two_items();
+    let before = heights(&m);
+    let square = m
+        .bin()
+        .items()
+        .iter()
+        .find(|i| i.seq == last)
+        .unwrap()
+        .placement;
+    let mut seen = before;
+    seen[square.x as usize * 10 + square.y as usize] = 0;
+    assert_eq!(
+        m.reconcile(&seen, Some(last), 2),
+        Reconciled::Explained {
+            moved: None,
+            obstacles: 0
+        }
+    );
+    assert_eq!(heights(&m), before);
+    // An obstacle entered from one frame and gone in the next is dropped again.
+    let mut seen = before;
+    seen[99] = 2;
+    m.reconcile(&seen, None, 2);
+    assert_eq!(heights(&m)[99], 2);
+    assert_eq!(
+        m.reconcile(&before, None, 2),
+        Reconciled::Explained {
+            moved: None,
+            obstacles: 0
+        }
+    );
+    assert_eq!(heights(&m), before);
+    assert!(m.bin().items().iter().all(|i| i.seq < OBSTACLE_SEQ));
+}

@@ -161,6 +161,7 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     let finished = session.runner.hw.world.finished.clone();
     let perception = session.runner.hw.perception;
     let fuse_ms = perception.total_us as f64 / perception.frames.max(1) as f64 / 1000.0;
+    let render_ms = perception.render_us as f64 / perception.frames.max(1) as f64 / 1000.0;
     let (records, dropped) = session.finish_log()?;
     if let Some(dir) = &args.out {
         for b in &finished {
@@ -187,6 +188,7 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
                     "bin_frames_reused": perception.reused,
                     "fusion_ms_mean": fuse_ms,
                     "fusion_ms_max": perception.max_us as f64 / 1000.0,
+                    "render_ms_mean": render_ms,
                 }
             })
         );
@@ -210,8 +212,10 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
             }
         );
         println!(
-            "bin camera: {} frames rendered and fused ({:.2} ms mean, {:.2} ms max), {} reused",
+            "bin camera: {} frames rendered ({:.2} ms mean) and fused ({:.2} ms mean, {:.2} ms \
+             max), {} reused",
             perception.frames,
+            render_ms,
             fuse_ms,
             perception.max_us as f64 / 1000.0,
             perception.reused

@@ -89,12 +89,15 @@ pub enum Fault {
     Displace(i8, i8),
 }
 
-/// Wall-clock cost of the bin camera's rendering and fusion (informational).
+/// Wall-clock cost of the bin camera's fusion, and of rendering its frames (informational).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PerceptionStats {
     pub frames: u64,
+    /// Fusion (calibration::HeightmapFusion) alone.
     pub total_us: u64,
     pub max_us: u32,
+    /// Rendering the depth frame.
+    pub render_us: u64,
     /// Frames delivered again unchanged (noise-free camera, unchanged bin).
     pub reused: u64,
 }
@@ -286,6 +289,7 @@ impl SimCell {
                     s.frames += 1;
                     s.total_us += r.fuse_us as u64;
                     s.max_us = s.max_us.max(r.fuse_us);
+                    s.render_us += r.render_us as u64;
                     if cacheable {
                         self.last_bin = Some((version, r.obs));
                     }

@@ -140,6 +140,7 @@ pub struct BinJob {
 #[derive(Clone, Copy, Debug)]
 pub struct BinResult {
     pub obs: BinObs,
+    pub render_us: u32,
     pub fuse_us: u32,
 }
 
@@ -216,6 +217,7 @@ impl BinCamera {
         let seed = self.noise.seed ^ (j.frame as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
         self.renderer
             .render(&scene.primitives(), &model, seed, &mut self.pixels);
+        let rendered = std::time::Instant::now();
         let i = *self.renderer.intrinsics();
         let frame = DepthFrame {
             width: i.width,
@@ -246,9 +248,11 @@ impl BinCamera {
                 obs.holes = (self.dims[0] * self.dims[1]).max(1);
             }
         }
+        let us = |d: std::time::Duration| d.as_micros().min(u32::MAX as u128) as u32;
         BinResult {
             obs,
-            fuse_us: started.elapsed().as_micros().min(u32::MAX as u128) as u32,
+            render_us: us(rendered - started),
+            fuse_us: us(rendered.elapsed()),
         }
     }
 }
