@@ -96,3 +96,68 @@ fn decisions_respect_the_masks() {
         eprintln!("sampling {sampling}: {unpacks} unpacks");
     }
 }
+
+/// Share of the teacher's decisions on `seqs` (states visited by the teacher itself, with at
+/// least two valid actions) that the network's arg-max takes too.
+fn teacher_agreement(
+    net: &planner::pun::net::Net,
+    cfg: &TrainConfig,
+    seqs: &[planner::dataset::Sequence],
+) -> f64 {
+    use planner::mdp::Agent;
+    let mut agent = PunAgent::native(net.clone(), cfg.env.dims, cfg.env.rotation).expect("agent");
+    let mut env = PackUnpackEnv::new(cfg.env);
+    let (mut same, mut total) = (0usize, 0usize);
+    for s in seqs {
+        env.reset(s.clone());
+        let mut teacher = planner::pun::train::teacher_for(cfg, cfg.dataset);
+        teacher.reset(&env);
+        agent.reset(&env);
+        while !env.is_done() {
+            let Some(a) = teacher.act(&env) else { break };
+            let choices = env.pack_mask().count() + env.unpack_mask().count();
+            let student = agent.act(&env);
+            if choices >= 2 {
+                same += usize::from(student == Some(a));
+                total += 1;
+            }
+            env.step(a).expect("teacher action is valid");
+        }
+    }
+    same as f64 / total.max(1) as f64
+}
+
+#[test]
+fn imitation_follows_the_teacher() {
+    let env = EnvConfig {
+        buffer: 4,
+        min_item_side: 2,
+        reward: RewardKind::Volume,
+        heuristic_masks: false,
+        unpack_when_stuck: true,
+        ..EnvConfig::default()
+    };
+    let mut cfg = TrainConfig::new(DatasetKind::Data2, env, 3, 20_000);
+    cfg.hidden = [64, 64, 64, 32, 32];
+    cfg.lr = 3e-3;
+    cfg.lr_final = 1e-3;
+    cfg.imitate_steps = 20_000;
+    let held = held_out(DatasetKind::Data2, &cfg.env, 10);
+    let mut t = Trainer::new(cfg.clone());
+    let before = teacher_agreement(&t.net, &cfg, &held);
+    let uti_before = t.evaluate(&held).uti;
+    while t.imitating() {
+        t.update();
+    }
+    let after = teacher_agreement(&t.net, &cfg, &held);
+    let uti_after = t.evaluate(&held).uti;
+    eprintln!(
+        "agreement with the floor teacher {before:.3} -> {after:.3}; held-out Uti {uti_before:.3} -> {uti_after:.3}"
+    );
+    assert_eq!(t.progress.refused, 0, "the teacher took a masked action");
+    assert!(after > before, "agreement {before:.3} -> {after:.3}");
+    assert!(
+        uti_after > uti_before + 0.05,
+        "held-out Uti {uti_before:.3} -> {uti_after:.3}"
+    );
+}

@@ -30,6 +30,9 @@ pub struct PunArgs {
     /// Evaluate PUN without the heuristic action masks (physics masks only).
     #[arg(long)]
     pub no_heuristic_masks: bool,
+    /// Offer PUN unpacking only when the current item fits nowhere (as the model was trained).
+    #[arg(long)]
+    pub unpack_when_stuck: bool,
 }
 
 /// Whether `name` is one of the PUN policies.
@@ -65,7 +68,20 @@ pub fn load_agent(
     kind: Option<DatasetKind>,
     env: &EnvConfig,
 ) -> anyhow::Result<PunAgent> {
-    let bytes: std::borrow::Cow<[u8]> = match &args.model {
+    let bytes = model_bytes(args, kind)?;
+    let agent = PunAgent::from_onnx(&bytes, env.dims, env.rotation)?;
+    if args.quantized && agent.name() != "pun-int8" {
+        bail!("--quantized: the model is not an int8 export");
+    }
+    Ok(agent)
+}
+
+/// The bytes of the model `args` name (or the embedded default for `kind`).
+pub fn model_bytes(
+    args: &PunArgs,
+    kind: Option<DatasetKind>,
+) -> anyhow::Result<std::borrow::Cow<'static, [u8]>> {
+    Ok(match &args.model {
         Some(p) => std::fs::read(p)
             .map_err(|e| anyhow!("cannot read --model {}: {e}", p.display()))?
             .into(),
@@ -74,12 +90,7 @@ pub fn load_agent(
                 anyhow!("no PUN model was embedded in this build (models/ is empty); pass --model")
             })?
             .into(),
-    };
-    let agent = PunAgent::from_onnx(&bytes, env.dims, env.rotation)?;
-    if args.quantized && agent.name() != "pun-int8" {
-        bail!("--quantized: the model is not an int8 export");
-    }
-    Ok(agent)
+    })
 }
 
 /// Runs PUN variant `name` over every sequence on all cores; results in sequence order. Each
@@ -98,15 +109,27 @@ pub fn evaluate(
         "pun-pack-only" => UnpackMode::Never,
         _ => bail!("unknown PUN variant {name:?}"),
     };
+    // The masks the model was trained under (recorded in its metadata); flags can only narrow.
+    let trained = model_bytes(args, kind)
+        .ok()
+        .and_then(|b| planner::pun::onnx::env_of(&b));
     let env = EnvConfig {
         dims: s.pack.dims,
         rule: s.pack.rule,
         rotation: s.pack.rotation,
         buffer: s.buffer,
-        heuristic_masks: !args.no_heuristic_masks,
+        heuristic_masks: !args.no_heuristic_masks && trained.is_none_or(|t| t.heuristic_masks),
+        unpack_when_stuck: args.unpack_when_stuck || trained.is_some_and(|t| t.unpack_when_stuck),
         min_item_side: s.min_side,
         ..EnvConfig::default()
     };
+    if let Some(t) = trained {
+        log::info!(
+            "model trained with {t:?}: evaluating with heuristic_masks={} unpack_when_stuck={}",
+            env.heuristic_masks,
+            env.unpack_when_stuck
+        );
+    }
     // Fail early on a bad model, before spawning workers.
     load_agent(args, kind, &env)?;
     seqs.par_iter()

@@ -45,9 +45,15 @@ pub struct TrainArgs {
     pub rule: String,
     #[arg(long)]
     pub rotation: bool,
-    /// Reward: wasted | wasted-delta | constant | final-volume | item-count.
+    /// Reward: wasted | wasted-delta | constant | final-volume | item-count | volume.
     #[arg(long, default_value = "wasted")]
     pub reward: String,
+    /// Offer unpacking only when the current item fits nowhere.
+    #[arg(long)]
+    pub unpack_when_stuck: bool,
+    /// Cost of one unpack under `--reward volume`, as a fraction of the bin volume.
+    #[arg(long, default_value_t = 0.0)]
+    pub unpack_cost: f32,
     /// Weight α of the wasted-space ratio.
     #[arg(long, default_value_t = 0.5)]
     pub alpha: f32,
@@ -82,6 +88,17 @@ pub struct TrainArgs {
     /// Held-back sequences per evaluation.
     #[arg(long, default_value_t = 100)]
     pub eval_seqs: usize,
+    /// Behaviour-cloning steps before A2C: a heuristic teacher with greedy unpacking acts and
+    /// the network learns to imitate it.
+    #[arg(long, default_value_t = 0)]
+    pub imitate_steps: u64,
+    /// Teacher heuristic of the imitation phase (default per dataset: hm on DATA-1, floor on
+    /// DATA-2, ems on DATA-3).
+    #[arg(long)]
+    pub teacher: Option<String>,
+    /// Export the parameters of the best held-back evaluation instead of the last ones.
+    #[arg(long)]
+    pub export_best: bool,
     /// Stop cleanly after this many minutes of wall time (checkpoint and export included).
     #[arg(long)]
     pub max_minutes: Option<f64>,
@@ -117,6 +134,8 @@ pub fn env_config(args: &TrainArgs, kind: DatasetKind) -> anyhow::Result<EnvConf
         alpha: args.alpha,
         heuristic_masks: !args.no_heuristic_masks,
         min_item_side: kind.min_side(),
+        unpack_cost: args.unpack_cost,
+        unpack_when_stuck: args.unpack_when_stuck,
         ..EnvConfig::default()
     })
 }
@@ -125,10 +144,13 @@ fn run_spec(args: &TrainArgs) -> serde_json::Value {
     serde_json::json!({
         "dataset": args.dataset, "buffer": args.buffer, "seed": args.seed, "rule": args.rule,
         "rotation": args.rotation, "reward": args.reward, "alpha": args.alpha,
+        "unpack_cost": args.unpack_cost, "unpack_when_stuck": args.unpack_when_stuck,
         "heuristic_masks": !args.no_heuristic_masks, "hidden": args.hidden, "lr": args.lr,
         "lr_final": args.lr_final, "envs": args.envs, "n_steps": args.n_steps,
         "gamma": args.gamma, "entropy": args.entropy, "value_coef": args.value_coef,
         "branch_eps": args.branch_eps, "steps": args.steps,
+        "imitate_steps": args.imitate_steps, "teacher": args.teacher,
+        "export_best": args.export_best,
     })
 }
 
@@ -170,10 +192,20 @@ pub fn calibration_states(
 }
 
 fn export(t: &Trainer, kind: DatasetKind, out: &Path) -> anyhow::Result<()> {
-    std::fs::write(out.join("pun.onnx"), onnx::export_f32(&t.net))?;
+    let env = onnx::ModelEnv {
+        heuristic_masks: t.cfg.env.heuristic_masks,
+        unpack_when_stuck: t.cfg.env.unpack_when_stuck,
+    };
+    let tag = |bytes: Vec<u8>| {
+        onnx::with_env(&bytes, env).ok_or_else(|| anyhow::anyhow!("exported model does not decode"))
+    };
+    std::fs::write(out.join("pun.onnx"), tag(onnx::export_f32(&t.net))?)?;
     let states = calibration_states(&t.net, t.cfg.env, kind, 50)?;
     let calib = Calibration::from_states(&t.net, &states);
-    std::fs::write(out.join("pun-int8.onnx"), onnx::export_int8(&t.net, &calib))?;
+    std::fs::write(
+        out.join("pun-int8.onnx"),
+        tag(onnx::export_int8(&t.net, &calib))?,
+    )?;
     Ok(())
 }
 
@@ -211,6 +243,16 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     cfg.coefs.entropy = args.entropy;
     cfg.coefs.value = args.value_coef;
     cfg.branch_eps = args.branch_eps;
+    cfg.imitate_steps = args.imitate_steps;
+    if let Some(t) = &args.teacher {
+        if planner::heuristics::by_name(t, 0, 1).is_none() {
+            bail!(
+                "--teacher {t:?}: not a heuristic ({})",
+                planner::heuristics::NAMES.join(", ")
+            );
+        }
+        cfg.teacher = Some(t.clone());
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let ckpt_path = args.out.join("checkpoint.bin");
@@ -249,6 +291,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let mut recent: Vec<f64> = Vec::new();
     let mut last = train::UpdateStats::default();
     let deadline = args.max_minutes.map(|m| m * 60.0);
+    let mut best: Option<(f64, planner::pun::net::Net)> = None;
     log::info!(
         "training PUN on {} B={} ({} parameters, {} envs × {} steps per update) for {} env steps",
         kind.name(),
@@ -286,6 +329,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 p.wall_s, p.env_steps, args.steps, p.episodes, p.train_uti, p.eval_uti,
                 p.eval_num, p.eval_unpacks, p.entropy
             );
+            if best.as_ref().is_none_or(|(u, _)| s.uti > *u) {
+                best = Some((s.uti, t.net.clone()));
+            }
             recent.clear();
             curve::append_csv(&csv_path, &[p])?;
             write_plot(&args.out)?;
@@ -297,6 +343,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         }
         last = t.update();
         recent.extend(t.take_finished().iter().map(|r| r.uti));
+    }
+    if args.export_best {
+        if let Some((u, net)) = best {
+            log::info!("exporting the best held-back parameters (Uti {u:.3})");
+            t.net = net;
+        }
     }
     export(&t, kind, &args.out)?;
     let final_eval = t.evaluate(&held);

@@ -44,6 +44,10 @@ pub enum RewardKind {
     FinalVolume,
     /// The number of items in the bin after the step.
     ItemCount,
+    /// The change of utilization over the step: `+v/V` for a pack, `−v/V − unpack_cost` for an
+    /// unpack. Undiscounted, the return of an episode is its final utilization minus the unpack
+    /// costs, so pack/unpack cycles earn nothing (and cost something if `unpack_cost > 0`).
+    Volume,
 }
 
 impl std::str::FromStr for RewardKind {
@@ -55,9 +59,10 @@ impl std::str::FromStr for RewardKind {
             "constant" => RewardKind::Constant,
             "final-volume" => RewardKind::FinalVolume,
             "item-count" => RewardKind::ItemCount,
+            "volume" => RewardKind::Volume,
             _ => {
                 return Err(format!(
-                "unknown reward {s:?}: wasted, wasted-delta, constant, final-volume, item-count"
+                "unknown reward {s:?}: wasted, wasted-delta, constant, final-volume, item-count, volume"
             ))
             }
         })
@@ -83,6 +88,13 @@ pub struct EnvConfig {
     pub min_item_side: u8,
     /// Step limit per episode, as a multiple of the sequence length (plus a constant 16).
     pub max_steps_per_item: u32,
+    /// Cost of one unpack under [`RewardKind::Volume`], in units of the bin volume.
+    pub unpack_cost: f32,
+    /// Offer unpack actions only when the current item fits nowhere, and only those whose
+    /// removal lets it fit (the paper's "if packing the current item is difficult", taken
+    /// literally). The branch is then never a choice, pack/unpack cycles while packing is
+    /// possible cannot happen, and the episode ends when no single unpack makes room.
+    pub unpack_when_stuck: bool,
 }
 
 impl Default for EnvConfig {
@@ -98,6 +110,8 @@ impl Default for EnvConfig {
             heuristic_masks: true,
             min_item_side: 1,
             max_steps_per_item: 4,
+            unpack_cost: 0.0,
+            unpack_when_stuck: false,
         }
     }
 }
@@ -157,6 +171,9 @@ pub struct PackUnpackEnv {
     pack_mask: CellMask,
     unpack_mask: CellMask,
     masker: HeuristicMasker,
+    /// Scratch for [`EnvConfig::unpack_when_stuck`]: the bin with one item removed.
+    probe: Option<Bin>,
+    probe_mask: FeasibilityMask,
     /// Sequence number of the item packed by the previous step (not unpackable right away).
     last_packed: Option<u32>,
     steps: u32,
@@ -180,6 +197,8 @@ impl PackUnpackEnv {
             pack_mask: CellMask::new(),
             unpack_mask: CellMask::new(),
             masker: HeuristicMasker::new(cfg.min_item_side),
+            probe: None,
+            probe_mask: FeasibilityMask::default(),
             last_packed: None,
             steps: 0,
             unpacks: 0,
@@ -258,7 +277,8 @@ impl PackUnpackEnv {
         } else {
             self.pack_mask = self.feasible.mask;
         }
-        if self.buffer.len() < self.cfg.buffer {
+        let stuck = self.pack_mask.is_empty();
+        if self.buffer.len() < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck) {
             let d = self.cfg.dims;
             for (i, it) in self.bin.items().iter().enumerate() {
                 let p = it.placement;
@@ -268,10 +288,33 @@ impl PackUnpackEnv {
                     self.unpack_mask.set(d.index(p.x as usize, p.y as usize));
                 }
             }
+            if self.cfg.unpack_when_stuck {
+                self.keep_unpacks_that_make_room(cur.item);
+            }
         }
         let limit = self.cfg.max_steps_per_item * self.seq.len() as u32 + 16;
         if (self.pack_mask.is_empty() && self.unpack_mask.is_empty()) || self.steps >= limit {
             self.done = true;
+        }
+    }
+
+    /// Clears the unpack candidates whose removal leaves `item` still without a feasible
+    /// placement.
+    fn keep_unpacks_that_make_room(&mut self, item: Item) {
+        let d = self.cfg.dims;
+        let candidates = self.unpack_mask;
+        let probe = self.probe.get_or_insert_with(|| self.bin.clone());
+        for bit in candidates.iter() {
+            probe.clone_from(&self.bin);
+            let (x, y) = ((bit / d.w as usize) as u8, (bit % d.w as usize) as u8);
+            let frees = probe.remove_at(x, y).is_ok() && {
+                self.probe_mask
+                    .compute(probe.heightmap(), item, self.cfg.rule, self.cfg.rotation);
+                !self.probe_mask.is_empty()
+            };
+            if !frees {
+                self.unpack_mask.clear(bit);
+            }
         }
     }
 
@@ -352,6 +395,16 @@ impl PackUnpackEnv {
                 }
             }
             RewardKind::ItemCount => self.bin.items().len() as f64,
+            RewardKind::Volume => {
+                let u = self.bin.utilization();
+                let r = u - self.potential;
+                self.potential = u;
+                if packed {
+                    r
+                } else {
+                    r - self.cfg.unpack_cost as f64
+                }
+            }
         } as f32;
         Ok(StepOutcome {
             reward,

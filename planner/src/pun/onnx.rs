@@ -367,6 +367,33 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
     model(&net.cfg, g, "int8").encode_to_vec()
 }
 
+/// The MDP settings a model was trained under, recorded in its metadata as `pun.env`, so that
+/// evaluation and the cell act under the same masks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ModelEnv {
+    pub heuristic_masks: bool,
+    pub unpack_when_stuck: bool,
+}
+
+/// `bytes` (an exported model) with `env` recorded in its metadata; `None` if `bytes` is not a
+/// model.
+pub fn with_env(bytes: &[u8], env: ModelEnv) -> Option<Vec<u8>> {
+    let mut m = ModelProto::decode(bytes).ok()?;
+    m.metadata_props.retain(|p| p.key != "pun.env");
+    m.metadata_props.push(StringStringEntryProto {
+        key: "pun.env".into(),
+        value: serde_json::to_string(&env).ok()?,
+    });
+    Some(m.encode_to_vec())
+}
+
+/// The MDP settings recorded by [`with_env`], if any (older models carry none).
+pub fn env_of(bytes: &[u8]) -> Option<ModelEnv> {
+    let m = ModelProto::decode(bytes).ok()?;
+    let v = m.metadata_props.iter().find(|p| p.key == "pun.env")?;
+    serde_json::from_str(&v.value).ok()
+}
+
 /// The network configuration recorded in an exported model's metadata, if present.
 pub fn config_of(bytes: &[u8]) -> Option<NetConfig> {
     let m = ModelProto::decode(bytes).ok()?;
@@ -388,6 +415,29 @@ mod tests {
             assert!((back - v).abs() <= s[k % 3] * 0.5 + 1e-7);
         }
         assert_eq!(q[1], -127);
+    }
+
+    #[test]
+    fn metadata_carries_the_training_env() {
+        let net = crate::pun::net::Net::new(
+            NetConfig {
+                obs_len: 8,
+                hidden: [4; crate::pun::net::N_TRUNK],
+                pack_actions: 3,
+                unpack_actions: 3,
+            },
+            1,
+        );
+        let plain = export_f32(&net);
+        assert_eq!(env_of(&plain), None);
+        let env = ModelEnv {
+            heuristic_masks: false,
+            unpack_when_stuck: true,
+        };
+        let tagged = with_env(&plain, env).expect("a model");
+        assert_eq!(env_of(&tagged), Some(env));
+        assert_eq!(config_of(&tagged), Some(net.cfg.clone()));
+        assert_eq!(with_env(b"not a model", env), None);
     }
 
     #[test]

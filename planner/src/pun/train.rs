@@ -19,7 +19,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{self, DatasetKind, Sequence};
-use crate::mdp::{run_episode, EnvConfig, PackUnpackEnv, RewardKind};
+use crate::mdp::{
+    run_episode, Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, RewardKind, UnpackRule,
+};
 use crate::metrics::{EpisodeResult, Summary};
 
 use super::agent::{choose_branch, sample_index, PunAgent};
@@ -52,6 +54,12 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Environment steps of the whole run (the learning rate decays linearly over them).
     pub total_steps: u64,
+    /// Behaviour cloning before reinforcement: for this many environment steps the actions come
+    /// from a heuristic teacher with greedy unpacking ([`teacher_for`]) and the actor learns to
+    /// imitate them (cross-entropy) while the critics learn the teacher's returns.
+    pub imitate_steps: u64,
+    /// Teacher heuristic per dataset (`None`: [`default_teacher`]).
+    pub teacher: Option<String>,
 }
 
 impl TrainConfig {
@@ -71,6 +79,8 @@ impl TrainConfig {
             branch_eps: 0.05,
             seed,
             total_steps,
+            imitate_steps: 0,
+            teacher: None,
         }
     }
 
@@ -124,6 +134,8 @@ pub struct Trainer {
     pub adam: Adam,
     pub progress: Progress,
     envs: Vec<PackUnpackEnv>,
+    /// Teachers of the imitation phase, one per environment (built lazily).
+    teachers: Vec<HeuristicAgent>,
     rng: ChaCha8Rng,
     ws: Workspace,
     obs: Vec<f32>,
@@ -165,6 +177,7 @@ impl Trainer {
             adam,
             progress,
             envs,
+            teachers: Vec::new(),
             rng,
             ws: Workspace::new(),
             obs: Vec::new(),
@@ -190,8 +203,202 @@ impl Trainer {
         std::mem::take(&mut self.finished)
     }
 
-    /// One rollout of `n_steps` per environment and one gradient step.
+    /// Whether the next update belongs to the imitation phase.
+    pub fn imitating(&self) -> bool {
+        self.progress.env_steps < self.cfg.imitate_steps
+    }
+
+    /// One rollout of `n_steps` per environment and one gradient step: imitation while
+    /// [`Trainer::imitating`], A2C after.
     pub fn update(&mut self) -> UpdateStats {
+        if self.imitating() {
+            self.imitate_update()
+        } else {
+            self.a2c_update()
+        }
+    }
+
+    fn ensure_teachers(&mut self) {
+        if self.teachers.len() == self.envs.len() {
+            return;
+        }
+        self.teachers.clear();
+        for (e, env) in self.envs.iter().enumerate() {
+            let kind = sequence_kind(&self.cfg, env_seq_index(&self.progress, self.envs.len(), e));
+            let mut t = teacher_for(&self.cfg, kind);
+            t.reset(env);
+            self.teachers.push(t);
+        }
+    }
+
+    /// Behaviour cloning: the teacher acts; each sample's actor term is the cross-entropy of the
+    /// teacher's action (advantage fixed at 1) and its critic term the n-step return. Where both
+    /// branches were valid and the teacher packed, an extra critic-only sample pulls the unpack
+    /// value `margin` below the return, so that arg-max branch selection follows the teacher.
+    fn imitate_update(&mut self) -> UpdateStats {
+        self.ensure_teachers();
+        let cfg = self.cfg.clone();
+        let ncfg = self.net.cfg.clone();
+        let space = cfg.space();
+        let d = cfg.env.dims;
+        let (ne, ns, ol) = (cfg.n_envs, cfg.n_steps, ncfg.obs_len);
+        self.obs.resize(ns * ne * ol, 0.0);
+        self.samples.clear();
+        self.rewards.clear();
+        self.dones.clear();
+        let mut valid_row = vec![true; ns * ne];
+        // (row, the unpack mask) of rows that also get a critic-only unpack sample.
+        let mut both: Vec<(usize, crate::heightmap::CellMask)> = Vec::new();
+        for t in 0..ns {
+            for e in 0..ne {
+                let i = t * ne + e;
+                let env = &mut self.envs[e];
+                env.observe(&mut self.obs[i * ol..(i + 1) * ol]);
+                let act = if env.is_done() {
+                    None
+                } else {
+                    self.teachers[e].act(env)
+                };
+                let Some(a) = act else {
+                    valid_row[i] = false;
+                    self.samples.push(dummy_sample());
+                    self.rewards.push(0.0);
+                    self.dones.push(true);
+                    self.finished.push(env.result());
+                    self.progress.episodes += 1;
+                    let k = self.progress.next_seq;
+                    env.reset(train_sequence(&cfg, k));
+                    self.progress.next_seq += 1;
+                    self.teachers[e] = teacher_for(&cfg, sequence_kind(&cfg, k));
+                    self.teachers[e].reset(env);
+                    continue;
+                };
+                let (branch, bit, mask) = match a {
+                    Action::Pack { x, y, o } => (
+                        Branch::Pack,
+                        crate::feasibility::action_index(o, d.index(x as usize, y as usize)),
+                        *env.pack_mask(),
+                    ),
+                    Action::Unpack { x, y } => (
+                        Branch::Unpack,
+                        d.index(x as usize, y as usize),
+                        *env.unpack_mask(),
+                    ),
+                };
+                if branch == Branch::Pack && !env.unpack_mask().is_empty() {
+                    both.push((i, *env.unpack_mask()));
+                }
+                let (reward, done) = match env.step(a) {
+                    Ok(o) => (o.reward, o.done),
+                    Err(err) => {
+                        log::warn!("training env refused the teacher's {a:?}: {err}");
+                        self.progress.refused += 1;
+                        (0.0, true)
+                    }
+                };
+                self.progress.env_steps += 1;
+                self.samples.push(Sample {
+                    branch,
+                    action: space.logit(branch, bit),
+                    ret: 0.0,
+                    adv: 1.0,
+                    mask,
+                });
+                let mut r = reward;
+                if done {
+                    let res = env.result();
+                    if cfg.env.reward == RewardKind::FinalVolume {
+                        r = res.uti as f32;
+                    }
+                    self.finished.push(res);
+                    self.progress.episodes += 1;
+                    let k = self.progress.next_seq;
+                    env.reset(train_sequence(&cfg, k));
+                    self.progress.next_seq += 1;
+                    self.teachers[e] = teacher_for(&cfg, sequence_kind(&cfg, k));
+                    self.teachers[e].reset(env);
+                }
+                self.rewards.push(r);
+                self.dones.push(done);
+            }
+        }
+        let boot = self.bootstrap_values();
+        self.fill_returns(&boot, &valid_row);
+        let mut x = Vec::with_capacity(self.obs.len());
+        let mut samples = Vec::with_capacity(self.samples.len() + both.len());
+        for (i, s) in self.samples.iter().enumerate() {
+            if valid_row[i] {
+                x.extend_from_slice(&self.obs[i * ol..(i + 1) * ol]);
+                samples.push(s.clone());
+            }
+        }
+        for (i, umask) in &both {
+            x.extend_from_slice(&self.obs[i * ol..(i + 1) * ol]);
+            samples.push(Sample {
+                branch: Branch::Unpack,
+                action: umask.first().unwrap_or(0),
+                ret: self.samples[*i].ret - IMITATION_BRANCH_MARGIN,
+                adv: 0.0,
+                mask: *umask,
+            });
+        }
+        let coefs = LossCoefs {
+            entropy: 0.0,
+            ..cfg.coefs
+        };
+        self.gradient_step(&x, samples, coefs, false)
+    }
+
+    /// Values of the states after a rollout, for bootstrapping (the higher valid branch).
+    fn bootstrap_values(&mut self) -> Vec<f32> {
+        let ncfg = self.net.cfg.clone();
+        let head = ncfg.head();
+        let (ne, ol) = (self.cfg.n_envs, ncfg.obs_len);
+        let mut boot = vec![0.0f32; ne];
+        let mut last = vec![0.0f32; ne * ol];
+        for (e, env) in self.envs.iter().enumerate() {
+            env.observe(&mut last[e * ol..(e + 1) * ol]);
+        }
+        let out = super::net::forward(&ncfg, &self.net.params, &last, ne, &mut self.ws);
+        for (e, env) in self.envs.iter().enumerate() {
+            let row = &out[e * head.width..(e + 1) * head.width];
+            let b = choose_branch(
+                !env.pack_mask().is_empty(),
+                !env.unpack_mask().is_empty(),
+                row[head.pack_value],
+                row[head.unpack_value],
+            );
+            boot[e] = match b {
+                Some(Branch::Pack) => row[head.pack_value],
+                Some(Branch::Unpack) => row[head.unpack_value],
+                None => 0.0,
+            };
+        }
+        boot
+    }
+
+    /// n-step returns of the rollout rows (step-major), cut at episode ends.
+    fn fill_returns(&mut self, boot: &[f32], valid_row: &[bool]) {
+        let ne = self.cfg.n_envs;
+        let ns = self.cfg.n_steps;
+        for (e, &b) in boot.iter().enumerate() {
+            let mut ret = b;
+            for t in (0..ns).rev() {
+                let i = t * ne + e;
+                if self.dones[i] {
+                    ret = 0.0;
+                }
+                ret = self.rewards[i] + self.cfg.gamma * ret;
+                if !valid_row[i] {
+                    ret = 0.0;
+                }
+                self.samples[i].ret = ret;
+            }
+        }
+    }
+
+    /// One A2C rollout of `n_steps` per environment and one gradient step.
+    fn a2c_update(&mut self) -> UpdateStats {
         let cfg = self.cfg.clone();
         let ncfg = self.net.cfg.clone();
         let head = ncfg.head();
@@ -278,43 +485,8 @@ impl Trainer {
                 self.dones.push(done);
             }
         }
-        // Bootstrap values of the states after the rollout.
-        let mut boot = vec![0.0f32; ne];
-        {
-            let mut last = vec![0.0f32; ne * ol];
-            for (e, env) in self.envs.iter().enumerate() {
-                env.observe(&mut last[e * ol..(e + 1) * ol]);
-            }
-            let out = super::net::forward(&ncfg, &self.net.params, &last, ne, &mut self.ws);
-            for (e, env) in self.envs.iter().enumerate() {
-                let row = &out[e * head.width..(e + 1) * head.width];
-                let b = choose_branch(
-                    !env.pack_mask().is_empty(),
-                    !env.unpack_mask().is_empty(),
-                    row[head.pack_value],
-                    row[head.unpack_value],
-                );
-                boot[e] = match b {
-                    Some(Branch::Pack) => row[head.pack_value],
-                    Some(Branch::Unpack) => row[head.unpack_value],
-                    None => 0.0,
-                };
-            }
-        }
-        for (e, &b) in boot.iter().enumerate() {
-            let mut ret = b;
-            for t in (0..ns).rev() {
-                let i = t * ne + e;
-                if self.dones[i] {
-                    ret = 0.0;
-                }
-                ret = self.rewards[i] + cfg.gamma * ret;
-                if !valid_row[i] {
-                    ret = 0.0;
-                }
-                self.samples[i].ret = ret;
-            }
-        }
+        let boot = self.bootstrap_values();
+        self.fill_returns(&boot, &valid_row);
         // Keep only the rows that are real samples.
         let mut x = Vec::with_capacity(self.obs.len());
         let mut samples = Vec::with_capacity(self.samples.len());
@@ -324,6 +496,22 @@ impl Trainer {
                 samples.push(s.clone());
             }
         }
+        self.gradient_step(&x, samples, cfg.coefs, true)
+    }
+
+    /// Forward on the kept rows, the two-branch loss, backward and one Adam step. With
+    /// `advantage`, each sample's advantage is its return minus its branch's value; otherwise
+    /// the samples' advantages are used as given.
+    fn gradient_step(
+        &mut self,
+        x: &[f32],
+        mut samples: Vec<Sample>,
+        coefs: LossCoefs,
+        advantage: bool,
+    ) -> UpdateStats {
+        let ncfg = self.net.cfg.clone();
+        let head = ncfg.head();
+        let space = self.cfg.space();
         let n = samples.len();
         let lr = self.lr();
         if n == 0 {
@@ -334,19 +522,21 @@ impl Trainer {
                 ..Default::default()
             };
         }
-        let out = super::net::forward(&ncfg, &self.net.params, &x, n, &mut self.ws).to_vec();
-        for (i, s) in samples.iter_mut().enumerate() {
-            let v = match s.branch {
-                Branch::Pack => out[i * head.width + head.pack_value],
-                Branch::Unpack => out[i * head.width + head.unpack_value],
-            };
-            s.adv = s.ret - v;
+        let out = super::net::forward(&ncfg, &self.net.params, x, n, &mut self.ws).to_vec();
+        if advantage {
+            for (i, s) in samples.iter_mut().enumerate() {
+                let v = match s.branch {
+                    Branch::Pack => out[i * head.width + head.pack_value],
+                    Branch::Unpack => out[i * head.width + head.unpack_value],
+                };
+                s.adv = s.ret - v;
+            }
         }
         self.g_out.resize(out.len(), 0.0);
         let loss = a2c_loss(
             &head,
             &space,
-            cfg.coefs,
+            coefs,
             &out,
             &samples,
             &mut self.g_out,
@@ -360,9 +550,12 @@ impl Trainer {
             &self.g_out,
             &mut self.grad,
         );
-        let grad_norm = self
-            .adam
-            .step(&mut self.net.params, &mut self.grad, lr, cfg.max_grad_norm);
+        let grad_norm = self.adam.step(
+            &mut self.net.params,
+            &mut self.grad,
+            lr,
+            self.cfg.max_grad_norm,
+        );
         self.progress.updates += 1;
         self.progress.rng_word_pos = self.rng.get_word_pos().to_string();
         let pack_samples = samples.iter().filter(|s| s.branch == Branch::Pack).count();
@@ -391,13 +584,49 @@ fn dummy_sample() -> Sample {
     }
 }
 
-/// Training sequence `k` of a run.
-pub fn train_sequence(cfg: &TrainConfig, k: u64) -> Sequence {
-    let kind = if cfg.mix.is_empty() {
+/// How far below the teacher's return the imitation phase pulls the value of the branch the
+/// teacher did not take.
+pub const IMITATION_BRANCH_MARGIN: f32 = 0.05;
+
+/// The distribution of training sequence `k`.
+pub fn sequence_kind(cfg: &TrainConfig, k: u64) -> DatasetKind {
+    if cfg.mix.is_empty() {
         cfg.dataset
     } else {
         cfg.mix[(k % cfg.mix.len() as u64) as usize]
-    };
+    }
+}
+
+/// Index of the training sequence environment `e` is on when the trainer starts or resumes
+/// (environment `e` took sequence `next_seq − n_envs + e`).
+fn env_seq_index(p: &Progress, n_envs: usize, e: usize) -> u64 {
+    p.next_seq.saturating_sub(n_envs as u64) + e as u64
+}
+
+/// The heuristic that does best with greedy unpacking at B = 12 on each distribution
+/// (`cell eval --unpack greedy --buffer 12`): HM on DATA-1, Floor Building on DATA-2, EMS on
+/// DATA-3 and RS.
+pub fn default_teacher(kind: DatasetKind) -> &'static str {
+    match kind {
+        DatasetKind::Data1 => "hm",
+        DatasetKind::Data2 => "floor",
+        DatasetKind::Data3 | DatasetKind::Rs => "ems",
+    }
+}
+
+/// The imitation teacher of a sequence of `kind`: the configured (or default) heuristic with
+/// greedy unpacking.
+pub fn teacher_for(cfg: &TrainConfig, kind: DatasetKind) -> HeuristicAgent {
+    let name = cfg.teacher.as_deref().unwrap_or(default_teacher(kind));
+    let policy = crate::heuristics::by_name(name, cfg.seed, kind.min_side())
+        .or_else(|| crate::heuristics::by_name(default_teacher(kind), cfg.seed, kind.min_side()))
+        .unwrap_or_else(|| Box::new(crate::heuristics::FirstFit));
+    HeuristicAgent::new(policy, UnpackRule::Greedy, cfg.seed)
+}
+
+/// Training sequence `k` of a run.
+pub fn train_sequence(cfg: &TrainConfig, k: u64) -> Sequence {
+    let kind = sequence_kind(cfg, k);
     dataset::generate(
         kind,
         cfg.env.dims,
