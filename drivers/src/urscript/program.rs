@@ -211,7 +211,8 @@ fn fmt_float(x: f64) -> String {
 }
 
 /// What a controller needs from a received program text: its name and watchdog frequency.
-/// `None` when the text is not our program.
+/// `None` when the text is not our program, or its watchdog frequency is not one
+/// [`ProgramParams::validate`] accepts (NaN, infinite or negative would disarm the watchdog).
 pub fn parse_header(text: &str) -> Option<(String, f64)> {
     let mut lines = text.lines();
     let first = lines.next()?.trim();
@@ -227,7 +228,7 @@ pub fn parse_header(text: &str) -> Option<(String, f64)> {
         let rest = l.trim().strip_prefix(wd_prefix.as_str())?;
         rest.split(',').next()?.trim().parse::<f64>().ok()
     })?;
-    Some((name, wd))
+    (wd.is_finite() && wd >= 0.0).then_some((name, wd))
 }
 
 #[cfg(test)]
@@ -391,6 +392,18 @@ mod tests {
         .validate()
         .is_err());
         assert_eq!(parse_header("def other():\n  textmsg(1)\nend\n"), None);
+        // `f64::from_str` takes "inf" and "NaN": a header with them must not disarm the
+        // watchdog of a controller that trusts it.
+        let good = ProgramParams::default().render();
+        for bad in ["inf", "NaN", "-1", "-0.5"] {
+            let text = good.replace(
+                "\"input_int_register_26\", 10,",
+                &format!("\"input_int_register_26\", {bad},"),
+            );
+            assert_ne!(text, good);
+            assert_eq!(parse_header(&text), None, "{bad}");
+        }
+        assert_eq!(parse_header(&good), Some(("cell_program".into(), 10.0)));
         assert_eq!(fmt_float(2.0), "2.0");
         assert_eq!(fmt_float(0.25), "0.25");
     }
