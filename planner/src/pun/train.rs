@@ -288,15 +288,8 @@ impl Trainer {
                 if branch == Branch::Pack && !env.unpack_mask().is_empty() {
                     both.push((i, *env.unpack_mask()));
                 }
-                let (reward, done) = match env.step(a) {
-                    Ok(o) => (o.reward, o.done),
-                    Err(err) => {
-                        log::warn!("training env refused the teacher's {a:?}: {err}");
-                        self.progress.refused += 1;
-                        (0.0, true)
-                    }
-                };
-                self.progress.env_steps += 1;
+                let (r, done, started) =
+                    apply(env, a, &cfg, &mut self.progress, &mut self.finished);
                 self.samples.push(Sample {
                     branch,
                     action: space.logit(branch, bit),
@@ -304,17 +297,7 @@ impl Trainer {
                     adv: 1.0,
                     mask,
                 });
-                let mut r = reward;
-                if done {
-                    let res = env.result();
-                    if cfg.env.reward == RewardKind::FinalVolume {
-                        r = res.uti as f32;
-                    }
-                    self.finished.push(res);
-                    self.progress.episodes += 1;
-                    let k = self.progress.next_seq;
-                    env.reset(train_sequence(&cfg, k));
-                    self.progress.next_seq += 1;
+                if let Some(k) = started {
                     self.teachers[e] = teacher_for(&cfg, sequence_kind(&cfg, k));
                     self.teachers[e].reset(env);
                 }
@@ -454,15 +437,7 @@ impl Trainer {
                     Branch::Pack => crate::mdp::pack_action_of_bit(cfg.env.dims, bit),
                     Branch::Unpack => crate::mdp::unpack_action_of_bit(cfg.env.dims, bit),
                 };
-                let (reward, done) = match env.step(a) {
-                    Ok(o) => (o.reward, o.done),
-                    Err(err) => {
-                        log::warn!("training env refused {a:?}: {err}");
-                        self.progress.refused += 1;
-                        (0.0, true)
-                    }
-                };
-                self.progress.env_steps += 1;
+                let (r, done, _) = apply(env, a, &cfg, &mut self.progress, &mut self.finished);
                 self.samples.push(Sample {
                     branch,
                     action,
@@ -470,17 +445,6 @@ impl Trainer {
                     adv: 0.0,
                     mask,
                 });
-                let mut r = reward;
-                if done {
-                    let res = env.result();
-                    if cfg.env.reward == RewardKind::FinalVolume {
-                        r = res.uti as f32;
-                    }
-                    self.finished.push(res);
-                    self.progress.episodes += 1;
-                    env.reset(train_sequence(&cfg, self.progress.next_seq));
-                    self.progress.next_seq += 1;
-                }
                 self.rewards.push(r);
                 self.dones.push(done);
             }
@@ -572,6 +536,41 @@ impl Trainer {
     pub fn evaluate(&self, seqs: &[Sequence]) -> Summary {
         evaluate_net(&self.net, self.cfg.env, seqs)
     }
+}
+
+/// Applies `a` to `env` and counts it; at the episode's end records the result and starts the
+/// next training sequence on `env`. Returns the reward (the final utilization at the end under
+/// [`RewardKind::FinalVolume`]), whether the episode ended, and the index of the sequence
+/// started if one was.
+fn apply(
+    env: &mut PackUnpackEnv,
+    a: Action,
+    cfg: &TrainConfig,
+    progress: &mut Progress,
+    finished: &mut Vec<EpisodeResult>,
+) -> (f32, bool, Option<u64>) {
+    let (mut r, done) = match env.step(a) {
+        Ok(o) => (o.reward, o.done),
+        Err(err) => {
+            log::warn!("training env refused {a:?}: {err}");
+            progress.refused += 1;
+            (0.0, true)
+        }
+    };
+    progress.env_steps += 1;
+    if !done {
+        return (r, false, None);
+    }
+    let res = env.result();
+    if cfg.env.reward == RewardKind::FinalVolume {
+        r = res.uti as f32;
+    }
+    finished.push(res);
+    progress.episodes += 1;
+    let k = progress.next_seq;
+    env.reset(train_sequence(cfg, k));
+    progress.next_seq += 1;
+    (r, true, Some(k))
 }
 
 fn dummy_sample() -> Sample {
