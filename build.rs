@@ -29,12 +29,14 @@ fn embed_models() {
         .unwrap_or_default();
     files.sort();
     let mut code = String::from("&[\n");
+    // Paths relative to the crate being compiled, not absolute: two checkouts sharing one
+    // CARGO_TARGET_DIR share this script's output, and must each embed their own files.
     for f in &files {
         let stem = f.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
-        println!("cargo:rerun-if-changed={}", f.display());
+        let name = f.file_name().and_then(|s| s.to_str()).unwrap_or_default();
+        println!("cargo:rerun-if-changed=models/{name}");
         code.push_str(&format!(
-            "    ({stem:?}, include_bytes!({:?}) as &[u8]),\n",
-            f.display().to_string()
+            "    ({stem:?}, include_bytes!(concat!(env!(\"CARGO_MANIFEST_DIR\"), \"/models/{name}\")) as &[u8]),\n"
         ));
     }
     code.push(']');

@@ -145,3 +145,37 @@ pub fn evaluate(
         )
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every embedded file is a PUN export, and the default for each dataset is found. A
+    /// per-dataset model records the masks it was trained under, so `cell eval` and the cell use
+    /// them (a model evaluated under other masks loses utilization silently).
+    #[test]
+    fn embedded_models_are_pun_exports_with_their_training_masks() {
+        for (stem, bytes) in embedded_models() {
+            assert!(
+                planner::pun::onnx::config_of(bytes).is_some(),
+                "{stem}: no PUN config"
+            );
+            if stem.starts_with("pun-data") {
+                assert!(
+                    planner::pun::onnx::env_of(bytes).is_some(),
+                    "{stem}: no recorded training masks"
+                );
+            }
+        }
+        for k in [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3] {
+            for q in [false, true] {
+                let Some(bytes) = default_model(Some(k), q) else {
+                    continue; // a checkout without models/ asks for --model instead
+                };
+                let agent = PunAgent::from_onnx(bytes, planner::geometry::BinDims::STANDARD, false)
+                    .expect("the default model loads");
+                assert_eq!(agent.name() == "pun-int8", q, "{k:?} quantized={q}");
+            }
+        }
+    }
+}
