@@ -407,9 +407,22 @@ fn watchdog_stops_the_program_when_heartbeats_stop() {
     let mut s = connect(&h, 500.0);
     let mut host = HostProtocol::new(0, 0);
     start_program(&h, &mut s, &mut host);
-    // No input packages: step the sim directly past 1/5 s.
-    h.step(150);
+    // No more input packages: step the sim directly. The last packages of `start_program` may
+    // still be in flight on the sim's RTDE thread and reset the heartbeat age once, so allow the
+    // trip anywhere within 1 s (5 watchdog periods) rather than at exactly tick 101.
+    let mut ticks = 0;
+    while h.state().watchdog_trips == 0 && ticks < 500 {
+        h.step(1);
+        ticks += 1;
+    }
+    assert!(
+        ticks > 100,
+        "tripped after {ticks} ticks, before 1/5 s without heartbeat"
+    );
+    assert_eq!(h.state().watchdog_trips, 1, "no trip within {ticks} ticks");
     assert_eq!(h.state().runtime_state, 1);
+    // It trips once: the stopped program has no watchdog left to trip.
+    h.step(200);
     assert_eq!(h.state().watchdog_trips, 1);
 }
 
