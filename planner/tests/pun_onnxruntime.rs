@@ -11,18 +11,11 @@ use planner::pun::onnx::{export_f32, export_int8, Calibration};
 use planner::pun::train::TrainConfig;
 use std::process::Command;
 
+#[path = "../../tests/support/python.rs"]
+mod support;
+
 fn python() -> Option<String> {
-    match std::env::var("CELL_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "CELL_PYTHON is not set under CI: run scripts/setup.d/40-onnxruntime.sh"
-            );
-            eprintln!("skipped: CELL_PYTHON is not set (scripts/setup.d/40-onnxruntime.sh)");
-            None
-        }
-    }
+    support::python("40-onnxruntime.sh")
 }
 
 fn compare(py: &str, model: &[u8], obs: &[f32], obs_len: usize, tol: f32) -> f32 {

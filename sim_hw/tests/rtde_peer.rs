@@ -17,18 +17,11 @@ use sim_hw::ur5::{spawn, Clock, ControllerModel, SimConfig};
 
 const Q: [f64; 6] = [0.15, -1.4, 1.3, -1.45, -1.6, 0.25];
 
+#[path = "../../tests/support/python.rs"]
+mod support;
+
 fn python() -> Option<String> {
-    match std::env::var("CELL_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "CI is set but CELL_PYTHON is not: run scripts/setup.d/20-ur-rtde.sh and export CELL_PYTHON"
-            );
-            eprintln!("skipping the ur-rtde peer test: CELL_PYTHON is not set");
-            None
-        }
-    }
+    support::python("20-ur-rtde.sh")
 }
 
 /// Runs the Python client with a deadline; returns its JSON output.
