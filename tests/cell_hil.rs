@@ -79,7 +79,12 @@ fn hil_controller() -> ControllerConfig {
 }
 
 /// A `cell.toml` for that layout, its calibration beside it.
-fn write_config(d: &std::path::Path, ports: [u16; 3], source: &str) -> std::path::PathBuf {
+fn write_config(
+    d: &std::path::Path,
+    ports: [u16; 3],
+    source: &str,
+    planner: &str,
+) -> std::path::PathBuf {
     let controller = hil_controller();
     sim_hw::cell::perception::sim_calibration(&controller.geometry)
         .save(&d.join("calibration.toml"))
@@ -88,7 +93,7 @@ fn write_config(d: &std::path::Path, ports: [u16; 3], source: &str) -> std::path
         "calibration = \"calibration.toml\"\nlog = \"cycle.log\"\n\n\
          [robot]\nhost = \"127.0.0.1\"\nrtde_port = {}\ndashboard_port = {}\nscript_port = {}\n\n\
          [cameras]\nsource = \"{source}\"\nbin_serial = \"sim-bin\"\nconveyor_serial = \"sim-conveyor\"\n\n\
-         [orders]\nbins = 2\nitems_per_bin = 40\n\n{}",
+         [planner]\n{planner}\n\n[orders]\nbins = 2\nitems_per_bin = 40\n\n{}",
         ports[0],
         ports[1],
         ports[2],
@@ -112,7 +117,8 @@ fn dashboard(port: u16, cmd: &str) -> String {
 fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     let (_sim, ports) = sim_ur5();
     let d = dir();
-    let cfg = write_config(&d, ports, "sim");
+    // The planner plays PUN (the embedded model, through tract on the planner thread).
+    let cfg = write_config(&d, ports, "sim", "policy = \"pun\"");
     let mut cell = Killer(
         Command::new(env!("CARGO_BIN_EXE_cell"))
             .args(["run", "--config"])
@@ -188,6 +194,31 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     );
 }
 
+/// A PUN model that cannot be loaded is refused, naming the field, before the robot is touched
+/// (nothing listens on the ports given).
+#[test]
+fn an_unloadable_pun_model_is_refused_by_name() {
+    let d = dir().join("model");
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("bad.onnx"), b"not a model").unwrap();
+    for model in ["missing.onnx", "bad.onnx"] {
+        let planner = format!("policy = \"pun\"\nmodel = \"{model}\"");
+        let cfg = write_config(&d, [9, 9, 9], "sim", &planner);
+        let out = Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args(["run", "--config"])
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(e.contains("planner.model"), "{model}: {e}");
+        assert!(
+            !e.contains("connect"),
+            "{model}: refused before the robot: {e}"
+        );
+    }
+}
+
 #[test]
 fn realsense_source_without_the_feature_is_refused_by_name() {
     if cfg!(feature = "realsense") {
@@ -195,7 +226,7 @@ fn realsense_source_without_the_feature_is_refused_by_name() {
     }
     let d = dir().join("rs");
     std::fs::create_dir_all(&d).unwrap();
-    let cfg = write_config(&d, [30004, 29999, 30002], "realsense");
+    let cfg = write_config(&d, [30004, 29999, 30002], "realsense", "");
     let out = Command::new(env!("CARGO_BIN_EXE_cell"))
         .args(["run", "--config"])
         .arg(&cfg)

@@ -63,10 +63,16 @@ pub struct PlannerSection {
     pub unpack: String,
     #[serde(default)]
     pub seed: u64,
+    /// For a PUN policy: the exported model (ONNX, f32 or int8); default the embedded one.
+    #[serde(default)]
+    pub model: Option<std::path::PathBuf>,
+    /// For a PUN policy: the model is the int8 export.
+    #[serde(default)]
+    pub quantized: bool,
 }
 
 fn default_policy() -> String {
-    "first-fit".into()
+    "pun".into()
 }
 
 fn default_unpack() -> String {
@@ -79,6 +85,8 @@ impl Default for PlannerSection {
             policy: default_policy(),
             unpack: default_unpack(),
             seed: 0,
+            model: None,
+            quantized: false,
         }
     }
 }
@@ -207,8 +215,18 @@ impl CellConfig {
         {
             return Err(field("planner.unpack", "none, random or greedy"));
         }
-        if planner::heuristics::by_name(&cfg.planner.policy, 0, 1).is_none() {
-            return Err(field("planner.policy", "not a known heuristic"));
+        let pun = planner::pun::UnpackMode::of_policy(&cfg.planner.policy).is_some();
+        if !pun && planner::heuristics::by_name(&cfg.planner.policy, 0, 1).is_none() {
+            return Err(field(
+                "planner.policy",
+                "not a known heuristic nor pun | pun-random-unpack | pun-pack-only",
+            ));
+        }
+        if !pun && (cfg.planner.model.is_some() || cfg.planner.quantized) {
+            return Err(field(
+                "planner.model",
+                "a model (and quantized) is for a PUN policy only",
+            ));
         }
         if cfg.orders.bins == 0 {
             return Err(field("orders.bins", "must be ≥ 1"));
@@ -282,12 +300,22 @@ impl CellConfig {
 
     /// A relative `log` path is taken from the config file's folder.
     pub fn log_path(&self, config_path: &Path) -> Option<PathBuf> {
-        self.log.as_ref().map(|l| {
-            if l.is_relative() {
-                config_path.parent().unwrap_or(Path::new(".")).join(l)
-            } else {
-                l.clone()
-            }
-        })
+        self.log.as_ref().map(|l| relative_to(config_path, l))
+    }
+
+    /// `planner.model`, a relative path taken from the config file's directory.
+    pub fn model_path(&self, config_path: &Path) -> Option<PathBuf> {
+        self.planner
+            .model
+            .as_ref()
+            .map(|m| relative_to(config_path, m))
+    }
+}
+
+fn relative_to(config_path: &Path, p: &Path) -> PathBuf {
+    if p.is_relative() {
+        config_path.parent().unwrap_or(Path::new(".")).join(p)
+    } else {
+        p.to_path_buf()
     }
 }

@@ -1,12 +1,12 @@
 //! The planner's model of the bin being packed, fed online: items become known one at a time,
 //! as the conveyor camera measures them, and the bin camera's heightmap can correct the model.
 //!
-//! It plays the pack-and-unpack MDP of `planner::mdp` — the same masks, buffer, step limit and
-//! agent (a heuristic [`Policy`] plus an [`UnpackRule`]) — but never sees the sequence: after
-//! the last known item is packed it asks for the next arrival instead of reading it. With no
-//! corrections, every decision is the one `planner::mdp::PackUnpackEnv` with a
-//! `HeuristicAgent` makes on the whole sequence (tested), which is what keeps `cell run --sim`
-//! equal to `cell eval`.
+//! It is `planner::mdp::PackUnpackEnv` in online mode — the same masks, buffer, step limit and
+//! rules — played by any MDP agent (a heuristic with an unpacking rule, or PUN), but it never
+//! sees the sequence: after the last known item is packed it asks for the next arrival instead
+//! of reading it. With no corrections, every decision is the one the env makes with the same
+//! agent on the whole sequence (tested), which is what keeps `cell run --sim` equal to
+//! `cell eval`.
 //!
 //! Reconciliation ([`OnlineBin::reconcile`]): when the bin camera disagrees with the model, the
 //! observed heightmap is explained by moving the item placed last (it may have slipped), and
@@ -16,19 +16,11 @@
 
 use crate::io::HOLE;
 use planner::bin::Bin;
-use planner::feasibility::{action_index, FeasibilityMask};
 use planner::geometry::{Item, Orientation, Placement, MAX_CELLS};
-use planner::heightmap::CellMask;
-use planner::mdp::{
-    pack_action_of_bit, unpack_action_of_bit, Action, EnvConfig, HeuristicMasker, SeqItem,
-    UnpackRule, MAX_BUFFER,
-};
-use planner::policy::{PackContext, Policy};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, SeqItem, UnpackRule};
+use planner::policy::Policy;
 
-/// Sequence numbers from here up mark obstacle columns the camera saw, not conveyor items.
-pub const OBSTACLE_SEQ: u32 = 0xFFFF_0000;
+pub use planner::mdp::OBSTACLE_SEQ;
 
 /// What the model wants next.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,249 +46,128 @@ pub enum Reconciled {
     Unexplained,
 }
 
-/// The online model of one bin.
+/// The online model of one bin: the MDP in online mode ([`PackUnpackEnv::reset_online`]) and
+/// the agent that plays it (a heuristic with an unpacking rule, or PUN).
 pub struct OnlineBin {
-    cfg: EnvConfig,
-    order_len: usize,
-    arrived: usize,
-    bin: Bin,
-    current: Option<SeqItem>,
-    buffer: heapless::Vec<SeqItem, MAX_BUFFER>,
-    feasible: FeasibilityMask,
-    pack_mask: CellMask,
-    unpack_mask: CellMask,
-    masker: HeuristicMasker,
-    last_packed: Option<u32>,
-    steps: u32,
-    done: bool,
-    policy: Box<dyn Policy>,
-    rule: UnpackRule,
-    rng: ChaCha8Rng,
+    env: PackUnpackEnv,
+    agent: Box<dyn Agent>,
+    /// Scratch copies of the bin for reconciliation.
+    work: Bin,
     probe: Bin,
-    probe_mask: FeasibilityMask,
     obstacles: u32,
 }
 
 impl OnlineBin {
-    /// A new empty bin for an order of `order_len` items.
-    pub fn new(
-        cfg: EnvConfig,
-        order_len: usize,
-        mut policy: Box<dyn Policy>,
-        rule: UnpackRule,
-        seed: u64,
-    ) -> OnlineBin {
-        let bin = Bin::new(cfg.dims);
-        let mut masker = HeuristicMasker::new(cfg.min_item_side);
-        masker.reset(&bin);
-        policy.reset(&bin);
+    /// A new empty bin for an order of `order_len` items, played by `agent`.
+    pub fn new(cfg: EnvConfig, order_len: usize, mut agent: Box<dyn Agent>) -> OnlineBin {
+        let mut env = PackUnpackEnv::new(cfg);
+        env.reset_online(order_len);
+        agent.reset(&env);
         OnlineBin {
-            cfg,
-            order_len,
-            arrived: 0,
-            probe: bin.clone(),
-            bin,
-            current: None,
-            buffer: heapless::Vec::new(),
-            feasible: FeasibilityMask::default(),
-            pack_mask: CellMask::new(),
-            unpack_mask: CellMask::new(),
-            masker,
-            last_packed: None,
-            steps: 0,
-            done: order_len == 0,
-            policy,
-            rule,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            probe_mask: FeasibilityMask::default(),
+            work: env.bin().clone(),
+            probe: env.bin().clone(),
+            env,
+            agent,
             obstacles: 0,
         }
     }
 
+    /// [`OnlineBin::new`] with a heuristic packing policy and an unpacking rule.
+    pub fn heuristic(
+        cfg: EnvConfig,
+        order_len: usize,
+        policy: Box<dyn Policy>,
+        rule: UnpackRule,
+        seed: u64,
+    ) -> OnlineBin {
+        OnlineBin::new(
+            cfg,
+            order_len,
+            Box::new(HeuristicAgent::new(policy, rule, seed)),
+        )
+    }
+
     pub fn bin(&self) -> &Bin {
-        &self.bin
+        self.env.bin()
     }
 
     pub fn current(&self) -> Option<SeqItem> {
-        self.current
+        self.env.current()
     }
 
     pub fn buffer(&self) -> &[SeqItem] {
-        &self.buffer
+        self.env.buffer()
     }
 
     /// Conveyor items measured so far.
     pub fn arrived(&self) -> usize {
-        self.arrived
+        self.env.sequence().len()
+    }
+
+    /// The agent's name (`first-fit+greedy-unpack`, `pun`, …).
+    pub fn agent_name(&self) -> &str {
+        self.agent.name()
     }
 
     /// Whether the current item must come from the conveyor.
     pub fn needs_item(&self) -> bool {
-        !self.done && self.current.is_none() && self.arrived < self.order_len
+        self.env.needs_item()
     }
 
     /// The next conveyor item arrived, measured as `item`; it becomes the current item.
     /// Returns its sequence number, or `None` if no item was expected.
     pub fn arrive(&mut self, item: Item) -> Option<u32> {
-        if !self.needs_item() {
-            return None;
-        }
-        let seq = self.arrived as u32;
-        self.arrived += 1;
-        self.current = Some(SeqItem { item, seq });
-        self.refresh();
-        Some(seq)
+        self.env.arrive(item)
     }
 
     /// The next action (applied to the model), or what the model is waiting for.
     pub fn next_action(&mut self) -> Next {
-        if self.needs_item() {
+        if self.env.needs_item() {
             return Next::Fetch;
         }
-        if self.done {
+        if self.env.is_done() {
             return Next::Done;
         }
-        let Some(cur) = self.current else {
+        let Some(cur) = self.env.current() else {
             return Next::Done;
         };
-        let Some(a) = self.act(cur) else {
+        let Some(a) = self.agent.act(&self.env) else {
             return Next::Done;
         };
-        match a {
-            Action::Pack { x, y, o } => {
-                let Some(p) = self.bin.placement_at(cur.item.oriented(o), o, x, y) else {
-                    return Next::Done;
-                };
-                if self.bin.place(cur.item, cur.seq, p).is_err() {
-                    return Next::Done;
-                }
-                self.masker.placed(&self.bin, &p);
-                self.policy.placed(&self.bin, &p);
-                self.last_packed = Some(cur.seq);
-                self.current = self.buffer.pop();
-                self.steps += 1;
-                self.refresh();
-                Next::Act(a, cur, p)
-            }
+        // The item an unpack takes, looked up before the step removes it.
+        let taken = match a {
             Action::Unpack { x, y } => {
-                let Ok(removed) = self.bin.remove_at(x, y) else {
-                    return Next::Done;
-                };
-                self.masker.removed(&self.bin);
-                self.policy.removed(&self.bin);
-                self.last_packed = None;
-                let it = SeqItem {
-                    item: removed.item,
-                    seq: removed.seq,
-                };
-                if self.buffer.push(it).is_err() {
-                    self.done = true;
+                // Corners of stacked items can coincide: the one taken is the topmost.
+                let bin = self.env.bin();
+                match bin.item_at_corner(x, y) {
+                    Some(i) => Some(bin.items()[i]),
+                    None => return Next::Done,
                 }
-                self.steps += 1;
-                self.refresh();
-                Next::Act(a, it, removed.placement)
             }
-        }
-    }
-
-    /// Recomputes the masks and the done flag (as the MDP does after every step).
-    fn refresh(&mut self) {
-        self.pack_mask.clear_all();
-        self.unpack_mask.clear_all();
-        let Some(cur) = self.current else {
-            self.feasible.mask.clear_all();
-            self.done = self.arrived >= self.order_len;
-            return;
+            Action::Pack { .. } => None,
         };
-        self.feasible.compute(
-            self.bin.heightmap(),
-            cur.item,
-            self.cfg.rule,
-            self.cfg.rotation,
-        );
-        if self.cfg.heuristic_masks {
-            self.masker.pack_mask(
-                &self.bin,
-                cur.item,
-                &self.feasible,
-                self.cfg,
-                &mut self.pack_mask,
+        if let Err(e) = self.env.step(a) {
+            log::warn!(
+                "planner: {} chose an invalid action: {e}",
+                self.agent.name()
             );
-        } else {
-            self.pack_mask = self.feasible.mask;
+            return Next::Done;
         }
-        if self.buffer.len() < self.cfg.buffer {
-            let d = self.cfg.dims;
-            for (i, it) in self.bin.items().iter().enumerate() {
-                let p = it.placement;
-                let heuristic_ok =
-                    !self.cfg.heuristic_masks || it.item.volume() <= self.cfg.unpack_volume_max;
-                if it.seq < OBSTACLE_SEQ
-                    && Some(it.seq) != self.last_packed
-                    && heuristic_ok
-                    && self.bin.is_uncovered(i)
-                {
-                    self.unpack_mask.set(d.index(p.x as usize, p.y as usize));
+        match taken {
+            Some(i) => Next::Act(
+                a,
+                SeqItem {
+                    item: i.item,
+                    seq: i.seq,
+                },
+                i.placement,
+            ),
+            None => {
+                let placed = self.env.bin().items().iter().find(|i| i.seq == cur.seq);
+                match placed {
+                    Some(i) => Next::Act(a, cur, i.placement),
+                    None => Next::Done,
                 }
-            }
-        }
-        let limit = self.cfg.max_steps_per_item * self.order_len as u32 + 16;
-        self.done =
-            (self.pack_mask.is_empty() && self.unpack_mask.is_empty()) || self.steps >= limit;
-    }
-
-    /// The agent: the policy's placement where one is feasible, else the unpacking rule.
-    fn act(&mut self, cur: SeqItem) -> Option<Action> {
-        let d = self.cfg.dims;
-        if !self.feasible.mask.is_empty() {
-            let ctx = PackContext {
-                bin: &self.bin,
-                item: cur.item,
-                rule: self.cfg.rule,
-                rotation: self.cfg.rotation,
-                feasible: &self.feasible,
-            };
-            if let Some(p) = self.policy.choose(&ctx) {
-                let bit = action_index(p.orientation, d.index(p.x as usize, p.y as usize));
-                if self.pack_mask.get(bit) {
-                    return Some(pack_action_of_bit(d, bit));
-                }
-                return self.pack_mask.first().map(|b| pack_action_of_bit(d, b));
-            }
-        }
-        match self.rule {
-            UnpackRule::None => None,
-            UnpackRule::Random => {
-                let n = self.unpack_mask.count();
-                (n > 0).then(|| {
-                    let k = self.rng.random_range(0..n);
-                    let bit = self.unpack_mask.iter().nth(k).unwrap_or(0);
-                    unpack_action_of_bit(d, bit)
-                })
-            }
-            UnpackRule::Greedy => {
-                let mut best: Option<(u32, usize)> = None;
-                for bit in self.unpack_mask.iter() {
-                    let (x, y) = ((bit / d.w as usize) as u8, (bit % d.w as usize) as u8);
-                    self.probe.clone_from(&self.bin);
-                    let Ok(removed) = self.probe.remove_at(x, y) else {
-                        continue;
-                    };
-                    self.probe_mask.compute(
-                        self.probe.heightmap(),
-                        cur.item,
-                        self.cfg.rule,
-                        self.cfg.rotation,
-                    );
-                    if self.probe_mask.mask.is_empty() {
-                        continue;
-                    }
-                    let key = (removed.item.volume(), bit);
-                    if best.is_none_or(|b| key < b) {
-                        best = Some(key);
-                    }
-                }
-                best.map(|(_, bit)| unpack_action_of_bit(d, bit))
             }
         }
     }
@@ -311,11 +182,12 @@ impl OnlineBin {
     /// last, the one that may have slipped; it is tried at every position up to `reach` cells
     /// away.
     pub fn reconcile(&mut self, seen: &[u8], last: Option<u32>, reach: u8) -> Reconciled {
-        let d = self.cfg.dims;
+        let d = self.env.config().dims;
         let n = d.cells();
         if seen.len() < n {
             return Reconciled::Unexplained;
         }
+        self.work.clone_from(self.env.bin());
         let explains = |b: &Bin| {
             b.heightmap().as_slice()[..n]
                 .iter()
@@ -324,23 +196,23 @@ impl OnlineBin {
         };
         // Obstacles the frame no longer shows were misreadings or have gone: drop them.
         let mut dropped = 0;
-        while let Some((x, y)) = self.bin.items().iter().enumerate().find_map(|(i, it)| {
+        while let Some((x, y)) = self.work.items().iter().enumerate().find_map(|(i, it)| {
             let p = it.placement;
             let s = seen[d.index(p.x as usize, p.y as usize)];
-            (it.seq >= OBSTACLE_SEQ && s != HOLE && s < p.top() && self.bin.is_uncovered(i))
+            (it.seq >= OBSTACLE_SEQ && s != HOLE && s < p.top() && self.work.is_uncovered(i))
                 .then_some((p.x, p.y))
         }) {
-            if self.bin.remove_at(x, y).is_err() {
+            if self.work.remove_at(x, y).is_err() {
                 break;
             }
             dropped += 1;
         }
         let mut moved = None;
-        if !explains(&self.bin) {
+        if !explains(&self.work) {
             match self.relocation(seen, last, reach) {
                 Some((it, p0, p)) => {
-                    if self.bin.remove_at(p0.x, p0.y).is_err()
-                        || self.bin.place(it.item, it.seq, p).is_err()
+                    if self.work.remove_at(p0.x, p0.y).is_err()
+                        || self.work.place(it.item, it.seq, p).is_err()
                     {
                         return Reconciled::Unexplained;
                     }
@@ -358,9 +230,9 @@ impl OnlineBin {
     /// Whether no item's visible top is lower than the model says on more than a third of its
     /// cells (an item missing or moved shows on much of its top; a misreading on a cell).
     fn only_misreadings(&self, seen: &[u8]) -> bool {
-        let d = self.cfg.dims;
-        let hm = self.bin.heightmap();
-        self.bin.items().iter().all(|it| {
+        let d = self.env.config().dims;
+        let hm = self.work.heightmap();
+        self.work.items().iter().all(|it| {
             let p = it.placement;
             let (mut exposed, mut low) = (0u32, 0u32);
             for x in p.x..p.x + p.size.l {
@@ -384,7 +256,7 @@ impl OnlineBin {
         last: Option<u32>,
         reach: u8,
     ) -> Option<(planner::PlacedItem, Placement, Placement)> {
-        let n = self.cfg.dims.cells();
+        let n = self.env.config().dims.cells();
         let explains = |b: &Bin| {
             b.heightmap().as_slice()[..n]
                 .iter()
@@ -393,10 +265,10 @@ impl OnlineBin {
         };
         {
             // Try the last item elsewhere: smallest shift first, then by position.
-            let idx = last.and_then(|s| self.bin.items().iter().position(|p| p.seq == s))?;
-            let it = self.bin.items()[idx];
+            let idx = last.and_then(|s| self.work.items().iter().position(|p| p.seq == s))?;
+            let it = self.work.items()[idx];
             let p0 = it.placement;
-            if !self.bin.is_uncovered(idx) {
+            if !self.work.is_uncovered(idx) {
                 return None;
             }
             let mut best: Option<(u32, u32, Placement)> = None;
@@ -407,7 +279,7 @@ impl OnlineBin {
                     if (dx, dy) == (0, 0) || x < 0 || y < 0 {
                         continue;
                     }
-                    self.probe.clone_from(&self.bin);
+                    self.probe.clone_from(&self.work);
                     if self.probe.remove_at(p0.x, p0.y).is_err() {
                         continue;
                     }
@@ -445,13 +317,13 @@ impl OnlineBin {
         moved: Option<(u32, Placement)>,
         dropped: u32,
     ) -> Reconciled {
-        let d = self.cfg.dims;
+        let d = self.env.config().dims;
         // What is still higher than the model is an obstacle column of its own.
         let mut added = 0;
         for x in 0..d.l {
             for y in 0..d.w {
                 let s = seen[d.index(x as usize, y as usize)];
-                let m = self.bin.heightmap().get(x as usize, y as usize);
+                let m = self.work.heightmap().get(x as usize, y as usize);
                 if s == HOLE || s <= m {
                     continue;
                 }
@@ -460,20 +332,20 @@ impl OnlineBin {
                     continue;
                 }
                 let size = Item::new(1, 1, top - m);
-                let Some(p) = self.bin.placement_at(size, Orientation::Upright, x, y) else {
+                let Some(p) = self.work.placement_at(size, Orientation::Upright, x, y) else {
                     continue;
                 };
                 let seq = OBSTACLE_SEQ + self.obstacles;
-                if self.bin.place(size, seq, p).is_ok() {
+                if self.work.place(size, seq, p).is_ok() {
                     self.obstacles += 1;
                     added += 1;
                 }
             }
         }
-        if moved.is_some() || added > 0 || dropped > 0 {
-            self.masker.removed(&self.bin);
-            self.policy.removed(&self.bin);
-            self.refresh();
+        if (moved.is_some() || added > 0 || dropped > 0)
+            && self.env.replace_bin(&self.work).is_err()
+        {
+            return Reconciled::Unexplained;
         }
         Reconciled::Explained {
             moved,

@@ -9,18 +9,54 @@ use crate::online_bin::{Next, OnlineBin, Reconciled};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
 use planner::geometry::{Item, Orientation, Placement};
 use planner::heuristics;
-use planner::mdp::{Action, EnvConfig, UnpackRule};
+use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, UnpackRule};
+use planner::pun::{PunAgent, UnpackMode};
+use std::sync::Arc;
 use std::time::Duration;
 
-/// What the planner plays: a heuristic policy plus an unpacking rule, one online model per bin,
-/// for bins whose orders have `orders[k]` items.
+/// What the planner plays, one online model per bin, for bins whose orders have `orders[k]`
+/// items: a heuristic packing policy plus the unpacking rule `unpack`, or one of the PUN
+/// policies (`pun`, `pun-random-unpack`, `pun-pack-only`) running `model` through tract (the
+/// rule is then the network's unpack branch). For PUN, `env` must carry the masks the model
+/// was trained under (its `pun.env` metadata).
 #[derive(Clone, Debug)]
 pub struct PlannerSpec {
     pub policy: String,
     pub unpack: UnpackRule,
+    pub model: Option<ModelBytes>,
     pub seed: u64,
     pub env: EnvConfig,
     pub orders: Vec<usize>,
+}
+
+/// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
+#[derive(Clone)]
+pub struct ModelBytes(pub Arc<[u8]>);
+
+impl std::fmt::Debug for ModelBytes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ModelBytes({} bytes)", self.0.len())
+    }
+}
+
+impl PlannerSpec {
+    /// The agent of bin `bin` (seeded by the spec's seed plus the bin index, as `cell eval`
+    /// seeds sequence `k`).
+    pub fn agent(&self, bin: u32) -> Result<Box<dyn Agent>, PlannerError> {
+        let seed = self.seed.wrapping_add(bin as u64);
+        if let Some(mode) = UnpackMode::of_policy(&self.policy) {
+            let model = self
+                .model
+                .as_ref()
+                .ok_or_else(|| PlannerError::NoModel(self.policy.clone()))?;
+            let agent = PunAgent::from_onnx(&model.0, self.env.dims, self.env.rotation)
+                .map_err(|e| PlannerError::Model(e.to_string()))?;
+            return Ok(Box::new(agent.with_unpack_mode(mode, seed)));
+        }
+        let policy = heuristics::by_name(&self.policy, seed, self.env.min_item_side)
+            .ok_or_else(|| PlannerError::UnknownPolicy(self.policy.clone()))?;
+        Ok(Box::new(HeuristicAgent::new(policy, self.unpack, seed)))
+    }
 }
 
 /// How far (cells) a placed item is searched for when the bin camera disagrees.
@@ -30,6 +66,10 @@ pub const SLIP_REACH: u8 = 2;
 pub enum PlannerError {
     #[error("unknown policy {0:?}")]
     UnknownPolicy(String),
+    #[error("policy {0:?} needs a PUN model")]
+    NoModel(String),
+    #[error("the PUN model cannot be used: {0}")]
+    Model(String),
     #[error("bin order {bin} has {len} items; at most {max} are supported")]
     ManifestTooLong { bin: usize, len: usize, max: usize },
     #[error("cannot start the planner thread: {0}")]
@@ -56,9 +96,8 @@ pub struct PlannerLink {
 
 impl PlannerLink {
     pub fn spawn(spec: PlannerSpec, lockstep_latency: Option<u64>) -> Result<Self, PlannerError> {
-        if heuristics::by_name(&spec.policy, 0, 1).is_none() {
-            return Err(PlannerError::UnknownPolicy(spec.policy));
-        }
+        // A bad policy name or model fails here, not at the first bin.
+        spec.agent(0)?;
         for (bin, &len) in spec.orders.iter().enumerate() {
             if len > crate::ledger::MAX_ITEMS {
                 return Err(PlannerError::ManifestTooLong {
@@ -175,14 +214,16 @@ fn answer(
                 return reply(id, DecisionKind::Finished);
             };
             if cur.as_ref().map(|c| c.bin) != Some(bin) {
-                let seed = spec.seed.wrapping_add(bin as u64);
-                let policy = heuristics::by_name(&spec.policy, seed, spec.env.min_item_side);
-                let Some(policy) = policy else {
-                    return reply(id, DecisionKind::Finished);
+                let agent = match spec.agent(bin) {
+                    Ok(a) => a,
+                    Err(e) => {
+                        log::error!("planner: bin {bin}: {e}");
+                        return reply(id, DecisionKind::Finished);
+                    }
                 };
                 *cur = Some(BinState {
                     bin,
-                    model: OnlineBin::new(spec.env, n, policy, spec.unpack, seed),
+                    model: OnlineBin::new(spec.env, n, agent),
                     answered: 0,
                     last: None,
                 });

@@ -33,6 +33,32 @@ fn bad_fields_are_named() {
     .contains("`cameras.conveyor_serial`"));
 }
 
+/// The planner plays a heuristic or PUN; a model is for PUN only, and a path is taken from the
+/// config file's directory.
+#[test]
+fn the_planner_policy_may_be_pun_with_a_model() {
+    let pun = EXAMPLE.replacen(
+        "policy = \"pun\"",
+        "policy = \"pun\"\nmodel = \"models/pun-data1-int8.onnx\"\nquantized = true",
+        1,
+    );
+    let c = CellConfig::from_toml_str(&pun, "cell.toml").unwrap();
+    assert_eq!(c.planner.policy, "pun");
+    assert!(c.planner.quantized);
+    assert_eq!(
+        c.model_path(std::path::Path::new("/etc/cell/cell.toml")),
+        Some(std::path::PathBuf::from(
+            "/etc/cell/models/pun-data1-int8.onnx"
+        ))
+    );
+    assert!(error_of("policy = \"pun\"", "policy = \"pun-fancy\"").contains("`planner.policy`"));
+    assert!(error_of(
+        "policy = \"pun\"",
+        "policy = \"first-fit\"\nmodel = \"m.onnx\""
+    )
+    .contains("`planner.model`"));
+}
+
 #[test]
 fn a_missing_calibration_is_refused() {
     let dir = std::env::temp_dir().join(format!("cell-config-{}", std::process::id()));

@@ -7,7 +7,8 @@ use controller::online_bin::{Next, OnlineBin, Reconciled, OBSTACLE_SEQ};
 use planner::dataset::{generate, DatasetKind};
 use planner::geometry::{BinDims, Item, MAX_CELLS};
 use planner::heuristics;
-use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+use planner::mdp::{obs_len, Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+use planner::pun::{ActionSpace, Net, NetConfig, PunAgent, UnpackMode};
 use planner::{Heightmap, Rule};
 
 fn env_cfg(buffer: usize, heuristic_masks: bool) -> EnvConfig {
@@ -30,16 +31,44 @@ fn online_actions(
     seed: u64,
 ) -> Vec<Action> {
     let p = heuristics::by_name(policy, seed, cfg.min_item_side).unwrap();
-    let mut m = OnlineBin::new(cfg, seq.len(), p, rule, seed);
+    play_online(OnlineBin::heuristic(cfg, seq.len(), p, rule, seed), seq)
+}
+
+fn play_online(mut m: OnlineBin, seq: &[Item]) -> Vec<Action> {
     let mut out = Vec::new();
     let mut next_item = 0;
     loop {
+        let before = m.bin().heightmap().clone();
         match m.next_action() {
             Next::Fetch => {
                 assert_eq!(m.arrive(seq[next_item]), Some(next_item as u32));
                 next_item += 1;
             }
-            Next::Act(a, _, _) => out.push(a),
+            Next::Act(a, it, p) => {
+                // The item and placement reported are the ones the step moved.
+                match a {
+                    Action::Pack { .. } => assert!(
+                        m.bin()
+                            .items()
+                            .iter()
+                            .any(|i| i.seq == it.seq && i.placement == p),
+                        "pack {a:?}: item {} not at {p:?}",
+                        it.seq
+                    ),
+                    Action::Unpack { x, y } => {
+                        assert_eq!(m.buffer().last(), Some(&it), "unpack {a:?}");
+                        assert_eq!((p.x, p.y), (x, y));
+                        assert!(m.bin().items().iter().all(|i| i.seq != it.seq));
+                        // It was the uncovered one: its top was the height over its footprint.
+                        for cx in p.x..p.x + p.size.l {
+                            for cy in p.y..p.y + p.size.w {
+                                assert_eq!(before.get(cx as usize, cy as usize), p.top(), "{a:?}");
+                            }
+                        }
+                    }
+                }
+                out.push(a)
+            }
             Next::Done => break,
         }
     }
@@ -54,9 +83,12 @@ fn offline_actions(
     seed: u64,
 ) -> Vec<Action> {
     let p = heuristics::by_name(policy, seed, cfg.min_item_side).unwrap();
+    play_offline(cfg, &mut HeuristicAgent::new(p, rule, seed), seq)
+}
+
+fn play_offline(cfg: EnvConfig, agent: &mut dyn Agent, seq: &[Item]) -> Vec<Action> {
     let mut env = PackUnpackEnv::new(cfg);
     env.reset(seq.to_vec());
-    let mut agent = HeuristicAgent::new(p, rule, seed);
     agent.reset(&env);
     let mut out = Vec::new();
     while !env.is_done() {
@@ -95,6 +127,61 @@ fn online_decisions_equal_the_mdp_on_the_whole_sequence() {
     assert!(unpacks > 50, "the comparison covers unpacking ({unpacks})");
 }
 
+/// A PUN agent on an untrained network (deterministic for its seed; the comparison needs no
+/// trained model).
+fn pun_agent(cfg: EnvConfig, seed: u64, mode: UnpackMode) -> PunAgent {
+    let space = ActionSpace {
+        cells: cfg.dims.cells(),
+        orientations: 1,
+    };
+    let net = Net::new(
+        NetConfig {
+            obs_len: obs_len(cfg.dims, cfg.buffer),
+            hidden: [32; 5],
+            pack_actions: space.pack_actions(),
+            unpack_actions: space.unpack_actions(),
+        },
+        seed,
+    );
+    PunAgent::native(net, cfg.dims, false)
+        .unwrap()
+        .with_unpack_mode(mode, seed)
+}
+
+/// PUN plays the online model too, under both unpacking regimes of the MDP (free, and only
+/// when stuck), decision for decision as on the whole sequence.
+#[test]
+fn online_pun_decisions_equal_the_mdp_on_the_whole_sequence() {
+    let mut unpacks = 0;
+    for (k, kind) in [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3]
+        .into_iter()
+        .enumerate()
+    {
+        for s in 0..3u64 {
+            let seq = generate(kind, BinDims::STANDARD, 200 + s);
+            for stuck in [false, true] {
+                for mode in [UnpackMode::Learned, UnpackMode::Random] {
+                    let cfg = EnvConfig {
+                        unpack_when_stuck: stuck,
+                        ..env_cfg(2 + k, s == 1)
+                    };
+                    let seed = s * 5 + k as u64;
+                    let m = OnlineBin::new(cfg, seq.len(), Box::new(pun_agent(cfg, seed, mode)));
+                    let on = play_online(m, &seq);
+                    let off = play_offline(cfg, &mut pun_agent(cfg, seed, mode), &seq);
+                    assert_eq!(on, off, "{kind:?} seq {s} stuck={stuck} {mode:?}");
+                    assert!(on.len() >= 3, "{kind:?} seq {s}: the episode acts");
+                    unpacks += on
+                        .iter()
+                        .filter(|a| matches!(a, Action::Unpack { .. }))
+                        .count();
+                }
+            }
+        }
+    }
+    assert!(unpacks > 20, "the comparison covers unpacking ({unpacks})");
+}
+
 fn heights(m: &OnlineBin) -> [u8; MAX_CELLS] {
     let mut h = [0u8; MAX_CELLS];
     controller::online_bin::heights_of(m.bin(), &mut h);
@@ -105,7 +192,7 @@ fn heights(m: &OnlineBin) -> [u8; MAX_CELLS] {
 /// (which cannot rest on the post).
 fn two_items() -> (OnlineBin, u32) {
     let p = heuristics::by_name("first-fit", 0, 1).unwrap();
-    let mut m = OnlineBin::new(env_cfg(2, false), 5, p, UnpackRule::Greedy, 0);
+    let mut m = OnlineBin::heuristic(env_cfg(2, false), 5, p, UnpackRule::Greedy, 0);
     let mut last = 0;
     for item in [Item::new(1, 1, 3), Item::new(2, 2, 1)] {
         assert_eq!(m.next_action(), Next::Fetch);

@@ -15,6 +15,9 @@ pub struct BenchArgs {
     /// Buffer slots.
     #[arg(long, default_value_t = 2)]
     pub buffer: usize,
+    /// The planner's policy (pun, or a heuristic with greedy unpacking).
+    #[arg(long, default_value = "pun")]
+    pub policy: String,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -24,7 +27,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         dataset: "data1".into(),
         bins: args.bins,
         seed: args.seed,
-        policy: "first-fit".into(),
+        policy: args.policy.clone(),
         buffer: args.buffer,
         unpack: "greedy".into(),
         record: None,
@@ -32,6 +35,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         json: false,
         camera_noise: false,
         camera_holes: None,
+        pun: Default::default(),
         max_sim_seconds: 3600.0,
     };
     let spec = super::run::sim_spec(&run_args)?;

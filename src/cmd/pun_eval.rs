@@ -11,6 +11,7 @@
 
 use anyhow::{anyhow, bail};
 use clap::Args;
+use controller::planner_thread::ModelBytes;
 use planner::dataset::{DatasetKind, Sequence};
 use planner::mdp::{run_episode, Agent as _, EnvConfig, PackUnpackEnv};
 use planner::metrics::EpisodeResult;
@@ -37,7 +38,7 @@ pub struct PunArgs {
 
 /// Whether `name` is one of the PUN policies.
 pub fn is_pun(name: &str) -> bool {
-    matches!(name, "pun" | "pun-random-unpack" | "pun-pack-only")
+    UnpackMode::of_policy(name).is_some()
 }
 
 /// The models `build.rs` embedded: (file stem, bytes).
@@ -52,8 +53,10 @@ pub fn default_model(kind: Option<DatasetKind>, quantized: bool) -> Option<&'sta
     if let Some(k) = kind {
         names.push(format!("pun-{}{suffix}", k.name()));
     }
-    names.push(format!("pun{suffix}"));
+    // Without a dataset (a file of sequences, the real cell): the DATA-1 model, which records
+    // its training masks, before the first-generation `pun.onnx`.
     names.push(format!("pun-data1{suffix}"));
+    names.push(format!("pun{suffix}"));
     names.iter().find_map(|n| {
         embedded_models()
             .iter()
@@ -93,6 +96,43 @@ pub fn model_bytes(
     })
 }
 
+/// `base` with the masks the model was trained under (recorded in its `pun.env` metadata; a
+/// model without it is a first-generation one, trained with the heuristic masks). The flags can
+/// only narrow.
+pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig {
+    let trained = planner::pun::onnx::env_of(bytes);
+    let env = EnvConfig {
+        heuristic_masks: !args.no_heuristic_masks && trained.is_none_or(|t| t.heuristic_masks),
+        unpack_when_stuck: args.unpack_when_stuck || trained.is_some_and(|t| t.unpack_when_stuck),
+        ..base
+    };
+    if let Some(t) = trained {
+        log::info!(
+            "model trained with {t:?}: acting with heuristic_masks={} unpack_when_stuck={}",
+            env.heuristic_masks,
+            env.unpack_when_stuck
+        );
+    }
+    env
+}
+
+/// The model and the MDP settings with which the cell's planner plays a PUN policy: the model
+/// `args` name (or the embedded default for `kind`), checked to load, and `base` with its
+/// training masks.
+pub fn cell_model(
+    args: &PunArgs,
+    kind: Option<DatasetKind>,
+    base: EnvConfig,
+) -> anyhow::Result<(ModelBytes, EnvConfig)> {
+    let bytes = model_bytes(args, kind)?;
+    let env = env_for_model(&bytes, args, base);
+    let agent = PunAgent::from_onnx(&bytes, env.dims, env.rotation)?;
+    if args.quantized && agent.name() != "pun-int8" {
+        bail!("--quantized: the model is not an int8 export");
+    }
+    Ok((ModelBytes(std::sync::Arc::from(bytes.as_ref())), env))
+}
+
 /// Runs PUN variant `name` over every sequence on all cores; results in sequence order. Each
 /// worker builds its own agent (one tract state) once; the random-unpack variant is seeded per
 /// sequence.
@@ -103,33 +143,21 @@ pub fn evaluate(
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
-    let mode = match name {
-        "pun" => UnpackMode::Learned,
-        "pun-random-unpack" => UnpackMode::Random,
-        "pun-pack-only" => UnpackMode::Never,
-        _ => bail!("unknown PUN variant {name:?}"),
+    let Some(mode) = UnpackMode::of_policy(name) else {
+        bail!("unknown PUN variant {name:?}")
     };
-    // The masks the model was trained under (recorded in its metadata); flags can only narrow.
-    let trained = model_bytes(args, kind)
-        .ok()
-        .and_then(|b| planner::pun::onnx::env_of(&b));
-    let env = EnvConfig {
+    let base = EnvConfig {
         dims: s.pack.dims,
         rule: s.pack.rule,
         rotation: s.pack.rotation,
         buffer: s.buffer,
-        heuristic_masks: !args.no_heuristic_masks && trained.is_none_or(|t| t.heuristic_masks),
-        unpack_when_stuck: args.unpack_when_stuck || trained.is_some_and(|t| t.unpack_when_stuck),
         min_item_side: s.min_side,
         ..EnvConfig::default()
     };
-    if let Some(t) = trained {
-        log::info!(
-            "model trained with {t:?}: evaluating with heuristic_masks={} unpack_when_stuck={}",
-            env.heuristic_masks,
-            env.unpack_when_stuck
-        );
-    }
+    let env = match model_bytes(args, kind) {
+        Ok(b) => env_for_model(&b, args, base),
+        Err(_) => base,
+    };
     // Fail early on a bad model, before spawning workers.
     load_agent(args, kind, &env)?;
     seqs.par_iter()

@@ -29,8 +29,10 @@ pub struct RunArgs {
     pub bins: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Packing heuristic (first-fit, floor, column, corner-point, extreme-point, ems, …).
-    #[arg(long, default_value = "first-fit")]
+    /// PUN: pun | pun-random-unpack | pun-pack-only (the model: --model, or the embedded one
+    /// for the dataset, under the masks it was trained with; --unpack does not apply); or a
+    /// packing heuristic (first-fit, floor, hm, ems, …) with the --unpack rule.
+    #[arg(long, default_value = "pun")]
     pub policy: String,
     /// Buffer slots for unpacked items (0: pack only).
     #[arg(long, default_value_t = 2)]
@@ -54,6 +56,8 @@ pub struct RunArgs {
     /// With --camera-noise: the share of depth pixels missing at random (default 0.005).
     #[arg(long)]
     pub camera_holes: Option<f64>,
+    #[command(flatten)]
+    pub pun: super::pun_eval::PunArgs,
     /// Give up after this many simulated seconds.
     #[arg(long, default_value_t = 3600.0)]
     pub max_sim_seconds: f64,
@@ -87,21 +91,29 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
     if args.camera_noise {
         cell.camera_noise = CameraNoise::d435(args.seed, args.camera_holes);
     }
+    let env = EnvConfig {
+        dims,
+        rule: Rule::Code,
+        rotation: false,
+        buffer: args.buffer,
+        heuristic_masks: false,
+        min_item_side: min_side,
+        ..EnvConfig::default()
+    };
+    let (model, env) = if super::pun_eval::is_pun(&args.policy) {
+        let (m, env) = super::pun_eval::cell_model(&args.pun, kind, env)?;
+        (Some(m), env)
+    } else {
+        (None, env)
+    };
     Ok(SimRunSpec {
         cell,
         controller,
         policy: args.policy.clone(),
         unpack,
+        model,
         seed: args.seed,
-        env: EnvConfig {
-            dims,
-            rule: Rule::Code,
-            rotation: false,
-            buffer: args.buffer,
-            heuristic_masks: false,
-            min_item_side: min_side,
-            ..EnvConfig::default()
-        },
+        env,
         faults: Vec::new(),
         max_ticks,
     })

@@ -47,6 +47,32 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     );
     let dims = c.geometry.bin;
     let unpack: UnpackRule = cfg.planner.unpack.parse().map_err(anyhow::Error::msg)?;
+    let env = EnvConfig {
+        dims: BinDims {
+            l: dims.l,
+            w: dims.w,
+            h: dims.h,
+        },
+        rule: Rule::Code,
+        rotation: false,
+        buffer: c.buffer,
+        heuristic_masks: false,
+        min_item_side: 1,
+        ..EnvConfig::default()
+    };
+    // A PUN policy's model is loaded (and refused) before the robot is touched.
+    let (model, env) = if super::pun_eval::is_pun(&cfg.planner.policy) {
+        let args = super::pun_eval::PunArgs {
+            model: cfg.model_path(path),
+            quantized: cfg.planner.quantized,
+            ..Default::default()
+        };
+        let (m, env) = super::pun_eval::cell_model(&args, None, env)
+            .with_context(|| format!("{}: planner.model", path.display()))?;
+        (Some(m), env)
+    } else {
+        (None, env)
+    };
     // Refuse an unusable camera source before touching the robot.
     let manifests = match cfg.cameras.source {
         CameraSource::Realsense => {
@@ -113,20 +139,9 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         PlannerSpec {
             policy: cfg.planner.policy.clone(),
             unpack,
+            model,
             seed: cfg.planner.seed,
-            env: EnvConfig {
-                dims: BinDims {
-                    l: dims.l,
-                    w: dims.w,
-                    h: dims.h,
-                },
-                rule: Rule::Code,
-                rotation: false,
-                buffer: c.buffer,
-                heuristic_masks: false,
-                min_item_side: 1,
-                ..EnvConfig::default()
-            },
+            env,
             orders,
         },
         None,

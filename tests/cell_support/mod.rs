@@ -43,6 +43,7 @@ pub fn spec_for(m: Vec<Sequence>, seed: u64, buffer: usize) -> SimRunSpec {
         } else {
             UnpackRule::None
         },
+        model: None,
         seed,
         env: env(buffer),
         faults: Vec::new(),

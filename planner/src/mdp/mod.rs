@@ -29,6 +29,10 @@ use crate::metrics::EpisodeResult;
 /// Largest buffer capacity supported (the paper sweeps up to 14).
 pub const MAX_BUFFER: usize = 16;
 
+/// Sequence numbers from here up mark obstacle columns (something in the bin that is not an
+/// item of the order, entered from a camera frame): never unpack candidates.
+pub const OBSTACLE_SEQ: u32 = 0xFFFF_0000;
+
 /// The reward of a step (paper Table 2 alternatives).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum RewardKind {
@@ -139,6 +143,8 @@ pub enum EnvError {
     Masked(Action),
     #[error(transparent)]
     Bin(#[from] BinError),
+    #[error("a bin of {got:?} given to an env of {want:?}")]
+    Dims { got: BinDims, want: BinDims },
 }
 
 /// Where an item of the sequence is.
@@ -163,6 +169,9 @@ pub struct SeqItem {
 pub struct PackUnpackEnv {
     cfg: EnvConfig,
     seq: Sequence,
+    /// Items of the episode: the sequence's length, or in online mode the order's size while
+    /// `seq` holds only the items that have arrived.
+    expected: usize,
     next: usize,
     bin: Bin,
     current: Option<SeqItem>,
@@ -189,6 +198,7 @@ impl PackUnpackEnv {
         PackUnpackEnv {
             cfg,
             seq: Vec::new(),
+            expected: 0,
             next: 0,
             bin: Bin::new(cfg.dims),
             current: None,
@@ -218,8 +228,58 @@ impl PackUnpackEnv {
         self.reset_same();
     }
 
+    /// Starts an episode online, for an order of `order_len` items none of which is known yet:
+    /// each becomes known through [`PackUnpackEnv::arrive`] when the env needs it. Every
+    /// decision is the one the env makes on the whole sequence, since the MDP never looks past
+    /// the current item.
+    pub fn reset_online(&mut self, order_len: usize) {
+        self.seq.clear();
+        self.seq.reserve(order_len);
+        self.expected = order_len;
+        self.restart();
+    }
+
+    /// Whether the env waits for the next conveyor item ([`PackUnpackEnv::arrive`]).
+    pub fn needs_item(&self) -> bool {
+        !self.done && self.current.is_none() && self.next < self.expected
+    }
+
+    /// The next conveyor item arrived (online mode): it becomes the current item. Returns its
+    /// sequence number, or `None` if the env was not waiting for one.
+    pub fn arrive(&mut self, item: Item) -> Option<u32> {
+        if !self.needs_item() || self.seq.len() != self.next {
+            return None;
+        }
+        self.seq.push(item);
+        self.advance_current();
+        self.refresh();
+        Some(self.next as u32 - 1)
+    }
+
+    /// Replaces the bin's contents by `bin` (same dimensions): the model corrected from what a
+    /// camera saw. Items not in the sequence must carry sequence numbers ≥ [`OBSTACLE_SEQ`].
+    /// Counts as a removal, so incremental policies rebuild.
+    pub fn replace_bin(&mut self, bin: &Bin) -> Result<(), EnvError> {
+        if bin.dims() != self.cfg.dims {
+            return Err(EnvError::Dims {
+                got: bin.dims(),
+                want: self.cfg.dims,
+            });
+        }
+        self.bin.clone_from(bin);
+        self.masker.removed(&self.bin);
+        self.removals += 1;
+        self.refresh();
+        Ok(())
+    }
+
     /// Restarts the episode on the sequence already held.
     pub fn reset_same(&mut self) {
+        self.expected = self.seq.len();
+        self.restart();
+    }
+
+    fn restart(&mut self) {
         self.next = 0;
         self.bin.clear();
         self.buffer.clear();
@@ -257,7 +317,8 @@ impl PackUnpackEnv {
         self.unpack_mask.clear_all();
         let Some(cur) = self.current else {
             self.feasible.mask.clear_all();
-            self.done = true;
+            // Online, the env waits for the next item rather than ending.
+            self.done = self.next >= self.expected;
             return;
         };
         self.feasible.compute(
@@ -284,7 +345,11 @@ impl PackUnpackEnv {
                 let p = it.placement;
                 let heuristic_ok =
                     !self.cfg.heuristic_masks || it.item.volume() <= self.cfg.unpack_volume_max;
-                if Some(it.seq) != self.last_packed && heuristic_ok && self.bin.is_uncovered(i) {
+                if it.seq < OBSTACLE_SEQ
+                    && Some(it.seq) != self.last_packed
+                    && heuristic_ok
+                    && self.bin.is_uncovered(i)
+                {
                     self.unpack_mask.set(d.index(p.x as usize, p.y as usize));
                 }
             }
@@ -292,7 +357,7 @@ impl PackUnpackEnv {
                 self.keep_unpacks_that_make_room(cur.item);
             }
         }
-        let limit = self.cfg.max_steps_per_item * self.seq.len() as u32 + 16;
+        let limit = self.cfg.max_steps_per_item * self.expected as u32 + 16;
         if (self.pack_mask.is_empty() && self.unpack_mask.is_empty()) || self.steps >= limit {
             self.done = true;
         }

@@ -34,6 +34,21 @@ pub enum UnpackMode {
     Never,
 }
 
+impl UnpackMode {
+    /// The PUN policy names: `pun` (learned), `pun-random-unpack`, `pun-pack-only`.
+    pub const NAMES: [&'static str; 3] = ["pun", "pun-random-unpack", "pun-pack-only"];
+
+    /// The variant a policy name stands for, `None` if it is not a PUN policy.
+    pub fn of_policy(name: &str) -> Option<UnpackMode> {
+        match name {
+            "pun" => Some(UnpackMode::Learned),
+            "pun-random-unpack" => Some(UnpackMode::Random),
+            "pun-pack-only" => Some(UnpackMode::Never),
+            _ => None,
+        }
+    }
+}
+
 /// Where the network runs.
 pub enum Backend {
     Native { net: Box<Net>, ws: Box<Workspace> },

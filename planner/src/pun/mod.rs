@@ -7,7 +7,6 @@
 //! * [`onnx`]: export of one file holding both branches, in f32 and int8.
 //! * [`infer`]: tract inference with one optimized plan and one reusable state.
 //! * [`agent`]: the decision rule, usable by `cell eval` and the controller's planner thread.
-//! * [`model`]: finding and loading the shipped models.
 
 pub mod agent;
 pub mod checkpoint;
@@ -19,7 +18,7 @@ pub mod onnx;
 pub mod optim;
 pub mod train;
 
-pub use agent::{Decision, PunAgent, UnpackMode};
+pub use agent::{AgentError, Decision, PunAgent, UnpackMode};
 pub use infer::{HeadOutputs, ModelError, TractNet};
 pub use loss::{ActionSpace, Branch, LossCoefs, Sample};
 pub use net::{Net, NetConfig, Workspace};

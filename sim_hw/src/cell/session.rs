@@ -5,7 +5,7 @@ use std::path::Path;
 
 use controller::config::ControllerConfig;
 use controller::logger::LogSender;
-use controller::planner_thread::{PlannerLink, PlannerSpec};
+use controller::planner_thread::{ModelBytes, PlannerLink, PlannerSpec};
 use controller::replay::LogHeader;
 use controller::runner::Runner;
 use controller::step::{BinReport, Controller, Phase};
@@ -20,6 +20,8 @@ pub struct SimRunSpec {
     pub cell: SimCellConfig,
     pub policy: String,
     pub unpack: UnpackRule,
+    /// The PUN model, for a PUN policy.
+    pub model: Option<ModelBytes>,
     pub seed: u64,
     pub env: EnvConfig,
     /// Faults to inject: (tick, fault).
@@ -57,6 +59,7 @@ impl SimSession {
             PlannerSpec {
                 policy: spec.policy.clone(),
                 unpack: spec.unpack,
+                model: spec.model.clone(),
                 seed: spec.seed,
                 env: spec.env,
                 // The orders' sizes only: items become known as the conveyor camera measures them.
