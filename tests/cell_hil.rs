@@ -194,6 +194,17 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     );
 }
 
+/// `cell run --config cfg` fails; its error output.
+fn refusal(cfg: &std::path::Path) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args(["run", "--config"])
+        .arg(cfg)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "{cfg:?} is refused");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// A PUN model that cannot be loaded is refused, naming the field, before the robot is touched
 /// (nothing listens on the ports given).
 #[test]
@@ -203,14 +214,7 @@ fn an_unloadable_pun_model_is_refused_by_name() {
     std::fs::write(d.join("bad.onnx"), b"not a model").unwrap();
     for model in ["missing.onnx", "bad.onnx"] {
         let planner = format!("policy = \"pun\"\nmodel = \"{model}\"");
-        let cfg = write_config(&d, [9, 9, 9], "sim", &planner);
-        let out = Command::new(env!("CARGO_BIN_EXE_cell"))
-            .args(["run", "--config"])
-            .arg(&cfg)
-            .output()
-            .unwrap();
-        assert!(!out.status.success());
-        let e = String::from_utf8_lossy(&out.stderr);
+        let e = refusal(&write_config(&d, [9, 9, 9], "sim", &planner));
         assert!(e.contains("planner.model"), "{model}: {e}");
         assert!(
             !e.contains("connect"),
@@ -226,14 +230,7 @@ fn realsense_source_without_the_feature_is_refused_by_name() {
     }
     let d = dir().join("rs");
     std::fs::create_dir_all(&d).unwrap();
-    let cfg = write_config(&d, [30004, 29999, 30002], "realsense", "");
-    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args(["run", "--config"])
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let e = String::from_utf8_lossy(&out.stderr);
+    let e = refusal(&write_config(&d, [30004, 29999, 30002], "realsense", ""));
     assert!(
         e.contains("`realsense`") && e.contains("--features realsense"),
         "{e}"
