@@ -70,3 +70,10 @@ fn cell_run_sim_with_pun_matches_cell_eval() {
     let unpacks = sim_matches_eval("data2", "pun", "2", 2, &[]);
     assert!(unpacks > 0.0, "the PUN run unpacks");
 }
+
+/// PUN with the lookahead (`pun-search`) plays the cell as it plays `cell eval`.
+#[test]
+fn cell_run_sim_with_pun_search_matches_cell_eval() {
+    let unpacks = sim_matches_eval("data3", "pun-search", "2", 2, &[]);
+    assert!(unpacks > 0.0, "the run unpacks");
+}

@@ -215,11 +215,11 @@ impl CellConfig {
         {
             return Err(field("planner.unpack", "none, random or greedy"));
         }
-        let pun = planner::pun::UnpackMode::of_policy(&cfg.planner.policy).is_some();
+        let pun = planner::pun::is_policy(&cfg.planner.policy);
         if !pun && planner::heuristics::by_name(&cfg.planner.policy, 0, 1).is_none() {
             return Err(field(
                 "planner.policy",
-                "not a known heuristic nor pun | pun-random-unpack | pun-pack-only",
+                "not a known heuristic nor pun | pun-search | pun-random-unpack | pun-pack-only",
             ));
         }
         if !pun && (cfg.planner.model.is_some() || cfg.planner.quantized) {

@@ -10,7 +10,8 @@ use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendErro
 use planner::geometry::{Item, Orientation, Placement};
 use planner::heuristics;
 use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, UnpackRule};
-use planner::pun::{PunAgent, UnpackMode};
+use planner::pun::search::Scoring;
+use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -24,9 +25,19 @@ pub struct PlannerSpec {
     pub policy: String,
     pub unpack: UnpackRule,
     pub model: Option<ModelBytes>,
+    /// For `pun-search`: the lookahead's settings.
+    pub search: Option<SearchSpec>,
     pub seed: u64,
     pub env: EnvConfig,
     pub orders: Vec<usize>,
+}
+
+/// The lookahead of `pun-search` ([`planner::pun::search`]).
+#[derive(Clone, Debug)]
+pub struct SearchSpec {
+    pub k: usize,
+    pub scoring: Scoring,
+    pub prior: ItemPrior,
 }
 
 /// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
@@ -44,14 +55,34 @@ impl PlannerSpec {
     /// seeds sequence `k`).
     pub fn agent(&self, bin: u32) -> Result<Box<dyn Agent>, PlannerError> {
         let seed = self.seed.wrapping_add(bin as u64);
-        if let Some(mode) = UnpackMode::of_policy(&self.policy) {
+        let search = self.policy == planner::pun::SEARCH_POLICY;
+        let mode = match UnpackMode::of_policy(&self.policy) {
+            Some(m) => Some(m),
+            None if search => Some(UnpackMode::Learned),
+            None => None,
+        };
+        if let Some(mode) = mode {
             let model = self
                 .model
                 .as_ref()
                 .ok_or_else(|| PlannerError::NoModel(self.policy.clone()))?;
             let agent = PunAgent::from_onnx(&model.0, self.env.dims, self.env.rotation)
-                .map_err(|e| PlannerError::Model(e.to_string()))?;
-            return Ok(Box::new(agent.with_unpack_mode(mode, seed)));
+                .map_err(|e| PlannerError::Model(e.to_string()))?
+                .with_unpack_mode(mode, seed);
+            if search {
+                let s = self
+                    .search
+                    .as_ref()
+                    .ok_or_else(|| PlannerError::NoSearch(self.policy.clone()))?;
+                return Ok(Box::new(SearchAgent::new(
+                    agent,
+                    s.scoring,
+                    s.prior.clone(),
+                    s.k,
+                    Vec::new(),
+                )));
+            }
+            return Ok(Box::new(agent));
         }
         let policy = heuristics::by_name(&self.policy, seed, self.env.min_item_side)
             .ok_or_else(|| PlannerError::UnknownPolicy(self.policy.clone()))?;
@@ -68,6 +99,8 @@ pub enum PlannerError {
     UnknownPolicy(String),
     #[error("policy {0:?} needs a PUN model")]
     NoModel(String),
+    #[error("policy {0:?} needs the lookahead's settings")]
+    NoSearch(String),
     #[error("the PUN model cannot be used: {0}")]
     Model(String),
     #[error("bin order {bin} has {len} items; at most {max} are supported")]

@@ -11,16 +11,17 @@
 
 use anyhow::{anyhow, bail};
 use clap::Args;
-use controller::planner_thread::ModelBytes;
+use controller::planner_thread::{ModelBytes, SearchSpec};
 use planner::dataset::{DatasetKind, Sequence};
-use planner::mdp::{run_episode, Agent as _, EnvConfig, PackUnpackEnv};
+use planner::geometry::BinDims;
+use planner::mdp::{run_episode, Agent as _, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
 use planner::metrics::EpisodeResult;
-use planner::pun::{PunAgent, UnpackMode};
+use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use rayon::prelude::*;
 use std::path::PathBuf;
 
 /// PUN options of `cell eval`.
-#[derive(Args, Debug, Clone, Default)]
+#[derive(Args, Debug, Clone)]
 pub struct PunArgs {
     /// PUN model file (ONNX from `cell train`); default: the embedded model for the dataset.
     #[arg(long)]
@@ -34,11 +35,74 @@ pub struct PunArgs {
     /// Offer PUN unpacking only when the current item fits nowhere (as the model was trained).
     #[arg(long)]
     pub unpack_when_stuck: bool,
+    /// pun-search: placements from PUN's actor tried per packing decision.
+    #[arg(long, default_value_t = 32)]
+    pub search_k: usize,
+    /// pun-search: how the state after a placement is scored: room (the next item's chance to
+    /// fit, over the item prior), room-volume (its expected volume if it fits) or critic (PUN's
+    /// pack critic).
+    #[arg(long, default_value = "room")]
+    pub search_score: String,
+    /// pun-search: heuristics whose placements are tried too (comma-separated, e.g. floor,hm).
+    #[arg(long, default_value = "")]
+    pub search_with: String,
+}
+
+impl Default for PunArgs {
+    fn default() -> Self {
+        PunArgs {
+            model: None,
+            quantized: false,
+            no_heuristic_masks: false,
+            unpack_when_stuck: false,
+            search_k: 32,
+            search_score: "room".into(),
+            search_with: String::new(),
+        }
+    }
 }
 
 /// Whether `name` is one of the PUN policies.
 pub fn is_pun(name: &str) -> bool {
-    UnpackMode::of_policy(name).is_some()
+    planner::pun::is_policy(name)
+}
+
+/// The lookahead of `pun-search`: its item prior is the item distribution of 300 generated
+/// sequences of the dataset (DATA-1 for a file of sequences or the real cell).
+pub fn search_spec(
+    args: &PunArgs,
+    kind: Option<DatasetKind>,
+    dims: BinDims,
+) -> anyhow::Result<SearchSpec> {
+    Ok(SearchSpec {
+        k: args.search_k,
+        scoring: args.search_score.parse().map_err(anyhow::Error::msg)?,
+        prior: ItemPrior::generated(kind.unwrap_or(DatasetKind::Data1), dims, 300, 64),
+    })
+}
+
+/// PUN with the lookahead (`pun-search`).
+pub fn search_agent(
+    args: &PunArgs,
+    kind: Option<DatasetKind>,
+    env: &EnvConfig,
+    seed: u64,
+) -> anyhow::Result<SearchAgent> {
+    let pun = load_agent(args, kind, env)?;
+    let spec = search_spec(args, kind, env.dims)?;
+    let mut helpers = Vec::new();
+    for h in args.search_with.split(',').filter(|h| !h.is_empty()) {
+        let p = planner::heuristics::by_name(h, seed, env.min_item_side)
+            .ok_or_else(|| anyhow!("--search-with {h}: not a heuristic"))?;
+        helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
+    }
+    Ok(SearchAgent::new(
+        pun,
+        spec.scoring,
+        spec.prior,
+        spec.k,
+        helpers,
+    ))
 }
 
 /// The models `build.rs` embedded: (file stem, bytes).
@@ -143,8 +207,11 @@ pub fn evaluate(
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
-    let Some(mode) = UnpackMode::of_policy(name) else {
-        bail!("unknown PUN variant {name:?}")
+    let search = name == planner::pun::SEARCH_POLICY;
+    let mode = match UnpackMode::of_policy(name) {
+        Some(m) => m,
+        None if search => UnpackMode::Learned,
+        None => bail!("unknown PUN variant {name:?}"),
     };
     let base = EnvConfig {
         dims: s.pack.dims,
@@ -160,6 +227,20 @@ pub fn evaluate(
     };
     // Fail early on a bad model, before spawning workers.
     load_agent(args, kind, &env)?;
+    if search {
+        search_agent(args, kind, &env, s.seed)?;
+        return seqs
+            .par_iter()
+            .map_init(
+                || search_agent(args, kind, &env, s.seed).map(|a| (a, PackUnpackEnv::new(env))),
+                |state, seq| {
+                    let (agent, e) = state.as_mut().map_err(|e| anyhow!("{e}"))?;
+                    e.reset(seq.clone());
+                    Ok(run_episode(e, agent))
+                },
+            )
+            .collect();
+    }
     seqs.par_iter()
         .enumerate()
         .map_init(

@@ -29,10 +29,11 @@ pub struct RunArgs {
     pub bins: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// PUN: pun | pun-random-unpack | pun-pack-only (the model: --model, or the embedded one
-    /// for the dataset, under the masks it was trained with; --unpack does not apply); or a
-    /// packing heuristic (first-fit, floor, hm, ems, …) with the --unpack rule.
-    #[arg(long, default_value = "pun")]
+    /// PUN: pun-search (PUN with a lookahead over the dataset's item distribution) | pun |
+    /// pun-random-unpack | pun-pack-only (the model: --model, or the embedded one for the
+    /// dataset, under the masks it was trained with; --unpack does not apply); or a packing
+    /// heuristic (first-fit, floor, hm, ems, …) with the --unpack rule.
+    #[arg(long, default_value = "pun-search")]
     pub policy: String,
     /// Buffer slots for unpacked items (0: pack only).
     #[arg(long, default_value_t = 2)]
@@ -106,12 +107,16 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
     } else {
         (None, env)
     };
+    let search = (args.policy == planner::pun::SEARCH_POLICY)
+        .then(|| super::pun_eval::search_spec(&args.pun, kind, dims))
+        .transpose()?;
     Ok(SimRunSpec {
         cell,
         controller,
         policy: args.policy.clone(),
         unpack,
         model,
+        search,
         seed: args.seed,
         env,
         faults: Vec::new(),

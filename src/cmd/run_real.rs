@@ -73,6 +73,9 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     } else {
         (None, env)
     };
+    let search = (cfg.planner.policy == planner::pun::SEARCH_POLICY)
+        .then(|| super::pun_eval::search_spec(&super::pun_eval::PunArgs::default(), None, env.dims))
+        .transpose()?;
     // Refuse an unusable camera source before touching the robot.
     let manifests = match cfg.cameras.source {
         CameraSource::Realsense => {
@@ -140,6 +143,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
             policy: cfg.planner.policy.clone(),
             unpack,
             model,
+            search,
             seed: cfg.planner.seed,
             env,
             orders,

@@ -44,6 +44,7 @@ pub fn spec_for(m: Vec<Sequence>, seed: u64, buffer: usize) -> SimRunSpec {
             UnpackRule::None
         },
         model: None,
+        search: None,
         seed,
         env: env(buffer),
         faults: Vec::new(),

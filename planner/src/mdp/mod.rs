@@ -498,6 +498,11 @@ impl PackUnpackEnv {
         &self.seq
     }
 
+    /// Items of the episode (the sequence's length; online, the order's size).
+    pub fn expected(&self) -> usize {
+        self.expected
+    }
+
     /// Index of the next conveyor item not yet seen.
     pub fn next_index(&self) -> usize {
         self.next
@@ -557,28 +562,13 @@ impl PackUnpackEnv {
     /// L × W × 3 item map), then the buffer: for each of the B slots bottom first, its item's
     /// (l / L, w / W, h / H) or zeros, and finally the buffer fill B_used / B (0 if B = 0).
     pub fn observe(&self, out: &mut [f32]) {
-        let d = self.cfg.dims;
-        let n = d.cells();
-        let (lf, wf, hf) = (d.l as f32, d.w as f32, d.h as f32);
-        for (o, &v) in out[..n].iter_mut().zip(self.bin.heightmap().as_slice()) {
-            *o = v as f32 / hf;
-        }
-        let cur = self.current.map(|c| c.item).unwrap_or(Item::new(0, 0, 0));
-        out[n..2 * n].fill(cur.l as f32 / lf);
-        out[2 * n..3 * n].fill(cur.w as f32 / wf);
-        out[3 * n..4 * n].fill(cur.h as f32 / hf);
-        let b = &mut out[4 * n..4 * n + 3 * self.cfg.buffer];
-        b.fill(0.0);
-        for (slot, it) in b.chunks_mut(3).zip(self.buffer.iter()) {
-            slot[0] = it.item.l as f32 / lf;
-            slot[1] = it.item.w as f32 / wf;
-            slot[2] = it.item.h as f32 / hf;
-        }
-        out[4 * n + 3 * self.cfg.buffer] = if self.cfg.buffer == 0 {
-            0.0
-        } else {
-            self.buffer.len() as f32 / self.cfg.buffer as f32
-        };
+        observe_state(
+            &self.cfg,
+            &self.bin,
+            self.current.map(|c| c.item),
+            &self.buffer,
+            out,
+        );
     }
 
     /// The result so far (final once done).
@@ -589,6 +579,39 @@ impl PackUnpackEnv {
             unpacks: self.unpacks,
         }
     }
+}
+
+/// The observation of a state (bin, current item, buffer) of an env with settings `cfg`, in the
+/// layout of [`PackUnpackEnv::observe`]; also for states an agent only imagines.
+pub fn observe_state(
+    cfg: &EnvConfig,
+    bin: &Bin,
+    current: Option<Item>,
+    buffer: &[SeqItem],
+    out: &mut [f32],
+) {
+    let d = cfg.dims;
+    let n = d.cells();
+    let (lf, wf, hf) = (d.l as f32, d.w as f32, d.h as f32);
+    for (o, &v) in out[..n].iter_mut().zip(bin.heightmap().as_slice()) {
+        *o = v as f32 / hf;
+    }
+    let cur = current.unwrap_or(Item::new(0, 0, 0));
+    out[n..2 * n].fill(cur.l as f32 / lf);
+    out[2 * n..3 * n].fill(cur.w as f32 / wf);
+    out[3 * n..4 * n].fill(cur.h as f32 / hf);
+    let b = &mut out[4 * n..4 * n + 3 * cfg.buffer];
+    b.fill(0.0);
+    for (slot, it) in b.chunks_mut(3).zip(buffer.iter()) {
+        slot[0] = it.item.l as f32 / lf;
+        slot[1] = it.item.w as f32 / wf;
+        slot[2] = it.item.h as f32 / hf;
+    }
+    out[4 * n + 3 * cfg.buffer] = if cfg.buffer == 0 {
+        0.0
+    } else {
+        buffer.len() as f32 / cfg.buffer as f32
+    };
 }
 
 /// Observation length for a bin and buffer capacity (see [`PackUnpackEnv::observe`]).

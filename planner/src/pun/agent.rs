@@ -123,6 +123,8 @@ pub struct PunAgent {
     env_obs: Vec<f32>,
     obs: Vec<f32>,
     probs: Vec<f32>,
+    /// The pack logits of the last decision.
+    pack_logits: Vec<f32>,
     unpack: UnpackMode,
     sample: bool,
     rng: ChaCha8Rng,
@@ -180,6 +182,7 @@ impl PunAgent {
             env_obs: Vec::new(),
             obs: vec![0.0; cfg.obs_len],
             probs: Vec::new(),
+            pack_logits: Vec::new(),
             unpack: UnpackMode::Learned,
             sample: false,
             rng: ChaCha8Rng::seed_from_u64(0),
@@ -244,6 +247,39 @@ impl PunAgent {
         &self.obs
     }
 
+    /// The pack logits of the last [`PunAgent::decide`].
+    pub fn last_pack_logits(&self) -> &[f32] {
+        &self.pack_logits
+    }
+
+    /// The action space.
+    pub fn space(&self) -> &ActionSpace {
+        &self.space
+    }
+
+    /// The critics' values (pack, unpack) of a state given as an env observation (buffer
+    /// capacity `env_b`).
+    pub fn values(&mut self, env_obs: &[f32], env_b: usize) -> Result<(f32, f32), ModelError> {
+        adapt_observation(
+            env_obs,
+            self.dims.cells(),
+            env_b,
+            self.model_b,
+            &mut self.obs,
+        );
+        Ok(match &mut self.backend {
+            Backend::Native { net, ws } => {
+                let head = net.cfg.head();
+                let out = net.forward(&self.obs, 1, ws);
+                (out[head.pack_value], out[head.unpack_value])
+            }
+            Backend::Tract(t) => {
+                let o = t.run(&self.obs)?;
+                (o.pack_value, o.unpack_value)
+            }
+        })
+    }
+
     /// Runs the network on `env`'s state and picks the action; `Ok(None)` when no action is valid.
     pub fn decide(&mut self, env: &PackUnpackEnv) -> Result<Option<Decision>, ModelError> {
         let pack_mask = env.pack_mask();
@@ -284,6 +320,8 @@ impl PunAgent {
                     )
                 }
             };
+        self.pack_logits.clear();
+        self.pack_logits.extend_from_slice(pack_logits);
         let Some(branch) = choose_branch(pack_valid, unpack_valid, vp, vu) else {
             return Ok(None);
         };

@@ -7,6 +7,7 @@
 //! * [`onnx`]: export of one file holding both branches, in f32 and int8.
 //! * [`infer`]: tract inference with one optimized plan and one reusable state.
 //! * [`agent`]: the decision rule, usable by `cell eval` and the controller's planner thread.
+//! * [`search`]: PUN with a one-step lookahead through its critic.
 
 pub mod agent;
 pub mod checkpoint;
@@ -16,9 +17,19 @@ pub mod loss;
 pub mod net;
 pub mod onnx;
 pub mod optim;
+pub mod search;
 pub mod train;
 
 pub use agent::{AgentError, Decision, PunAgent, UnpackMode};
 pub use infer::{HeadOutputs, ModelError, TractNet};
 pub use loss::{ActionSpace, Branch, LossCoefs, Sample};
 pub use net::{Net, NetConfig, Workspace};
+pub use search::{ItemPrior, SearchAgent};
+
+/// The policy name of PUN with the lookahead ([`search`]).
+pub const SEARCH_POLICY: &str = "pun-search";
+
+/// Whether `name` is a PUN policy: `pun`, `pun-search`, `pun-random-unpack`, `pun-pack-only`.
+pub fn is_policy(name: &str) -> bool {
+    UnpackMode::of_policy(name).is_some() || name == SEARCH_POLICY
+}

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use controller::config::ControllerConfig;
 use controller::logger::LogSender;
-use controller::planner_thread::{ModelBytes, PlannerLink, PlannerSpec};
+use controller::planner_thread::{ModelBytes, PlannerLink, PlannerSpec, SearchSpec};
 use controller::replay::LogHeader;
 use controller::runner::Runner;
 use controller::step::{BinReport, Controller, Phase};
@@ -22,6 +22,8 @@ pub struct SimRunSpec {
     pub unpack: UnpackRule,
     /// The PUN model, for a PUN policy.
     pub model: Option<ModelBytes>,
+    /// The lookahead, for `pun-search`.
+    pub search: Option<SearchSpec>,
     pub seed: u64,
     pub env: EnvConfig,
     /// Faults to inject: (tick, fault).
@@ -60,6 +62,7 @@ impl SimSession {
                 policy: spec.policy.clone(),
                 unpack: spec.unpack,
                 model: spec.model.clone(),
+                search: spec.search.clone(),
                 seed: spec.seed,
                 env: spec.env,
                 // The orders' sizes only: items become known as the conveyor camera measures them.

@@ -1,0 +1,355 @@
+//! PUN with a one-step lookahead over what can come next (decision-time search).
+//!
+//! When PUN packs, the `k` placements its pack actor rates highest (and, optionally, the
+//! placements some heuristics would choose) are each tried on a copy of the bin, and the state
+//! after each is scored against what the next item can be: the top of the buffer if the buffer
+//! holds an item (it comes next, first in last out), otherwise the item sizes of a prior (the
+//! item distribution of generated sequences), each weighted by its frequency.
+//!
+//! * [`Scoring::Room`] (the default): the probability that the next item still fits somewhere,
+//!   ties broken by the number of places it fits. On held-back generated sequences this adds
+//!   0.03–0.06 utilization to PUN (models/MODEL_CARD.md); most of the gain is the lookahead's
+//!   own: with every feasible placement a candidate and PUN's ranking ignored it scores within
+//!   0.005 of the full agent.
+//! * [`Scoring::Critic`]: the network's pack critic on the state with the next item (0 where it
+//!   fits nowhere). The immediate reward of a pack is the same for every placement of the item,
+//!   so this is the one-step lookahead return; it is worse than PUN alone here (the critic ranks
+//!   states off its own policy's path poorly).
+//!
+//! The placement with the best score is taken, PUN's own choice on ties. Unpacking decisions
+//! and the choice of branch are PUN's.
+
+use std::collections::HashMap;
+
+use crate::bin::Bin;
+use crate::dataset::{generate_many, DatasetKind, Sequence};
+use crate::feasibility::{action_index, FeasibilityMask};
+use crate::geometry::{BinDims, Item};
+use crate::mdp::{
+    observe_state, pack_action_of_bit, Action, Agent, HeuristicAgent, PackUnpackEnv, SeqItem,
+};
+
+use super::agent::PunAgent;
+use super::loss::Branch;
+
+/// Seed of the generated sequences an item prior is counted from (not a training seed).
+pub const PRIOR_SEED: u64 = 0x005E_A2C4_0000;
+
+/// A distribution over item sizes: (item, probability), most frequent first.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ItemPrior {
+    items: Vec<(Item, f32)>,
+}
+
+impl ItemPrior {
+    /// The `max` most frequent item sizes of `seqs`, their frequencies renormalized.
+    pub fn from_sequences<'a>(seqs: impl IntoIterator<Item = &'a Sequence>, max: usize) -> Self {
+        let mut counts: HashMap<Item, u32> = HashMap::new();
+        for s in seqs {
+            for &it in s {
+                *counts.entry(it).or_default() += 1;
+            }
+        }
+        let mut v: Vec<(Item, u32)> = counts.into_iter().collect();
+        v.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        v.truncate(max.max(1));
+        let total: u32 = v.iter().map(|x| x.1).sum();
+        ItemPrior {
+            items: v
+                .into_iter()
+                .map(|(it, c)| (it, c as f32 / total.max(1) as f32))
+                .collect(),
+        }
+    }
+
+    /// The prior of a dataset's generator: `n` generated sequences counted.
+    pub fn generated(kind: DatasetKind, dims: BinDims, n: usize, max: usize) -> Self {
+        ItemPrior::from_sequences(&generate_many(kind, dims, PRIOR_SEED, n), max)
+    }
+
+    pub fn items(&self) -> &[(Item, f32)] {
+        &self.items
+    }
+}
+
+/// Weight of the number of feasible placements in [`Scoring::Room`] (it only breaks ties: a
+/// bin has at most 2·L·W placements, so this never outweighs an item's probability mass).
+pub const ROOM_TIE: f32 = 1e-3;
+
+/// How a state after a candidate placement is scored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scoring {
+    /// The probability that the next item still fits somewhere (then the number of places it
+    /// fits, to break ties): keep room for what is likely to come.
+    Room,
+    /// The expected volume of the next item if it fits (then the number of places): keep room
+    /// above all for the large items.
+    RoomVolume,
+    /// The network's pack critic on the state with the next item, 0 where it fits nowhere.
+    Critic,
+}
+
+impl std::str::FromStr for Scoring {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "room" => Ok(Scoring::Room),
+            "room-volume" => Ok(Scoring::RoomVolume),
+            "critic" => Ok(Scoring::Critic),
+            _ => Err(format!("unknown search scoring {s:?}: room or critic")),
+        }
+    }
+}
+
+/// PUN plus the lookahead.
+pub struct SearchAgent {
+    pun: PunAgent,
+    scoring: Scoring,
+    prior: ItemPrior,
+    k: usize,
+    helpers: Vec<HeuristicAgent>,
+    probe: Option<Bin>,
+    feasible: FeasibilityMask,
+    obs: Vec<f32>,
+    cands: Vec<(f32, usize)>,
+    name: String,
+}
+
+impl SearchAgent {
+    /// `k` candidate placements from PUN's actor, plus those of `helpers` (heuristic agents
+    /// without an unpacking rule).
+    pub fn new(
+        pun: PunAgent,
+        scoring: Scoring,
+        prior: ItemPrior,
+        k: usize,
+        helpers: Vec<HeuristicAgent>,
+    ) -> Self {
+        let mut name = format!("{}-search", pun.name());
+        for h in &helpers {
+            name.push('+');
+            name.push_str(h.name());
+        }
+        SearchAgent {
+            pun,
+            scoring,
+            prior,
+            k: k.max(1),
+            helpers,
+            probe: None,
+            feasible: FeasibilityMask::default(),
+            obs: Vec::new(),
+            cands: Vec::new(),
+            name,
+        }
+    }
+
+    /// Expected critic value after packing the current item by pack-mask bit `bit`.
+    fn score(&mut self, env: &PackUnpackEnv, bit: usize, next: Next) -> Option<f32> {
+        let cfg = *env.config();
+        let cur = env.current()?;
+        let Action::Pack { x, y, o } = pack_action_of_bit(cfg.dims, bit) else {
+            return None;
+        };
+        let probe = self.probe.get_or_insert_with(|| env.bin().clone());
+        probe.clone_from(env.bin());
+        let p = probe.placement_at(cur.item.oriented(o), o, x, y)?;
+        probe.place(cur.item, cur.seq, p).ok()?;
+        self.obs.resize(env.obs_len(), 0.0);
+        let buffer = env.buffer();
+        let (items, rest): (&[(Item, f32)], &[SeqItem]) = match next {
+            Next::BufferTop(ref one) => (std::slice::from_ref(one), &buffer[..buffer.len() - 1]),
+            Next::Prior => (self.prior.items(), buffer),
+        };
+        let mut total = 0.0f32;
+        for &(item, w) in items {
+            self.feasible
+                .compute(probe.heightmap(), item, cfg.rule, cfg.rotation);
+            if self.feasible.is_empty() {
+                continue;
+            }
+            let places = self.feasible.mask.count() as f32;
+            match self.scoring {
+                // Ties between placements that leave room for the same items go to the one
+                // leaving more places for them.
+                Scoring::Room => {
+                    total += w * (1.0 + ROOM_TIE * places);
+                    continue;
+                }
+                Scoring::RoomVolume => {
+                    total += w * (item.volume() as f32 + ROOM_TIE * places);
+                    continue;
+                }
+                Scoring::Critic => {}
+            }
+            observe_state(&cfg, probe, Some(item), rest, &mut self.obs);
+            match self.pun.values(&self.obs, cfg.buffer) {
+                Ok((vp, _)) => total += w * vp,
+                Err(e) => {
+                    log::error!("PUN model failed: {e}");
+                    return None;
+                }
+            }
+        }
+        Some(total)
+    }
+}
+
+/// What comes after the current item.
+enum Next {
+    BufferTop((Item, f32)),
+    Prior,
+}
+
+impl Agent for SearchAgent {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn reset(&mut self, env: &PackUnpackEnv) {
+        self.pun.reset(env);
+        for h in &mut self.helpers {
+            h.reset(env);
+        }
+    }
+
+    fn act(&mut self, env: &PackUnpackEnv) -> Option<Action> {
+        let d = match self.pun.decide(env) {
+            Ok(Some(d)) => d,
+            Ok(None) => return None,
+            Err(e) => {
+                log::error!("PUN model failed: {e}");
+                return None;
+            }
+        };
+        // Helpers see every state, so their incremental state follows the bin.
+        let mut proposals: heapless::Vec<usize, 8> = heapless::Vec::new();
+        let dims = env.config().dims;
+        for h in &mut self.helpers {
+            if let Some(Action::Pack { x, y, o }) = h.act(env) {
+                let _ = proposals.push(action_index(o, dims.index(x as usize, y as usize)));
+            }
+        }
+        if d.branch != Branch::Pack {
+            return Some(d.action);
+        }
+        let next = match env.buffer().last() {
+            Some(top) => Next::BufferTop((top.item, 1.0)),
+            None if env.next_index() < env.expected() => Next::Prior,
+            // The last item: every placement ends the episode with the same utilization.
+            None => return Some(d.action),
+        };
+        let mask = env.pack_mask();
+        let space = *self.pun.space();
+        let logits = self.pun.last_pack_logits();
+        self.cands.clear();
+        for bit in mask.iter() {
+            self.cands
+                .push((logits[space.logit(Branch::Pack, bit)], bit));
+        }
+        // Highest logit first; PUN's arg-max (the lowest index among equal logits) leads.
+        self.cands
+            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        self.cands.truncate(self.k);
+        for &bit in &proposals {
+            if mask.get(bit) && self.cands.iter().all(|c| c.1 != bit) {
+                self.cands.push((f32::NEG_INFINITY, bit));
+            }
+        }
+        if self.cands.len() <= 1 {
+            return Some(d.action);
+        }
+        let mut best: Option<(f32, usize)> = None;
+        let cands = std::mem::take(&mut self.cands);
+        for &(_, bit) in &cands {
+            let n = match &next {
+                Next::BufferTop(t) => Next::BufferTop(*t),
+                Next::Prior => Next::Prior,
+            };
+            let Some(s) = self.score(env, bit, n) else {
+                continue;
+            };
+            if best.is_none_or(|b| s > b.0) {
+                best = Some((s, bit));
+            }
+        }
+        self.cands = cands;
+        Some(best.map_or(d.action, |(_, bit)| pack_action_of_bit(dims, bit)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::feasibility::Rule;
+    use crate::mdp::{obs_len, EnvConfig};
+    use crate::pun::{ActionSpace, Net, NetConfig};
+
+    #[test]
+    fn the_prior_is_the_item_frequencies() {
+        let a = Item::new(1, 1, 1);
+        let b = Item::new(2, 1, 1);
+        let c = Item::new(3, 1, 1);
+        let seqs = vec![vec![a, b, b, c, b], vec![a, b]];
+        let p = ItemPrior::from_sequences(&seqs, 2);
+        assert_eq!(p.items(), &[(b, 4.0 / 6.0), (a, 2.0 / 6.0)]);
+        let g = ItemPrior::generated(DatasetKind::Data2, BinDims::STANDARD, 50, 64);
+        let total: f32 = g.items().iter().map(|x| x.1).sum();
+        assert!((total - 1.0).abs() < 1e-5);
+        assert!(g.items().windows(2).all(|w| w[0].1 >= w[1].1));
+    }
+
+    fn untrained(cfg: &EnvConfig) -> PunAgent {
+        let space = ActionSpace {
+            cells: cfg.dims.cells(),
+            orientations: 1,
+        };
+        let net = Net::new(
+            NetConfig {
+                obs_len: obs_len(cfg.dims, cfg.buffer),
+                hidden: [32; 5],
+                pack_actions: space.pack_actions(),
+                unpack_actions: space.unpack_actions(),
+            },
+            3,
+        );
+        PunAgent::native(net, cfg.dims, false).unwrap()
+    }
+
+    /// Plays `agent` on `seqs`, every action checked by the env; the mean utilization.
+    fn mean_uti(cfg: EnvConfig, agent: &mut dyn Agent, seqs: &[Sequence]) -> f64 {
+        let mut env = PackUnpackEnv::new(cfg);
+        let mut total = 0.0;
+        for s in seqs {
+            env.reset(s.clone());
+            agent.reset(&env);
+            while !env.is_done() {
+                let Some(a) = agent.act(&env) else { break };
+                env.step(a).expect("the agent acts within the masks");
+            }
+            total += env.result().uti;
+        }
+        total / seqs.len() as f64
+    }
+
+    /// The lookahead keeps to the masks and packs better than the network it wraps (here an
+    /// untrained one, whose own ranking is arbitrary).
+    #[test]
+    fn the_room_lookahead_improves_on_the_network() {
+        let cfg = EnvConfig {
+            dims: BinDims::STANDARD,
+            rule: Rule::Code,
+            buffer: 2,
+            heuristic_masks: false,
+            unpack_when_stuck: true,
+            ..EnvConfig::default()
+        };
+        let seqs = generate_many(DatasetKind::Data1, cfg.dims, 900, 30);
+        let plain = mean_uti(cfg, &mut untrained(&cfg), &seqs);
+        let prior = ItemPrior::generated(DatasetKind::Data1, cfg.dims, 100, 64);
+        let mut search = SearchAgent::new(untrained(&cfg), Scoring::Room, prior, 32, Vec::new());
+        let searched = mean_uti(cfg, &mut search, &seqs);
+        println!("untrained PUN {plain:.3}, with the lookahead {searched:.3}");
+        assert!(searched > plain + 0.05, "{searched} vs {plain}");
+    }
+}
