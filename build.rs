@@ -19,7 +19,15 @@ fn main() {
 /// empty when there is none (the binary then asks for `--model`).
 fn embed_models() {
     println!("cargo:rerun-if-changed=models");
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    // Checkouts with the same layout sharing one CARGO_TARGET_DIR share this script's output
+    // and its freshness: after another checkout (one without models/, say) ran it, our older
+    // models/ would look unchanged and its list would be reused. The directory cargo runs in
+    // tells the checkouts apart.
+    println!("cargo:rerun-if-env-changed=PWD");
+    // The manifest directory of this run, not the one this script was compiled in: the compiled
+    // script is shared too, and a clone it was built in may be gone.
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| ".".into());
+    let dir = std::path::Path::new(&manifest).join("models");
     let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(&dir)
         .map(|rd| {
             rd.filter_map(|e| e.ok().map(|e| e.path()))
