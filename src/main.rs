@@ -32,6 +32,8 @@ enum Command {
     Train(cmd::train::TrainArgs),
     /// Run a simulated UR5 controller (RTDE, dashboard, script port) on loopback.
     SimUr5(cmd::sim_ur5::SimUr5Args),
+    /// Plot a CSV table (x, then one column per series) as a PNG.
+    Plot(cmd::plot::PlotArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -46,5 +48,6 @@ fn main() -> anyhow::Result<()> {
         Command::Heightmap(args) => cmd::heightmap::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::SimUr5(args) => cmd::sim_ur5::run(args),
+        Command::Plot(args) => cmd::plot::run(args),
     }
 }

@@ -3,6 +3,7 @@ pub mod bench;
 pub mod calibrate;
 pub mod eval;
 pub mod heightmap;
+pub mod plot;
 pub mod pun_eval;
 pub mod replay;
 pub mod run;

@@ -259,7 +259,8 @@ pub fn evaluate(
 mod tests {
     use super::*;
 
-    /// Every embedded file is a PUN export, and the default for each dataset is found. A
+    /// Every embedded file is a PUN export, and the default for each dataset is found.
+    /// Also the real cell's default (no dataset) is a model that records its masks. A
     /// per-dataset model records the masks it was trained under, so `cell eval` and the cell use
     /// them (a model evaluated under other masks loses utilization silently).
     #[test]
@@ -278,13 +279,15 @@ mod tests {
         }
         for k in [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3] {
             for q in [false, true] {
-                let Some(bytes) = default_model(Some(k), q) else {
-                    continue; // a checkout without models/ asks for --model instead
-                };
+                // The models are committed: a build that embeds none is broken (a stale or
+                // foreign build-script output), not a checkout without models.
+                let bytes = default_model(Some(k), q).expect("the default model is embedded");
                 let agent = PunAgent::from_onnx(bytes, planner::geometry::BinDims::STANDARD, false)
                     .expect("the default model loads");
                 assert_eq!(agent.name() == "pun-int8", q, "{k:?} quantized={q}");
             }
         }
+        let real = default_model(None, false).expect("a default without a dataset");
+        assert!(planner::pun::onnx::env_of(real).is_some());
     }
 }

@@ -210,16 +210,25 @@ fn export(t: &Trainer, kind: DatasetKind, out: &Path) -> anyhow::Result<()> {
 }
 
 fn write_plot(out: &Path) -> anyhow::Result<()> {
-    let pts = curve::read_csv(&out.join("curve.csv"))?;
+    let png = learning_curve_png(&out.join("curve.csv"))?;
+    std::fs::write(out.join("curve.png"), png)?;
+    Ok(())
+}
+
+/// The learning-curve plot of a training run's `curve.csv`: training utilization (grey) and
+/// held-back evaluation utilization (blue) against environment steps.
+pub fn learning_curve_png(csv: &Path) -> anyhow::Result<Vec<u8>> {
+    let pts = curve::read_csv(csv)?;
     let train: Vec<(u64, f64)> = pts
         .iter()
         .filter(|p| p.train_uti > 0.0)
         .map(|p| (p.env_steps, p.train_uti))
         .collect();
     let eval: Vec<(u64, f64)> = pts.iter().map(|p| (p.env_steps, p.eval_uti)).collect();
-    let png = curve::plot(&[(train, [150, 150, 150]), (eval, [30, 80, 220])]);
-    std::fs::write(out.join("curve.png"), png)?;
-    Ok(())
+    Ok(curve::plot(&[
+        (train, [150, 150, 150]),
+        (eval, [30, 80, 220]),
+    ]))
 }
 
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {

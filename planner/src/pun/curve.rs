@@ -139,22 +139,24 @@ impl Canvas {
         }
     }
 
-    /// The canvas as a PNG file.
+    /// The canvas as a PNG file: rows filtered by "Up" (a row like the one above becomes
+    /// zeros) and deflated with the fixed Huffman code and runs (distance-1 matches), which
+    /// shrinks these plots of mostly white space from ≈ 1.2 MB (stored) to some kilobytes.
     pub fn to_png(&self) -> Vec<u8> {
-        let mut raw = Vec::with_capacity((self.w * 3 + 1) * self.h);
-        for row in self.px.chunks_exact(self.w * 3) {
-            raw.push(0);
-            raw.extend_from_slice(row);
+        let stride = self.w * 3;
+        let mut raw = Vec::with_capacity((stride + 1) * self.h);
+        for (r, row) in self.px.chunks_exact(stride).enumerate() {
+            if r == 0 {
+                raw.push(0);
+                raw.extend_from_slice(row);
+            } else {
+                raw.push(2);
+                let up = &self.px[(r - 1) * stride..r * stride];
+                raw.extend(row.iter().zip(up).map(|(&a, &b)| a.wrapping_sub(b)));
+            }
         }
         let mut z = vec![0x78, 0x01];
-        let blocks: Vec<&[u8]> = raw.chunks(65535).collect();
-        for (i, b) in blocks.iter().enumerate() {
-            z.push((i + 1 == blocks.len()) as u8);
-            let len = b.len() as u16;
-            z.extend_from_slice(&len.to_le_bytes());
-            z.extend_from_slice(&(!len).to_le_bytes());
-            z.extend_from_slice(b);
-        }
+        z.extend_from_slice(&deflate_fixed(&raw));
         z.extend_from_slice(&adler32(&raw).to_be_bytes());
         let mut out = vec![0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
         let mut ihdr = Vec::new();
@@ -166,6 +168,89 @@ impl Canvas {
         chunk(&mut out, b"IEND", &[]);
         out
     }
+}
+
+/// Bits written least significant first, as deflate wants.
+struct BitWriter {
+    out: Vec<u8>,
+    acc: u64,
+    n: u32,
+}
+
+impl BitWriter {
+    fn put(&mut self, v: u32, bits: u32) {
+        self.acc |= (v as u64) << self.n;
+        self.n += bits;
+        while self.n >= 8 {
+            self.out.push(self.acc as u8);
+            self.acc >>= 8;
+            self.n -= 8;
+        }
+    }
+
+    /// A Huffman code, whose bits go most significant first.
+    fn code(&mut self, code: u32, bits: u32) {
+        self.put(code.reverse_bits() >> (32 - bits), bits);
+    }
+
+    /// Literal/length symbol `v` (0..=287) in the fixed code.
+    fn sym(&mut self, v: u32) {
+        match v {
+            0..=143 => self.code(0x30 + v, 8),
+            144..=255 => self.code(0x190 + v - 144, 9),
+            256..=279 => self.code(v - 256, 7),
+            _ => self.code(0xC0 + v - 280, 8),
+        }
+    }
+}
+
+const LEN_BASE: [u32; 29] = [
+    3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99, 115, 131,
+    163, 195, 227, 258,
+];
+const LEN_EXTRA: [u32; 29] = [
+    0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0,
+];
+
+/// One final deflate block with the fixed Huffman code: literals, and runs of the previous byte
+/// as matches at distance 1.
+pub fn deflate_fixed(data: &[u8]) -> Vec<u8> {
+    let mut w = BitWriter {
+        out: Vec::new(),
+        acc: 0,
+        n: 0,
+    };
+    w.put(1, 1); // final block
+    w.put(1, 2); // fixed Huffman
+    let mut i = 0;
+    while i < data.len() {
+        let mut run = 0;
+        if i > 0 {
+            while run < 258 && i + run < data.len() && data[i + run] == data[i - 1] {
+                run += 1;
+            }
+        }
+        if run >= 3 {
+            let k = LEN_BASE
+                .iter()
+                .rposition(|&b| b as usize <= run)
+                .unwrap_or(0);
+            w.sym(257 + k as u32);
+            if LEN_EXTRA[k] > 0 {
+                w.put(run as u32 - LEN_BASE[k], LEN_EXTRA[k]);
+            }
+            w.code(0, 5); // distance 1
+            i += run;
+        } else {
+            w.sym(data[i] as u32);
+            i += 1;
+        }
+    }
+    w.sym(256);
+    if w.n > 0 {
+        w.out.push(w.acc as u8);
+    }
+    w.out
 }
 
 fn glyph(c: char) -> [u8; 5] {
@@ -277,6 +362,83 @@ pub fn plot(series: &[Series]) -> Vec<u8> {
     c.to_png()
 }
 
+/// One line of [`plot_xy`]: (x, y) points and an RGB colour.
+pub type XySeries = (Vec<(f64, f64)>, [u8; 3]);
+
+/// Colours for the series of a plot, in order (blue, orange, green, red, purple, brown, grey).
+pub const PALETTE: [[u8; 3]; 7] = [
+    [31, 119, 180],
+    [255, 127, 14],
+    [44, 160, 44],
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+    [127, 127, 127],
+];
+
+/// Plots lines of (x, y) points, x labelled at `x_ticks`, y from `y.0` to `y.1` with ten grid
+/// lines. Points outside the y range are clamped to its edges; a series of one point is a dot.
+pub fn plot_xy(series: &[XySeries], x_ticks: &[f64], y: (f64, f64)) -> Vec<u8> {
+    let (w, h) = (800usize, 500usize);
+    let (ml, mr, mt, mb) = (70i64, 30i64, 20i64, 40i64);
+    let mut c = Canvas::new(w, h);
+    let xs = series
+        .iter()
+        .flat_map(|(p, _)| p.iter().map(|q| q.0))
+        .chain(x_ticks.iter().copied());
+    let (mut x0, mut x1) = (f64::INFINITY, f64::NEG_INFINITY);
+    for x in xs.filter(|x| x.is_finite()) {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+    }
+    if x0 >= x1 {
+        (x0, x1) = (x0.min(0.0), x0.max(0.0) + 1.0);
+    }
+    let pad = (x1 - x0) * 0.04;
+    let (x0, x1) = (x0 - pad, x1 + pad);
+    let (y0, y1) = if y.0 < y.1 { y } else { (0.0, 1.0) };
+    let (pw, ph) = (w as i64 - ml - mr, h as i64 - mt - mb);
+    let px = |x: f64| ml + ((x - x0) / (x1 - x0) * pw as f64) as i64;
+    let py = |v: f64| mt + ph - (((v - y0) / (y1 - y0)).clamp(0.0, 1.0) * ph as f64) as i64;
+    for k in 0..=10 {
+        let v = y0 + (y1 - y0) * k as f64 / 10.0;
+        let yy = py(v);
+        let col = if k % 5 == 0 { [170; 3] } else { [225; 3] };
+        c.line((ml, yy), (ml + pw, yy), col, 1);
+        c.text(8, yy - 5, &format!("{v:.2}"), [0; 3], 2);
+    }
+    c.line((ml, mt), (ml, mt + ph), [0; 3], 2);
+    c.line((ml, mt + ph), (ml + pw, mt + ph), [0; 3], 2);
+    for &t in x_ticks {
+        let x = px(t);
+        c.line((x, mt + ph), (x, mt + ph + 6), [0; 3], 1);
+        let label = if t.fract() == 0.0 {
+            format!("{t:.0}")
+        } else {
+            format!("{t}")
+        };
+        c.text(x - 4 * label.len() as i64, mt + ph + 12, &label, [0; 3], 2);
+    }
+    for (pts, col) in series {
+        let pts: Vec<&(f64, f64)> = pts
+            .iter()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .collect();
+        for win in pts.windows(2) {
+            c.line(
+                (px(win[0].0), py(win[0].1)),
+                (px(win[1].0), py(win[1].1)),
+                *col,
+                3,
+            );
+        }
+        for p in &pts {
+            c.line((px(p.0), py(p.1)), (px(p.0), py(p.1)), *col, 7);
+        }
+    }
+    c.to_png()
+}
+
 /// Appends rows to a CSV file, writing the header first if the file is new.
 pub fn append_csv(path: &std::path::Path, rows: &[CurvePoint]) -> std::io::Result<()> {
     let new = !path.exists();
@@ -307,6 +469,43 @@ mod tests {
     fn checksums_match_known_values() {
         assert_eq!(crc32(b"IEND"), 0xae42_6082);
         assert_eq!(adler32(b"Wikipedia"), 0x11e6_0398);
+    }
+
+    /// zlib (Python's, an independent decoder) inflates what [`deflate_fixed`] wrote: runs of
+    /// every length class, literals of all four code ranges, and the start of the data.
+    #[test]
+    fn deflate_output_inflates_to_the_input() {
+        let mut data = Vec::new();
+        for k in 0..600u32 {
+            data.extend(std::iter::repeat_n(
+                (k * 37 % 256) as u8,
+                (k % 300) as usize,
+            ));
+            data.push((k * 101 % 256) as u8);
+        }
+        let mut z = vec![0x78, 0x01];
+        z.extend_from_slice(&deflate_fixed(&data));
+        z.extend_from_slice(&adler32(&data).to_be_bytes());
+        let mut child = std::process::Command::new("python3")
+            .args([
+                "-c",
+                "import sys,zlib; sys.stdout.buffer.write(zlib.decompress(sys.stdin.buffer.read()))",
+            ])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("python3 (a documented requirement of the test suite)");
+        let mut stdin = child.stdin.take().unwrap();
+        let writer = std::thread::spawn(move || {
+            std::io::Write::write_all(&mut stdin, &z).unwrap();
+        });
+        let out = child.wait_with_output().unwrap();
+        writer.join().unwrap();
+        assert!(out.status.success(), "zlib refused the stream");
+        assert_eq!(out.stdout, data);
+        // A plot compresses to a small fraction of its 1.2 MB of pixels.
+        let png = plot(&[(vec![(0, 0.2), (100, 0.5), (200, 0.6)], [0, 0, 255])]);
+        assert!(png.len() < 100_000, "{} bytes", png.len());
     }
 
     #[test]

@@ -6,9 +6,9 @@
 //! holds an item (it comes next, first in last out), otherwise the item sizes of a prior (the
 //! item distribution of generated sequences), each weighted by its frequency.
 //!
-//! * [`Scoring::Room`] (the default): the probability that the next item still fits somewhere,
-//!   ties broken by the number of places it fits. On held-back generated sequences this adds
-//!   0.03–0.06 utilization to PUN (models/MODEL_CARD.md); most of the gain is the lookahead's
+//! * [`Scoring::Room`] (the default): the probability that the next item still fits somewhere
+//!   plus a weight times the expected number of places it fits. On the test sets this adds
+//!   0.04–0.06 utilization to PUN (models/MODEL_CARD.md); most of the gain is the lookahead's
 //!   own: with every feasible placement a candidate and PUN's ranking ignored it scores within
 //!   0.005 of the full agent.
 //! * [`Scoring::Critic`]: the network's pack critic on the state with the next item (0 where it
@@ -72,15 +72,16 @@ impl ItemPrior {
     }
 }
 
-/// Weight of the number of feasible placements in [`Scoring::Room`] (it only breaks ties: a
-/// bin has at most 2·L·W placements, so this never outweighs an item's probability mass).
-pub const ROOM_TIE: f32 = 1e-3;
+/// Weight of the number of places the next item fits in [`Scoring::Room`]. Chosen on held-back
+/// generated sequences (models/MODEL_CARD.md): 0 (the fit probability alone) is 0.03–0.04 worse;
+/// from 0.003 up to 1 (the count dominating) the results are within 0.005 of each other.
+pub const ROOM_PLACES: f32 = 0.03;
 
 /// How a state after a candidate placement is scored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Scoring {
-    /// The probability that the next item still fits somewhere (then the number of places it
-    /// fits, to break ties): keep room for what is likely to come.
+    /// The probability that the next item still fits somewhere plus [`ROOM_PLACES`] times the
+    /// expected number of places it fits: keep room for what is likely to come.
     Room,
     /// The expected volume of the next item if it fits (then the number of places): keep room
     /// above all for the large items.
@@ -170,14 +171,12 @@ impl SearchAgent {
             }
             let places = self.feasible.mask.count() as f32;
             match self.scoring {
-                // Ties between placements that leave room for the same items go to the one
-                // leaving more places for them.
                 Scoring::Room => {
-                    total += w * (1.0 + ROOM_TIE * places);
+                    total += w * (1.0 + ROOM_PLACES * places);
                     continue;
                 }
                 Scoring::RoomVolume => {
-                    total += w * (item.volume() as f32 + ROOM_TIE * places);
+                    total += w * (item.volume() as f32 + ROOM_PLACES * places);
                     continue;
                 }
                 Scoring::Critic => {}
