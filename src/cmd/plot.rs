@@ -82,7 +82,7 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&args.csv)
         .with_context(|| format!("reading {}", args.csv.display()))?;
     let (header, series, xs) = parse_table(&text)?;
-    if !(args.y_min < args.y_max) {
+    if args.y_min.partial_cmp(&args.y_max) != Some(std::cmp::Ordering::Less) {
         bail!(
             "--y-min {} must be below --y-max {}",
             args.y_min,
