@@ -41,7 +41,19 @@ unsafe impl GlobalAlloc for Counting {
 fn note() {
     let _ = COUNTING.try_with(|c| {
         if c.get() {
-            let _ = COUNT.try_with(|n| n.set(n.get() + 1));
+            let n = COUNT.try_with(|n| {
+                n.set(n.get() + 1);
+                n.get()
+            });
+            // Where the first few come from (counting is off meanwhile: the capture allocates).
+            if n.is_ok_and(|n| n <= 3) {
+                c.set(false);
+                eprintln!(
+                    "allocation on the control thread:\n{}",
+                    std::backtrace::Backtrace::force_capture()
+                );
+                c.set(true);
+            }
         }
     });
 }

@@ -6,7 +6,7 @@
 
 use crate::io::{BinObs, BinSpot, Decision, DecisionKind, PlanRequest, NO_SEQ};
 use crate::online_bin::{Next, OnlineBin, Reconciled};
-use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Select, Sender, TrySendError};
 use planner::geometry::{Item, Orientation, Placement};
 use planner::heuristics;
 use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, UnpackRule};
@@ -145,9 +145,17 @@ impl PlannerLink {
         let handle = std::thread::Builder::new()
             .name("planner".into())
             .spawn(move || serve(spec, req_rx, dec_tx))?;
-        // A blocking receive sets up the channel's per-thread waiting context on its first use:
-        // do that now, on the control thread, not in the middle of a run.
-        let _ = rx.recv_timeout(Duration::from_millis(1));
+        // The first receive that blocks allocates: the thread's waiting context and a slot in
+        // the channel's list of waiters. Do that now, on the control thread, not in the middle
+        // of a run. A plain `recv_timeout` spins before it blocks and, on a loaded machine, can
+        // reach its deadline without ever blocking; a select on the empty channel always
+        // registers as a waiter before it waits.
+        let mut sel = Select::new();
+        sel.recv(&rx);
+        if let Ok(op) = sel.select_timeout(Duration::from_millis(1)) {
+            // Nothing was asked yet, so nothing can be ready; complete the operation anyway.
+            let _ = op.recv(&rx);
+        }
         Ok(PlannerLink {
             tx,
             rx,
