@@ -1,4 +1,5 @@
-//! PUN benchmarks: decision latency through tract (f32 and int8, with p50/p99 printed),
+//! PUN benchmarks: decision latency through tract (f32 and int8, and PUN with the lookahead,
+//! with p50/p99 printed),
 //! environment steps per second as the trainer drives them, and samples per second of the
 //! A2C update.
 //!
@@ -7,10 +8,11 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use planner::dataset::{self, DatasetKind};
-use planner::mdp::{EnvConfig, PackUnpackEnv};
+use planner::mdp::{Agent, EnvConfig, PackUnpackEnv};
 use planner::pun::agent::PunAgent;
 use planner::pun::net::{Net, NetConfig};
 use planner::pun::onnx::{export_f32, export_int8, Calibration};
+use planner::pun::search::{ItemPrior, Scoring, SearchAgent};
 use planner::pun::train::{TrainConfig, Trainer};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -75,11 +77,17 @@ fn states(n: usize) -> Vec<PackUnpackEnv> {
 }
 
 fn percentiles(name: &str, agent: &mut PunAgent, envs: &[PackUnpackEnv]) {
+    percentiles_of(name, envs, |env| {
+        black_box(agent.decide(env).ok());
+    })
+}
+
+fn percentiles_of(name: &str, envs: &[PackUnpackEnv], mut decide: impl FnMut(&PackUnpackEnv)) {
     let mut t = Vec::with_capacity(2000);
     for i in 0..2000 {
         let env = &envs[i % envs.len()];
         let s = Instant::now();
-        black_box(agent.decide(env).ok());
+        decide(env);
         t.push(s.elapsed());
     }
     t.sort();
@@ -100,6 +108,17 @@ fn bench_decisions(c: &mut Criterion) {
     println!("models: {origin}");
     percentiles("tract f32", &mut f, &envs);
     percentiles("tract int8", &mut q, &envs);
+    // PUN with the lookahead (pun-search's defaults: 32 candidates, the DATA-1 prior).
+    let mut search = SearchAgent::new(
+        PunAgent::from_onnx(&f32m, cfg.dims, false).expect("f32 model"),
+        Scoring::Room,
+        ItemPrior::generated(DatasetKind::Data1, cfg.dims, 300, 64),
+        32,
+        Vec::new(),
+    );
+    percentiles_of("pun-search (tract f32)", &envs, |env| {
+        black_box(search.act(env));
+    });
     let mut g = c.benchmark_group("pun_decision");
     g.measurement_time(Duration::from_secs(3));
     let mut i = 0;

@@ -405,7 +405,7 @@ pub fn plot_xy(series: &[XySeries], x_ticks: &[f64], y: (f64, f64)) -> Vec<u8> {
         let yy = py(v);
         let col = if k % 5 == 0 { [170; 3] } else { [225; 3] };
         c.line((ml, yy), (ml + pw, yy), col, 1);
-        c.text(8, yy - 5, &format!("{v:.2}"), [0; 3], 2);
+        c.text(8, yy - 5, &format!("{v:.3}"), [0; 3], 2);
     }
     c.line((ml, mt), (ml, mt + ph), [0; 3], 2);
     c.line((ml, mt + ph), (ml + pw, mt + ph), [0; 3], 2);
