@@ -7,8 +7,8 @@ use controller::online_bin::{Next, OnlineBin, Reconciled, OBSTACLE_SEQ};
 use planner::dataset::{generate, DatasetKind};
 use planner::geometry::{BinDims, Item, MAX_CELLS};
 use planner::heuristics;
-use planner::mdp::{obs_len, Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
-use planner::pun::{ActionSpace, Net, NetConfig, PunAgent, UnpackMode};
+use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+use planner::pun::{PunAgent, UnpackMode};
 use planner::{Heightmap, Rule};
 
 fn env_cfg(buffer: usize, heuristic_masks: bool) -> EnvConfig {
@@ -130,22 +130,7 @@ fn online_decisions_equal_the_mdp_on_the_whole_sequence() {
 /// A PUN agent on an untrained network (deterministic for its seed; the comparison needs no
 /// trained model).
 fn pun_agent(cfg: EnvConfig, seed: u64, mode: UnpackMode) -> PunAgent {
-    let space = ActionSpace {
-        cells: cfg.dims.cells(),
-        orientations: 1,
-    };
-    let net = Net::new(
-        NetConfig {
-            obs_len: obs_len(cfg.dims, cfg.buffer),
-            hidden: [32; 5],
-            pack_actions: space.pack_actions(),
-            unpack_actions: space.unpack_actions(),
-        },
-        seed,
-    );
-    PunAgent::native(net, cfg.dims, false)
-        .unwrap()
-        .with_unpack_mode(mode, seed)
+    PunAgent::untrained(&cfg, 32, seed).with_unpack_mode(mode, seed)
 }
 
 /// PUN plays the online model too, under both unpacking regimes of the MDP (free, and only

@@ -208,6 +208,34 @@ impl PunAgent {
         )
     }
 
+    /// An agent on a freshly initialised network (trunk width `width`, no rotation) for envs
+    /// of `cfg`'s bin and buffer: deterministic for its seed, for tests that need a PUN agent
+    /// but no trained model.
+    pub fn untrained(cfg: &crate::mdp::EnvConfig, width: usize, seed: u64) -> PunAgent {
+        let space = ActionSpace {
+            cells: cfg.dims.cells(),
+            orientations: 1,
+        };
+        let net = Net::new(
+            NetConfig {
+                obs_len: crate::mdp::obs_len(cfg.dims, cfg.buffer),
+                hidden: [width; super::net::N_TRUNK],
+                pack_actions: space.pack_actions(),
+                unpack_actions: space.unpack_actions(),
+            },
+            seed,
+        );
+        PunAgent::new(
+            Backend::Native {
+                net: Box::new(net),
+                ws: Box::new(Workspace::new()),
+            },
+            cfg.dims,
+            false,
+        )
+        .expect("the network is built for these dims")
+    }
+
     /// Sets the unpack variant (ablations) and renames the agent accordingly.
     pub fn with_unpack_mode(mut self, mode: UnpackMode, seed: u64) -> PunAgent {
         self.set_unpack_mode(mode, seed);

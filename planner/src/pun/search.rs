@@ -281,8 +281,7 @@ impl Agent for SearchAgent {
 mod tests {
     use super::*;
     use crate::feasibility::Rule;
-    use crate::mdp::{obs_len, EnvConfig};
-    use crate::pun::{ActionSpace, Net, NetConfig};
+    use crate::mdp::EnvConfig;
 
     #[test]
     fn the_prior_is_the_item_frequencies() {
@@ -299,20 +298,7 @@ mod tests {
     }
 
     fn untrained(cfg: &EnvConfig) -> PunAgent {
-        let space = ActionSpace {
-            cells: cfg.dims.cells(),
-            orientations: 1,
-        };
-        let net = Net::new(
-            NetConfig {
-                obs_len: obs_len(cfg.dims, cfg.buffer),
-                hidden: [32; 5],
-                pack_actions: space.pack_actions(),
-                unpack_actions: space.unpack_actions(),
-            },
-            3,
-        );
-        PunAgent::native(net, cfg.dims, false).unwrap()
+        PunAgent::untrained(cfg, 32, 3)
     }
 
     /// Plays `agent` on `seqs`, every action checked by the env; the mean utilization.
