@@ -218,6 +218,27 @@ fn camera_noise_runs_through_fusion() {
     assert!(p.frames > 10 && p.frames * 10 > p.reused, "{p:?}");
 }
 
+/// One depth pixel in five missing: the conveyor camera now and then measures an item a unit
+/// too large, and the bin camera then shows part of its footprint lower than the model. The
+/// model takes the smaller item (it was a repeated `bin-mismatch` stop before); the bin is
+/// packed to the end with no safe stop and no item lost.
+#[test]
+fn heavy_depth_holes_are_packed_through_without_a_stop() {
+    let mut spec = spec(1, 0, 2, 14);
+    spec.cell.camera_noise = sim_hw::cell::CameraNoise::d435(0, Some(0.2));
+    // ≈ 80 s of simulated time suffice; a cell stuck in stops gives up after 400 s.
+    spec.max_ticks = 200_000;
+    let total: usize = spec.cell.manifests.iter().map(|m| m.len()).sum();
+    let (s, utis) = run(spec, None);
+    let c = s.controller();
+    assert!(c.trip_log.is_empty(), "no safe stop: {:?}", c.trip_log);
+    assert!(c.reconciles >= 1, "the model was corrected from the camera");
+    assert_eq!(utis.len(), 1);
+    let l = &c.ledger;
+    assert_eq!((l.shipped + l.rejected_total + l.returned) as usize, total);
+    assert!(l.shipped >= 6, "{} packed", l.shipped);
+}
+
 #[test]
 fn a_displaced_item_is_reconciled_and_packing_continues_on_the_observed_bin() {
     use controller::io::{DecisionKind, HOLE};

@@ -209,19 +209,24 @@ impl OnlineBin {
         }
         let mut moved = None;
         if !explains(&self.work) {
-            match self.relocation(seen, last, reach) {
-                Some((it, p0, p)) => {
-                    if self.work.remove_at(p0.x, p0.y).is_err()
-                        || self.work.place(it.item, it.seq, p).is_err()
-                    {
-                        return Reconciled::Unexplained;
-                    }
-                    moved = Some((it.seq, p));
+            // The last item moved; else a few misread cells (occlusion edges, sparse depth:
+            // every item's top is mostly as expected) and the model stands; else the last item
+            // is smaller than measured.
+            let found = match self.relocation(seen, last, reach, false) {
+                Some(r) => Some(r),
+                None if self.only_misreadings(seen) => None,
+                None => match self.relocation(seen, last, reach, true) {
+                    Some(r) => Some(r),
+                    None => return Reconciled::Unexplained,
+                },
+            };
+            if let Some((seq, item, p0, p)) = found {
+                if self.work.remove_at(p0.x, p0.y).is_err()
+                    || self.work.place(item, seq, p).is_err()
+                {
+                    return Reconciled::Unexplained;
                 }
-                // Cells lower than the model that leave every item's top mostly as expected are
-                // misreadings (occlusion edges, sparse depth); the model stands.
-                None if self.only_misreadings(seen) => {}
-                None => return Reconciled::Unexplained,
+                moved = Some((seq, p));
             }
         }
         self.enter_obstacles(seen, moved, dropped)
@@ -249,13 +254,18 @@ impl OnlineBin {
     }
 
     /// The item placed last at the position nearest where it was put (within `reach`) that
-    /// explains the frame: (the item, its placement now, its placement then).
+    /// explains the frame: (its sequence number, the item as it now is, its placement then, its
+    /// placement now). With `shrink` false, at its measured size; with `shrink`, one grid unit
+    /// smaller in length, width and/or height, least shrunk first (the conveyor camera
+    /// overestimates a side by a unit now and then: under heavy depth holes, a unit-wide item
+    /// measured two units wide leaves one row of its footprint lower than expected).
     fn relocation(
         &mut self,
         seen: &[u8],
         last: Option<u32>,
         reach: u8,
-    ) -> Option<(planner::PlacedItem, Placement, Placement)> {
+        shrink: bool,
+    ) -> Option<(u32, Item, Placement, Placement)> {
         let n = self.env.config().dims.cells();
         let explains = |b: &Bin| {
             b.heightmap().as_slice()[..n]
@@ -263,33 +273,54 @@ impl OnlineBin {
                 .zip(&seen[..n])
                 .all(|(&m, &s)| s == HOLE || s >= m)
         };
-        {
-            // Try the last item elsewhere: smallest shift first, then by position.
-            let idx = last.and_then(|s| self.work.items().iter().position(|p| p.seq == s))?;
-            let it = self.work.items()[idx];
-            let p0 = it.placement;
-            if !self.work.is_uncovered(idx) {
-                return None;
+        let idx = last.and_then(|s| self.work.items().iter().position(|p| p.seq == s))?;
+        let it = self.work.items()[idx];
+        let p0 = it.placement;
+        if !self.work.is_uncovered(idx) {
+            return None;
+        }
+        // Smaller sizes, least shrunk first: (length, width, height) reductions.
+        const SHRINK: [(u8, u8, u8); 8] = [
+            (0, 0, 0),
+            (1, 0, 0),
+            (0, 1, 0),
+            (1, 1, 0),
+            (0, 0, 1),
+            (1, 0, 1),
+            (0, 1, 1),
+            (1, 1, 1),
+        ];
+        let sizes = if shrink { &SHRINK[1..] } else { &SHRINK[..1] };
+        for &(dl, dw, dh) in sizes {
+            let s0 = p0.size;
+            if s0.l <= dl || s0.w <= dw || s0.h <= dh {
+                continue;
             }
+            let size = Item::new(s0.l - dl, s0.w - dw, s0.h - dh);
+            // The item in its own axes (the placement's size is oriented).
+            let item = match p0.orientation {
+                Orientation::Upright => size,
+                Orientation::Swapped => Item::new(size.w, size.l, size.h),
+            };
             let mut best: Option<(u32, u32, Placement)> = None;
             let r = reach as i16;
             for dx in -r..=r {
                 for dy in -r..=r {
                     let (x, y) = (p0.x as i16 + dx, p0.y as i16 + dy);
-                    if (dx, dy) == (0, 0) || x < 0 || y < 0 {
+                    if ((dx, dy) == (0, 0) && size == s0) || x < 0 || y < 0 {
                         continue;
                     }
                     self.probe.clone_from(&self.work);
                     if self.probe.remove_at(p0.x, p0.y).is_err() {
                         continue;
                     }
-                    let Some(p) =
-                        self.probe
-                            .placement_at(p0.size, p0.orientation, x as u8, y as u8)
+                    let Some(p) = self
+                        .probe
+                        .placement_at(size, p0.orientation, x as u8, y as u8)
                     else {
                         continue;
                     };
-                    if self.probe.place(it.item, it.seq, p).is_err() || !explains(&self.probe) {
+                    if self.probe.place(item, it.seq, p).is_err() || !explains(&self.probe) {
                         continue;
                     }
                     // Prefer the explanation that leaves the least unexplained height.
@@ -305,8 +336,11 @@ impl OnlineBin {
                     }
                 }
             }
-            best.map(|(_, _, p)| (it, p0, p))
+            if let Some((_, _, p)) = best {
+                return Some((it.seq, item, p0, p));
+            }
         }
+        None
     }
 
     /// Enters what the frame shows higher than the model as obstacle columns and brings the

@@ -245,6 +245,48 @@ fn a_slipped_item_is_found_and_followed() {
     assert_eq!(z, Some(p.z), "feasible on the observed heightmap: {p:?}");
 }
 
+/// An item measured one unit too long: the frame shows one row of its footprint at the height
+/// below. The model takes it one unit shorter (where the frame has it) and goes on; the size
+/// reported with the move is the new one.
+#[test]
+fn an_item_measured_too_large_is_shrunk_to_what_is_seen() {
+    let (mut m, last) = two_items();
+    let before = m
+        .bin()
+        .items()
+        .iter()
+        .find(|i| i.seq == last)
+        .unwrap()
+        .placement;
+    assert_eq!((before.size.l, before.size.w), (2, 2));
+    // Only the second of its two rows along x is there.
+    let mut seen = heights(&m);
+    let w = 10usize;
+    for y in before.y as usize..(before.y + before.size.w) as usize {
+        seen[before.x as usize * w + y] = 0;
+    }
+    match m.reconcile(&seen, Some(last), 2) {
+        Reconciled::Explained {
+            moved: Some((seq, p)),
+            obstacles: 0,
+        } => {
+            assert_eq!(seq, last);
+            assert_eq!((p.x, p.y, p.z), (before.x + 1, before.y, 0));
+            assert_eq!((p.size.l, p.size.w, p.size.h), (1, 2, 1));
+        }
+        o => panic!("{o:?}"),
+    }
+    let item = m.bin().items().iter().find(|i| i.seq == last).unwrap();
+    assert_eq!(item.item.volume(), 2, "the model's item is the smaller one");
+    let now = heights(&m);
+    assert_eq!(now[..100], seen[..100]);
+    // A missing item is still not explained by shrinking it.
+    let mut gone = heights(&m);
+    gone[(before.x as usize + 1) * w + before.y as usize] = 0;
+    gone[(before.x as usize + 1) * w + before.y as usize + 1] = 0;
+    assert_eq!(m.reconcile(&gone, Some(last), 2), Reconciled::Unexplained);
+}
+
 #[test]
 fn an_unknown_obstacle_is_entered_and_never_unpacked() {
     let (mut m, last) = two_items();
