@@ -117,7 +117,7 @@ fn without_noise_or_faults_each_bin_matches_cell_eval() {
 
 /// Runs one short bin with a fault; the cell stops safely with `why`, the operator recovers,
 /// and at the end every item is accounted for.
-fn fault_run(fault: Fault, at: u64, why: Interlock) {
+fn fault_run(fault: Fault, at: u64, why: Interlock) -> SimSession {
     let mut spec = spec(1, 5, 2, 8);
     let total: usize = spec.cell.manifests.iter().map(|m| m.len()).sum();
     spec.faults = vec![(at, fault)];
@@ -142,6 +142,7 @@ fn fault_run(fault: Fault, at: u64, why: Interlock) {
     let w = &s.runner.hw.world;
     assert_eq!(w.finished[0].boxes.len() as u32, l.shipped, "{fault:?}");
     assert!(w.dropped().is_none());
+    s
 }
 
 #[test]
@@ -180,7 +181,18 @@ fn vacuum_loss_while_carrying() {
     }
     let at = s.runner.tick + 50;
     drop(s);
-    fault_run(Fault::VacuumLoss, at, Interlock::VacuumLost);
+    let s = fault_run(Fault::VacuumLoss, at, Interlock::VacuumLost);
+    // The fallen item went to the reject lane and the planner dropped it from its model: the
+    // bin was packed on (not closed at the loss) with every other item of the order.
+    let c = s.controller();
+    let l = &c.ledger;
+    assert_eq!(l.rejected_total, 1, "only the fallen item is rejected");
+    assert_eq!(l.shipped + l.returned, 7);
+    assert!(
+        l.shipped >= 5,
+        "packing went on after the loss ({} packed)",
+        l.shipped
+    );
 }
 
 #[test]

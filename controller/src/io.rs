@@ -155,6 +155,15 @@ pub enum PlanRequest {
         step: u32,
         last: u32,
     },
+    /// Item `seq` left the cell after `step` decisions (it fell while carried and went to the
+    /// reject lane): drop it from the model. Answered `Reconciled`, or `Unexplained` if the
+    /// model cannot.
+    Lost {
+        id: u32,
+        bin: u32,
+        step: u32,
+        seq: u32,
+    },
 }
 
 /// "No item" in a sequence-number field.
@@ -166,7 +175,8 @@ impl PlanRequest {
             PlanRequest::NewBin { id, .. }
             | PlanRequest::Decide { id, .. }
             | PlanRequest::Arrived { id, .. }
-            | PlanRequest::Reconcile { id, .. } => id,
+            | PlanRequest::Reconcile { id, .. }
+            | PlanRequest::Lost { id, .. } => id,
         }
     }
 }

@@ -120,6 +120,13 @@ impl OnlineBin {
         self.env.arrive(item)
     }
 
+    /// Item `seq` left the cell (it fell from the gripper and went to the reject lane): the
+    /// model drops it and packing goes on. `false` if the model cannot (not an uncovered item
+    /// of the bin nor one in the buffer).
+    pub fn forget(&mut self, seq: u32) -> bool {
+        self.env.forget(seq)
+    }
+
     /// The next action (applied to the model), or what the model is waiting for.
     pub fn next_action(&mut self) -> Next {
         if self.env.needs_item() {

@@ -298,6 +298,17 @@ fn answer(
             }
             decide(st, id, step)
         }
+        PlanRequest::Lost { id, bin, seq, .. } => {
+            let Some(st) = cur.as_mut().filter(|c| c.bin == bin) else {
+                return reply(id, DecisionKind::Unexplained);
+            };
+            if st.model.forget(seq) {
+                log::info!("planner: bin {bin}: item {seq} left the cell; packing goes on");
+                reply(id, DecisionKind::Reconciled { moved: false })
+            } else {
+                reply(id, DecisionKind::Unexplained)
+            }
+        }
         PlanRequest::Reconcile { id, bin, last, .. } => {
             let Some(st) = cur.as_mut().filter(|c| c.bin == bin) else {
                 return reply(id, DecisionKind::Unexplained);

@@ -71,6 +71,7 @@ impl CycleRecord {
                 step,
                 last,
             }) => (4, [id, bin, step, last]),
+            Some(PlanRequest::Lost { id, bin, step, seq }) => (5, [id, bin, step, seq]),
         };
         CycleRecord {
             tick: inp.tick,

@@ -108,6 +108,9 @@ pub struct Controller {
     decision: Option<Decision>,
     /// The bin's contents no longer agree with the planner's model: close the bin.
     diverged: bool,
+    /// An item that fell from the gripper (now in the reject lane) the planner has yet to drop
+    /// from its model.
+    lost: Option<u32>,
     // Perception
     latest_bin: Option<BinObs>,
     observe_since: u64,
@@ -171,6 +174,7 @@ impl Controller {
             pending: None,
             decision: None,
             diverged: false,
+            lost: None,
             latest_bin: None,
             observe_since: 0,
             latest_item: None,
@@ -365,14 +369,18 @@ impl Controller {
         self.awaiting = false;
         self.conveyor = false;
         if reason == Interlock::VacuumLost {
-            // The item fell: the operator moves it to the reject lane before resuming, and the
-            // planner's model of this bin no longer holds.
-            if let Some(seq) = self.ledger.in_gripper() {
-                self.ledger.move_to(seq, ItemLocation::Reject);
+            // The item fell: the operator moves it to the reject lane before resuming; after
+            // the bin camera has looked again the planner drops it from its model and packing
+            // goes on (the bin is closed instead if the item is unknown or the planner cannot).
+            match self.ledger.in_gripper() {
+                Some(seq) => {
+                    self.ledger.move_to(seq, ItemLocation::Reject);
+                    self.lost = Some(seq);
+                }
+                None => self.diverged = true,
             }
             self.gripped = false;
             self.suction = false;
-            self.diverged = true;
             if self.phase == Phase::Move {
                 self.task = None;
             }
@@ -507,6 +515,7 @@ impl Controller {
                 );
                 self.bin_index = self.bins_started;
                 self.bins_started += 1;
+                self.lost = None;
                 self.bin_items = items;
                 self.decisions_done = 0;
                 self.unpacks = 0;
@@ -604,6 +613,10 @@ impl Controller {
             Phase::NewBin => self.request_new_bin(out),
             Phase::Exchange => self.set_phase(Phase::Exchange),
             _ if self.diverged => self.start_clear(),
+            _ if self.lost.is_some() => {
+                self.set_phase(Phase::Reconcile);
+                self.on_reconcile(out);
+            }
             _ => {
                 self.set_phase(Phase::Decide);
                 self.on_decide(out);
@@ -615,16 +628,32 @@ impl Controller {
     /// (the ledger follows it), and what is higher than the items becomes an obstacle.
     fn on_reconcile(&mut self, out: &mut Outputs) {
         let (bin, step, last) = (self.bin_index, self.decisions_done, self.last_placed);
-        self.ask(out, |id| PlanRequest::Reconcile {
-            id,
-            bin,
-            step,
-            last,
+        let lost = self.lost;
+        self.ask(out, |id| match lost {
+            Some(seq) => PlanRequest::Lost { id, bin, step, seq },
+            None => PlanRequest::Reconcile {
+                id,
+                bin,
+                step,
+                last,
+            },
         });
         let Some(d) = self.decision.take() else {
             self.planner_overdue(out);
             return;
         };
+        if lost.is_some() {
+            self.lost = None;
+            if !matches!(d.kind, DecisionKind::Reconciled { .. }) {
+                log::warn!("the planner cannot drop item {lost:?}: the bin is closed");
+                self.diverged = true;
+            }
+            if self.last_placed == lost.unwrap_or(NO_SEQ) {
+                self.last_placed = NO_SEQ;
+            }
+            self.after_observe(out);
+            return;
+        }
         match d.kind {
             DecisionKind::Reconciled { moved } => {
                 if moved {

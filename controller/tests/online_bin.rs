@@ -369,3 +369,36 @@ fn a_cell_misread_low_is_not_a_missing_item_and_a_vanished_obstacle_is_dropped()
     assert_eq!(heights(&m), before);
     assert!(m.bin().items().iter().all(|i| i.seq < OBSTACLE_SEQ));
 }
+
+/// An item that fell from the gripper is dropped from the model, wherever the model had it
+/// (just packed, or just unpacked into the buffer); an item the model cannot drop is refused.
+#[test]
+fn a_lost_item_is_forgotten_and_packing_goes_on() {
+    let (mut m, last) = two_items();
+    let before = m.bin().items().len();
+    assert!(m.forget(last), "the item just packed");
+    assert_eq!(m.bin().items().len(), before - 1);
+    assert!(m.bin().items().iter().all(|i| i.seq != last));
+    assert!(!m.forget(last), "already gone");
+    assert!(!m.forget(77), "never seen");
+    // Packing goes on: the next arrival is placed.
+    assert_eq!(m.next_action(), Next::Fetch);
+    m.arrive(Item::new(1, 1, 1)).unwrap();
+    assert!(matches!(
+        m.next_action(),
+        Next::Act(Action::Pack { .. }, _, _)
+    ));
+    // Bottom items under another are not where a fallen item could come from.
+    let p = heuristics::by_name("first-fit", 0, 1).unwrap();
+    let mut m = OnlineBin::heuristic(env_cfg(2, false), 5, p, UnpackRule::Greedy, 0);
+    for item in [Item::new(10, 10, 1), Item::new(2, 2, 1)] {
+        assert_eq!(m.next_action(), Next::Fetch);
+        m.arrive(item).unwrap();
+        assert!(matches!(
+            m.next_action(),
+            Next::Act(Action::Pack { .. }, _, _)
+        ));
+    }
+    assert!(!m.forget(0), "covered by item 1");
+    assert!(m.forget(1));
+}

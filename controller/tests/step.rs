@@ -7,6 +7,7 @@ use controller::io::*;
 use controller::{Controller, Interlock, ItemLocation, Phase};
 use planner::geometry::{BinDims, Item, MAX_CELLS};
 
+#[derive(Clone)]
 struct Harness {
     c: Controller,
     tick: u64,
@@ -304,17 +305,42 @@ fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
     assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Reject));
     let c = h.c.ledger.census();
     assert_eq!(c.total(), 3);
-    // Recovery: look at the bin again; the planner's model is void, the bin is closed.
+    // Recovery: look at the bin again, then the planner drops the item from its model and
+    // packing goes on with the next decision.
+    let mut lost_then_on = h.clone();
     h.step_with(|i| i.signals.resume = true);
     assert_eq!(h.c.phase, Phase::Observe);
     h.frame(&[0; 100]);
-    assert!(matches!(h.c.phase, Phase::Clear | Phase::Exchange));
+    assert_eq!(h.c.phase, Phase::Reconcile);
+    assert!(matches!(
+        h.outs.iter().rev().find_map(|o| o.plan),
+        Some(PlanRequest::Lost { seq: 0, .. })
+    ));
+    h.answer(
+        DecisionKind::Reconciled { moved: false },
+        0,
+        BinSpot::default(),
+    );
+    assert_eq!(h.c.phase, Phase::Decide);
+    assert!(matches!(
+        h.outs.iter().rev().find_map(|o| o.plan),
+        Some(PlanRequest::Decide { .. })
+    ));
+    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Reject));
+    // A planner that cannot drop it: the bin is closed as before.
+    lost_then_on.step_with(|i| i.signals.resume = true);
+    lost_then_on.frame(&[0; 100]);
+    lost_then_on.answer(DecisionKind::Unexplained, 0, BinSpot::default());
+    assert!(matches!(
+        lost_then_on.c.phase,
+        Phase::Clear | Phase::Exchange
+    ));
     for _ in 0..3 {
-        h.step();
+        lost_then_on.step();
     }
-    assert_eq!(h.c.phase, Phase::Exchange);
-    assert_eq!(h.c.ledger.rejected_total, 1);
-    assert_eq!(h.c.ledger.returned, 2);
+    assert_eq!(lost_then_on.c.phase, Phase::Exchange);
+    assert_eq!(lost_then_on.c.ledger.rejected_total, 1);
+    assert_eq!(lost_then_on.c.ledger.returned, 2);
 }
 
 #[test]

@@ -256,6 +256,33 @@ impl PackUnpackEnv {
         Some(self.next as u32 - 1)
     }
 
+    /// Item `seq` left the cell (dropped while carried, taken away by hand): it is no longer in
+    /// the bin (where it must be uncovered), the buffer, or the current item's place. Counts as
+    /// a removal. `false` (and nothing changed) if the env does not have it where it could be
+    /// taken from.
+    pub fn forget(&mut self, seq: u32) -> bool {
+        if let Some(i) = self.buffer.iter().position(|b| b.seq == seq) {
+            self.buffer.remove(i);
+        } else if let Some(i) = self.bin.items().iter().position(|p| p.seq == seq) {
+            let p = self.bin.items()[i].placement;
+            if !self.bin.is_uncovered(i) || self.bin.remove_at(p.x, p.y).is_err() {
+                return false;
+            }
+            self.masker.removed(&self.bin);
+            self.removals += 1;
+        } else if self.current.map(|c| c.seq) == Some(seq) {
+            self.current = None;
+            self.advance_current();
+        } else {
+            return false;
+        }
+        if self.last_packed == Some(seq) {
+            self.last_packed = None;
+        }
+        self.refresh();
+        true
+    }
+
     /// Replaces the bin's contents by `bin` (same dimensions): the model corrected from what a
     /// camera saw. Items not in the sequence must carry sequence numbers ≥ [`OBSTACLE_SEQ`].
     /// Counts as a removal, so incremental policies rebuild.
