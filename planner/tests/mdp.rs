@@ -411,3 +411,45 @@ proptest! {
         prop_assert!(placed_ok.iter().all(|&ok| ok), "a packed item broke the rule");
     }
 }
+
+/// Most unpacks of one item in an episode, first-fit with random unpacking on generated DATA-2
+/// sequences under stuck-only unpacking.
+fn most_unpacks_of_one_item(cap: u8) -> u32 {
+    let cfg = EnvConfig {
+        buffer: 2,
+        heuristic_masks: false,
+        unpack_when_stuck: true,
+        max_unpacks_per_item: cap,
+        ..EnvConfig::default()
+    };
+    let mut most = 0;
+    for s in 0..40u64 {
+        let seq = generate(DatasetKind::Data2, BinDims::STANDARD, 3000 + s);
+        let mut env = PackUnpackEnv::new(cfg);
+        env.reset(seq.clone());
+        let p = heuristics::by_name("first-fit", s, 1).unwrap();
+        let mut agent = HeuristicAgent::new(p, UnpackRule::Random, s);
+        agent.reset(&env);
+        let mut count = vec![0u32; seq.len()];
+        while !env.is_done() {
+            let Some(a) = agent.act(&env) else { break };
+            if let Action::Unpack { x, y } = a {
+                let i = env.bin().item_at_corner(x, y).unwrap();
+                count[env.bin().items()[i].seq as usize] += 1;
+            }
+            env.step(a).unwrap();
+        }
+        most = most.max(count.into_iter().max().unwrap_or(0));
+    }
+    most
+}
+
+/// The per-item unpack limit binds: without it some item goes back and forth more often than
+/// the limit allows; with it, no item is unpacked more often.
+#[test]
+fn the_unpack_limit_per_item_ends_cycles() {
+    let free = most_unpacks_of_one_item(0);
+    assert!(free > 2, "cycles happen without the limit ({free})");
+    assert!(most_unpacks_of_one_item(2) <= 2);
+    assert!(most_unpacks_of_one_item(1) <= 1);
+}

@@ -120,6 +120,8 @@ pub struct EvalSettings {
     pub unpack: UnpackRule,
     pub seed: u64,
     pub min_side: u8,
+    /// [`EnvConfig::max_unpacks_per_item`].
+    pub max_unpacks_per_item: u8,
 }
 
 /// Runs `policy` over every sequence on all cores; results are in sequence order whatever the
@@ -148,6 +150,7 @@ pub fn evaluate(
         buffer: s.buffer,
         heuristic_masks: false,
         min_item_side: s.min_side,
+        max_unpacks_per_item: s.max_unpacks_per_item,
         ..EnvConfig::default()
     };
     Ok(seqs
@@ -225,6 +228,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             unpack,
             seed: args.seed,
             min_side,
+            max_unpacks_per_item: args.pun.max_unpacks_per_item,
         };
         let results = if super::pun_eval::is_pun(name) {
             super::pun_eval::evaluate(name, &seqs, &es, kind, &args.pun)?

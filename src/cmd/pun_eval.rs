@@ -35,6 +35,10 @@ pub struct PunArgs {
     /// Offer PUN unpacking only when the current item fits nowhere (as the model was trained).
     #[arg(long)]
     pub unpack_when_stuck: bool,
+    /// How often one item may be unpacked in a bin (0: no limit); ends pack/unpack cycles.
+    /// Applies to every policy that unpacks (PUN and the heuristics' unpacking rules).
+    #[arg(long, default_value_t = 2)]
+    pub max_unpacks_per_item: u8,
     /// pun-search: placements from PUN's actor tried per packing decision.
     #[arg(long, default_value_t = 32)]
     pub search_k: usize,
@@ -55,6 +59,7 @@ impl Default for PunArgs {
             quantized: false,
             no_heuristic_masks: false,
             unpack_when_stuck: false,
+            max_unpacks_per_item: 2,
             search_k: 32,
             search_score: "room".into(),
             search_with: String::new(),
@@ -168,6 +173,7 @@ pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig
     let env = EnvConfig {
         heuristic_masks: !args.no_heuristic_masks && trained.is_none_or(|t| t.heuristic_masks),
         unpack_when_stuck: args.unpack_when_stuck || trained.is_some_and(|t| t.unpack_when_stuck),
+        max_unpacks_per_item: args.max_unpacks_per_item,
         ..base
     };
     if let Some(t) = trained {

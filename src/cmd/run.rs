@@ -99,6 +99,7 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
         buffer: args.buffer,
         heuristic_masks: false,
         min_item_side: min_side,
+        max_unpacks_per_item: args.pun.max_unpacks_per_item,
         ..EnvConfig::default()
     };
     let (model, env) = if super::pun_eval::is_pun(&args.policy) {

@@ -58,6 +58,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         buffer: c.buffer,
         heuristic_masks: false,
         min_item_side: 1,
+        max_unpacks_per_item: super::pun_eval::PunArgs::default().max_unpacks_per_item,
         ..EnvConfig::default()
     };
     // A PUN policy's model is loaded (and refused) before the robot is touched.

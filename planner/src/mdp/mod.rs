@@ -99,6 +99,10 @@ pub struct EnvConfig {
     /// literally). The branch is then never a choice, pack/unpack cycles while packing is
     /// possible cannot happen, and the episode ends when no single unpack makes room.
     pub unpack_when_stuck: bool,
+    /// How often one item may be unpacked in an episode (0: no limit). Under stuck-only
+    /// unpacking, pack/unpack cycles can still happen (unpack B to make room for A, then B fits
+    /// nowhere, unpack A, …); a limit ends them before the step limit does.
+    pub max_unpacks_per_item: u8,
 }
 
 impl Default for EnvConfig {
@@ -116,6 +120,7 @@ impl Default for EnvConfig {
             max_steps_per_item: 4,
             unpack_cost: 0.0,
             unpack_when_stuck: false,
+            max_unpacks_per_item: 0,
         }
     }
 }
@@ -188,6 +193,8 @@ pub struct PackUnpackEnv {
     steps: u32,
     unpacks: u32,
     removals: u32,
+    /// Unpacks so far per sequence number (for [`EnvConfig::max_unpacks_per_item`]).
+    unpacked: Vec<u8>,
     done: bool,
     potential: f64,
 }
@@ -213,6 +220,7 @@ impl PackUnpackEnv {
             steps: 0,
             unpacks: 0,
             removals: 0,
+            unpacked: Vec::new(),
             done: true,
             potential: 0.0,
         }
@@ -315,6 +323,8 @@ impl PackUnpackEnv {
         self.steps = 0;
         self.unpacks = 0;
         self.removals = 0;
+        self.unpacked.clear();
+        self.unpacked.resize(self.expected, 0);
         self.done = false;
         self.potential = 0.0;
         self.current = None;
@@ -372,9 +382,13 @@ impl PackUnpackEnv {
                 let p = it.placement;
                 let heuristic_ok =
                     !self.cfg.heuristic_masks || it.item.volume() <= self.cfg.unpack_volume_max;
+                let cap = self.cfg.max_unpacks_per_item;
+                let budget_ok =
+                    cap == 0 || self.unpacked.get(it.seq as usize).is_none_or(|&n| n < cap);
                 if it.seq < OBSTACLE_SEQ
                     && Some(it.seq) != self.last_packed
                     && heuristic_ok
+                    && budget_ok
                     && self.bin.is_uncovered(i)
                 {
                     self.unpack_mask.set(d.index(p.x as usize, p.y as usize));
@@ -450,6 +464,9 @@ impl PackUnpackEnv {
                 self.masker.removed(&self.bin);
                 self.removals += 1;
                 self.unpacks += 1;
+                if let Some(n) = self.unpacked.get_mut(removed.seq as usize) {
+                    *n = n.saturating_add(1);
+                }
                 self.last_packed = None;
                 let pushed = SeqItem {
                     item: removed.item,
