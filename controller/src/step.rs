@@ -651,6 +651,12 @@ impl Controller {
             if self.last_placed == lost.unwrap_or(NO_SEQ) {
                 self.last_placed = NO_SEQ;
             }
+            // A frame that disagreed with the model waits for its own reconciliation.
+            if self.plan_frame.is_some() && !self.diverged {
+                self.on_reconcile(out);
+                return;
+            }
+            self.plan_frame = None;
             self.after_observe(out);
             return;
         }

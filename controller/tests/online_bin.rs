@@ -5,7 +5,7 @@
 use controller::io::HOLE;
 use controller::online_bin::{Next, OnlineBin, Reconciled, OBSTACLE_SEQ};
 use planner::dataset::{generate, DatasetKind};
-use planner::geometry::{BinDims, Item, MAX_CELLS};
+use planner::geometry::{BinDims, Item, Placement, MAX_CELLS};
 use planner::heuristics;
 use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
 use planner::pun::{PunAgent, UnpackMode};
@@ -175,6 +175,16 @@ fn heights(m: &OnlineBin) -> [u8; MAX_CELLS] {
 
 /// A model with two items packed by first-fit, both on the floor: a 1×1×3 post and a 2×2×1
 /// (which cannot rest on the post).
+/// Where the model has item `seq`.
+fn placement_of(m: &OnlineBin, seq: u32) -> Placement {
+    m.bin()
+        .items()
+        .iter()
+        .find(|i| i.seq == seq)
+        .expect("the item is in the bin")
+        .placement
+}
+
 fn two_items() -> (OnlineBin, u32) {
     let p = heuristics::by_name("first-fit", 0, 1).unwrap();
     let mut m = OnlineBin::heuristic(env_cfg(2, false), 5, p, UnpackRule::Greedy, 0);
@@ -194,13 +204,7 @@ fn two_items() -> (OnlineBin, u32) {
 #[test]
 fn a_slipped_item_is_found_and_followed() {
     let (mut m, last) = two_items();
-    let before = m
-        .bin()
-        .items()
-        .iter()
-        .find(|i| i.seq == last)
-        .unwrap()
-        .placement;
+    let before = placement_of(&m, last);
     // The camera sees the last item one cell further along y (and one cell is a hole).
     let mut seen = heights(&m);
     let w = 10usize;
@@ -251,13 +255,7 @@ fn a_slipped_item_is_found_and_followed() {
 #[test]
 fn an_item_measured_too_large_is_shrunk_to_what_is_seen() {
     let (mut m, last) = two_items();
-    let before = m
-        .bin()
-        .items()
-        .iter()
-        .find(|i| i.seq == last)
-        .unwrap()
-        .placement;
+    let before = placement_of(&m, last);
     assert_eq!((before.size.l, before.size.w), (2, 2));
     // Only the second of its two rows along x is there.
     let mut seen = heights(&m);
@@ -337,13 +335,7 @@ fn a_cell_misread_low_is_not_a_missing_item_and_a_vanished_obstacle_is_dropped()
     // A 2×2 top read one lower on one of its four cells: a misreading, the model stands.
     let (mut m, last) = two_items();
     let before = heights(&m);
-    let square = m
-        .bin()
-        .items()
-        .iter()
-        .find(|i| i.seq == last)
-        .unwrap()
-        .placement;
+    let square = placement_of(&m, last);
     let mut seen = before;
     seen[square.x as usize * 10 + square.y as usize] = 0;
     assert_eq!(

@@ -308,6 +308,7 @@ fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
     // Recovery: look at the bin again, then the planner drops the item from its model and
     // packing goes on with the next decision.
     let mut lost_then_on = h.clone();
+    let mut lost_and_mismatch = h.clone();
     h.step_with(|i| i.signals.resume = true);
     assert_eq!(h.c.phase, Phase::Observe);
     h.frame(&[0; 100]);
@@ -341,6 +342,22 @@ fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
     assert_eq!(lost_then_on.c.phase, Phase::Exchange);
     assert_eq!(lost_then_on.c.ledger.rejected_total, 1);
     assert_eq!(lost_then_on.c.ledger.returned, 2);
+    // A frame that also disagrees with the model is reconciled after the item is dropped.
+    lost_and_mismatch.step_with(|i| i.signals.resume = true);
+    let mut seen = [0u8; 100];
+    seen[99] = 3;
+    lost_and_mismatch.frame(&seen);
+    lost_and_mismatch.answer(
+        DecisionKind::Reconciled { moved: false },
+        0,
+        BinSpot::default(),
+    );
+    assert_eq!(lost_and_mismatch.c.phase, Phase::Reconcile);
+    assert!(matches!(
+        lost_and_mismatch.outs.iter().rev().find_map(|o| o.plan),
+        Some(PlanRequest::Reconcile { .. })
+    ));
+    assert!(lost_and_mismatch.c.plan_frame().is_some());
 }
 
 #[test]
