@@ -99,6 +99,13 @@ fn play_offline(cfg: EnvConfig, agent: &mut dyn Agent, seq: &[Item]) -> Vec<Acti
     out
 }
 
+fn unpacks_in(actions: &[Action]) -> usize {
+    actions
+        .iter()
+        .filter(|a| matches!(a, Action::Unpack { .. }))
+        .count()
+}
+
 #[test]
 fn online_decisions_equal_the_mdp_on_the_whole_sequence() {
     let mut unpacks = 0;
@@ -116,10 +123,7 @@ fn online_decisions_equal_the_mdp_on_the_whole_sequence() {
                     let on = online_actions(cfg, &seq, policy, rule, seed);
                     let off = offline_actions(cfg, &seq, policy, rule, seed);
                     assert_eq!(on, off, "{kind:?} seq {s} {policy} {rule:?}");
-                    unpacks += on
-                        .iter()
-                        .filter(|a| matches!(a, Action::Unpack { .. }))
-                        .count();
+                    unpacks += unpacks_in(&on);
                 }
             }
         }
@@ -156,10 +160,7 @@ fn online_pun_decisions_equal_the_mdp_on_the_whole_sequence() {
                     let off = play_offline(cfg, &mut pun_agent(cfg, seed, mode), &seq);
                     assert_eq!(on, off, "{kind:?} seq {s} stuck={stuck} {mode:?}");
                     assert!(on.len() >= 3, "{kind:?} seq {s}: the episode acts");
-                    unpacks += on
-                        .iter()
-                        .filter(|a| matches!(a, Action::Unpack { .. }))
-                        .count();
+                    unpacks += unpacks_in(&on);
                 }
             }
         }

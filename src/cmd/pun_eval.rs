@@ -203,6 +203,25 @@ pub fn cell_model(
     Ok((ModelBytes(std::sync::Arc::from(bytes.as_ref())), env))
 }
 
+/// What the cell's planner needs to play `policy`, for `cell run --sim` and `--config` alike:
+/// for a PUN policy its model (checked to load) and, for `pun-search`, the lookahead; and
+/// `base` with the model's training masks. A heuristic gets `(None, None, base)`.
+pub fn cell_planner(
+    policy: &str,
+    args: &PunArgs,
+    kind: Option<DatasetKind>,
+    base: EnvConfig,
+) -> anyhow::Result<(Option<ModelBytes>, Option<SearchSpec>, EnvConfig)> {
+    if !is_pun(policy) {
+        return Ok((None, None, base));
+    }
+    let (model, env) = cell_model(args, kind, base)?;
+    let search = (policy == planner::pun::SEARCH_POLICY)
+        .then(|| search_spec(args, kind, env.dims))
+        .transpose()?;
+    Ok((Some(model), search, env))
+}
+
 /// Runs PUN variant `name` over every sequence on all cores; results in sequence order. Each
 /// worker builds its own agent (one tract state) once; the random-unpack variant is seeded per
 /// sequence.

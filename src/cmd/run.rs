@@ -102,15 +102,7 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
         max_unpacks_per_item: args.pun.max_unpacks_per_item,
         ..EnvConfig::default()
     };
-    let (model, env) = if super::pun_eval::is_pun(&args.policy) {
-        let (m, env) = super::pun_eval::cell_model(&args.pun, kind, env)?;
-        (Some(m), env)
-    } else {
-        (None, env)
-    };
-    let search = (args.policy == planner::pun::SEARCH_POLICY)
-        .then(|| super::pun_eval::search_spec(&args.pun, kind, dims))
-        .transpose()?;
+    let (model, search, env) = super::pun_eval::cell_planner(&args.policy, &args.pun, kind, env)?;
     Ok(SimRunSpec {
         cell,
         controller,

@@ -62,21 +62,13 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         ..EnvConfig::default()
     };
     // A PUN policy's model is loaded (and refused) before the robot is touched.
-    let (model, env) = if super::pun_eval::is_pun(&cfg.planner.policy) {
-        let args = super::pun_eval::PunArgs {
-            model: cfg.model_path(path),
-            quantized: cfg.planner.quantized,
-            ..Default::default()
-        };
-        let (m, env) = super::pun_eval::cell_model(&args, None, env)
-            .with_context(|| format!("{}: planner.model", path.display()))?;
-        (Some(m), env)
-    } else {
-        (None, env)
+    let args = super::pun_eval::PunArgs {
+        model: cfg.model_path(path),
+        quantized: cfg.planner.quantized,
+        ..Default::default()
     };
-    let search = (cfg.planner.policy == planner::pun::SEARCH_POLICY)
-        .then(|| super::pun_eval::search_spec(&super::pun_eval::PunArgs::default(), None, env.dims))
-        .transpose()?;
+    let (model, search, env) = super::pun_eval::cell_planner(&cfg.planner.policy, &args, None, env)
+        .with_context(|| format!("{}: planner.model", path.display()))?;
     // Refuse an unusable camera source before touching the robot.
     let manifests = match cfg.cameras.source {
         CameraSource::Realsense => {
