@@ -122,6 +122,8 @@ pub struct EvalSettings {
     pub min_side: u8,
     /// [`EnvConfig::max_unpacks_per_item`].
     pub max_unpacks_per_item: u8,
+    /// [`EnvConfig::unpack_depth`] of greedy unpacking.
+    pub unpack_depth: u8,
 }
 
 /// Runs `policy` over every sequence on all cores; results are in sequence order whatever the
@@ -151,6 +153,10 @@ pub fn evaluate(
         heuristic_masks: false,
         min_item_side: s.min_side,
         max_unpacks_per_item: s.max_unpacks_per_item,
+        // Greedy unpacking only ever unpacks a stuck item's way clear; the env's stuck-only
+        // masks let it do so through more than one unpack.
+        unpack_when_stuck: s.unpack == UnpackRule::Greedy,
+        unpack_depth: s.unpack_depth,
         ..EnvConfig::default()
     };
     Ok(seqs
@@ -229,6 +235,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             seed: args.seed,
             min_side,
             max_unpacks_per_item: args.pun.max_unpacks_per_item,
+            unpack_depth: args.pun.unpack_depth,
         };
         let results = if super::pun_eval::is_pun(name) {
             super::pun_eval::evaluate(name, &seqs, &es, kind, &args.pun)?

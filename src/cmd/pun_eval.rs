@@ -39,6 +39,10 @@ pub struct PunArgs {
     /// Applies to every policy that unpacks (PUN and the heuristics' unpacking rules).
     #[arg(long, default_value_t = 2)]
     pub max_unpacks_per_item: u8,
+    /// How many items may be unpacked in a row to make room for one stuck item (1: only one
+    /// that frees it alone). Applies to PUN and to the heuristics' greedy unpacking.
+    #[arg(long, default_value_t = 2)]
+    pub unpack_depth: u8,
     /// pun-search: placements from PUN's actor tried per packing decision.
     #[arg(long, default_value_t = 32)]
     pub search_k: usize,
@@ -60,6 +64,7 @@ impl Default for PunArgs {
             no_heuristic_masks: false,
             unpack_when_stuck: false,
             max_unpacks_per_item: 2,
+            unpack_depth: 2,
             search_k: 32,
             search_score: "room".into(),
             search_with: String::new(),
@@ -174,6 +179,7 @@ pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig
         heuristic_masks: !args.no_heuristic_masks && trained.is_none_or(|t| t.heuristic_masks),
         unpack_when_stuck: args.unpack_when_stuck || trained.is_some_and(|t| t.unpack_when_stuck),
         max_unpacks_per_item: args.max_unpacks_per_item,
+        unpack_depth: args.unpack_depth,
         ..base
     };
     if let Some(t) = trained {

@@ -100,6 +100,7 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
         heuristic_masks: false,
         min_item_side: min_side,
         max_unpacks_per_item: args.pun.max_unpacks_per_item,
+        unpack_depth: args.pun.unpack_depth,
         ..EnvConfig::default()
     };
     let (model, search, env) = super::pun_eval::cell_planner(&args.policy, &args.pun, kind, env)?;

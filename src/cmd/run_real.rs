@@ -59,6 +59,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         heuristic_masks: false,
         min_item_side: 1,
         max_unpacks_per_item: super::pun_eval::PunArgs::default().max_unpacks_per_item,
+        unpack_depth: super::pun_eval::PunArgs::default().unpack_depth,
         ..EnvConfig::default()
     };
     // A PUN policy's model is loaded (and refused) before the robot is touched.

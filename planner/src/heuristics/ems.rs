@@ -39,6 +39,7 @@ impl Space {
     }
 }
 
+#[derive(Clone)]
 pub struct EmptyMaximalSpaces {
     min_side: u8,
     spaces: Vec<Space>,

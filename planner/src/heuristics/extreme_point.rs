@@ -12,7 +12,7 @@ use crate::heightmap::CellMask;
 use crate::heuristics::Space;
 use crate::policy::{dbl_score, pick_min, PackContext, Policy};
 
-#[derive(Default)]
+#[derive(Clone, Default)]
 pub struct ExtremePoint {
     points: CellMask,
 }

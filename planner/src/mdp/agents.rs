@@ -91,6 +91,9 @@ impl HeuristicAgent {
         let cfg = env.config();
         let d = cfg.dims;
         let mut best: Option<(u32, usize)> = None;
+        // Under a deeper unpacking rule (`unpack_depth` > 1) the env offers only unpacks that
+        // lead to room; when none frees the item alone, the smallest of those is taken.
+        let mut smallest: Option<(u32, usize)> = None;
         for bit in env.unpack_mask().iter() {
             let (x, y) = ((bit / d.w as usize) as u8, (bit % d.w as usize) as u8);
             let probe = self.probe.get_or_insert_with(|| env.bin().clone());
@@ -98,17 +101,22 @@ impl HeuristicAgent {
             let Ok(removed) = probe.remove_at(x, y) else {
                 continue;
             };
+            let key = (removed.item.volume(), bit);
+            if smallest.is_none_or(|b| key < b) {
+                smallest = Some(key);
+            }
             self.probe_mask
                 .compute(probe.heightmap(), cur, cfg.rule, cfg.rotation);
             if self.probe_mask.is_empty() {
                 continue;
             }
-            let key = (removed.item.volume(), bit);
             if best.is_none_or(|b| key < b) {
                 best = Some(key);
             }
         }
-        best.map(|(_, bit)| unpack_action_of_bit(d, bit))
+        let deeper = cfg.unpack_when_stuck && cfg.unpack_depth > 1;
+        best.or(smallest.filter(|_| deeper))
+            .map(|(_, bit)| unpack_action_of_bit(d, bit))
     }
 }
 

@@ -10,6 +10,7 @@ use crate::heuristics::{EmptyMaximalSpaces, ExtremePoint, FirstFit, FloorBuildin
 use crate::policy::{PackContext, Policy};
 
 /// Keeps the incremental state of the heuristics whose choices form the pack mask.
+#[derive(Clone)]
 pub struct HeuristicMasker {
     ep: ExtremePoint,
     ems: EmptyMaximalSpaces,

@@ -103,6 +103,11 @@ pub struct EnvConfig {
     /// unpacking, pack/unpack cycles can still happen (unpack B to make room for A, then B fits
     /// nowhere, unpack A, …); a limit ends them before the step limit does.
     pub max_unpacks_per_item: u8,
+    /// Under [`EnvConfig::unpack_when_stuck`], how many items may be unpacked in a row to make
+    /// room for one stuck item (1: only an unpack that frees it alone; 2: also one that frees it
+    /// together with one more, …). An unpack is offered only if the stuck item fits once it and
+    /// at most `unpack_depth − 1` further unpacks (counted from the last pack) are done.
+    pub unpack_depth: u8,
 }
 
 impl Default for EnvConfig {
@@ -121,6 +126,7 @@ impl Default for EnvConfig {
             unpack_cost: 0.0,
             unpack_when_stuck: false,
             max_unpacks_per_item: 0,
+            unpack_depth: 1,
         }
     }
 }
@@ -171,6 +177,7 @@ pub struct SeqItem {
 }
 
 /// The environment.
+#[derive(Clone)]
 pub struct PackUnpackEnv {
     cfg: EnvConfig,
     seq: Sequence,
@@ -190,6 +197,8 @@ pub struct PackUnpackEnv {
     probe_mask: FeasibilityMask,
     /// Sequence number of the item packed by the previous step (not unpackable right away).
     last_packed: Option<u32>,
+    /// Unpacks since the last pack (for [`EnvConfig::unpack_depth`]).
+    run: u8,
     steps: u32,
     unpacks: u32,
     removals: u32,
@@ -217,6 +226,7 @@ impl PackUnpackEnv {
             probe: None,
             probe_mask: FeasibilityMask::default(),
             last_packed: None,
+            run: 0,
             steps: 0,
             unpacks: 0,
             removals: 0,
@@ -245,6 +255,16 @@ impl PackUnpackEnv {
         self.seq.reserve(order_len);
         self.expected = order_len;
         self.restart();
+    }
+
+    /// A copy that knows only the items that have arrived: the current item, the buffer and the
+    /// bin, with no conveyor item after them (it waits as in online mode). A planner may play
+    /// it forward without seeing the sequence's future.
+    pub fn fork_known(&self) -> PackUnpackEnv {
+        let mut e = self.clone();
+        e.seq.truncate(e.next);
+        e.expected = e.expected.max(e.next + 1);
+        e
     }
 
     /// Whether the env waits for the next conveyor item ([`PackUnpackEnv::arrive`]).
@@ -320,6 +340,7 @@ impl PackUnpackEnv {
         self.buffer.clear();
         self.masker.reset(&self.bin);
         self.last_packed = None;
+        self.run = 0;
         self.steps = 0;
         self.unpacks = 0;
         self.removals = 0;
@@ -378,6 +399,13 @@ impl PackUnpackEnv {
         let stuck = self.pack_mask.is_empty();
         if self.buffer.len() < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck) {
             let d = self.cfg.dims;
+            // The item packed last may not be unpacked right away (that would undo the step),
+            // except to make room for a stuck item that has never been unpacked: then nothing
+            // is undone, and the last item is usually the one in its way.
+            let fresh = self.unpacked.get(cur.seq as usize).is_none_or(|&n| n == 0);
+            let protected = self
+                .last_packed
+                .filter(|_| !(self.cfg.unpack_when_stuck && fresh));
             for (i, it) in self.bin.items().iter().enumerate() {
                 let p = it.placement;
                 let heuristic_ok =
@@ -386,7 +414,7 @@ impl PackUnpackEnv {
                 let budget_ok =
                     cap == 0 || self.unpacked.get(it.seq as usize).is_none_or(|&n| n < cap);
                 if it.seq < OBSTACLE_SEQ
-                    && Some(it.seq) != self.last_packed
+                    && Some(it.seq) != protected
                     && heuristic_ok
                     && budget_ok
                     && self.bin.is_uncovered(i)
@@ -395,7 +423,14 @@ impl PackUnpackEnv {
                 }
             }
             if self.cfg.unpack_when_stuck {
-                self.keep_unpacks_that_make_room(cur.item);
+                let room = (self.cfg.buffer - self.buffer.len()).min(u8::MAX as usize) as u8;
+                let left = self
+                    .cfg
+                    .unpack_depth
+                    .max(1)
+                    .saturating_sub(self.run)
+                    .min(room);
+                self.keep_unpacks_that_make_room(cur.item, left);
             }
         }
         let limit = self.cfg.max_steps_per_item * self.expected as u32 + 16;
@@ -404,24 +439,57 @@ impl PackUnpackEnv {
         }
     }
 
-    /// Clears the unpack candidates whose removal leaves `item` still without a feasible
-    /// placement.
-    fn keep_unpacks_that_make_room(&mut self, item: Item) {
-        let d = self.cfg.dims;
+    /// Clears the unpack candidates after whose removal `item` still has no feasible
+    /// placement, even with up to `depth − 1` further candidates (uncovered then) removed too.
+    fn keep_unpacks_that_make_room(&mut self, item: Item, depth: u8) {
         let candidates = self.unpack_mask;
-        let probe = self.probe.get_or_insert_with(|| self.bin.clone());
+        let mut probe = self.probe.take().unwrap_or_else(|| self.bin.clone());
         for bit in candidates.iter() {
             probe.clone_from(&self.bin);
-            let (x, y) = ((bit / d.w as usize) as u8, (bit % d.w as usize) as u8);
-            let frees = probe.remove_at(x, y).is_ok() && {
-                self.probe_mask
-                    .compute(probe.heightmap(), item, self.cfg.rule, self.cfg.rotation);
-                !self.probe_mask.is_empty()
-            };
-            if !frees {
+            if !self.frees_after(&mut probe, bit, item, depth) {
                 self.unpack_mask.clear(bit);
             }
         }
+        self.probe = Some(probe);
+    }
+
+    /// Whether removing the item at mask bit `bit` from `probe` (a copy of the bin, changed)
+    /// and then at most `depth − 1` more lets `item` fit.
+    fn frees_after(&mut self, probe: &mut Bin, bit: usize, item: Item, depth: u8) -> bool {
+        let d = self.cfg.dims;
+        let (x, y) = ((bit / d.w as usize) as u8, (bit % d.w as usize) as u8);
+        if depth == 0 || probe.remove_at(x, y).is_err() {
+            return false;
+        }
+        self.probe_mask
+            .compute(probe.heightmap(), item, self.cfg.rule, self.cfg.rotation);
+        if !self.probe_mask.is_empty() {
+            return true;
+        }
+        if depth == 1 {
+            return false;
+        }
+        let cap = self.cfg.max_unpacks_per_item;
+        let next: Vec<usize> = probe
+            .items()
+            .iter()
+            .enumerate()
+            .filter(|&(i, it)| {
+                it.seq < OBSTACLE_SEQ
+                    && Some(it.seq) != self.last_packed
+                    && (cap == 0 || self.unpacked.get(it.seq as usize).is_none_or(|&n| n < cap))
+                    && probe.is_uncovered(i)
+            })
+            .map(|(_, it)| d.index(it.placement.x as usize, it.placement.y as usize))
+            .collect();
+        let before = probe.clone();
+        for b in next {
+            probe.clone_from(&before);
+            if self.frees_after(probe, b, item, depth - 1) {
+                return true;
+            }
+        }
+        false
     }
 
     fn value_potential(&self) -> f64 {
@@ -451,6 +519,7 @@ impl PackUnpackEnv {
                 self.bin.place(cur.item, cur.seq, p)?;
                 self.masker.placed(&self.bin, &p);
                 self.last_packed = Some(cur.seq);
+                self.run = 0;
                 self.advance_current();
                 true
             }
@@ -464,6 +533,7 @@ impl PackUnpackEnv {
                 self.masker.removed(&self.bin);
                 self.removals += 1;
                 self.unpacks += 1;
+                self.run = self.run.saturating_add(1);
                 if let Some(n) = self.unpacked.get_mut(removed.seq as usize) {
                     *n = n.saturating_add(1);
                 }

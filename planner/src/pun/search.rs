@@ -25,8 +25,11 @@ use crate::bin::Bin;
 use crate::dataset::{generate_many, DatasetKind, Sequence};
 use crate::feasibility::{action_index, FeasibilityMask};
 use crate::geometry::{BinDims, Item};
+use crate::heightmap::Heightmap;
+use crate::mdp::EnvConfig;
 use crate::mdp::{
-    observe_state, pack_action_of_bit, Action, Agent, HeuristicAgent, PackUnpackEnv, SeqItem,
+    observe_state, pack_action_of_bit, unpack_action_of_bit, Action, Agent, HeuristicAgent,
+    PackUnpackEnv, SeqItem,
 };
 
 use super::agent::PunAgent;
@@ -97,7 +100,9 @@ impl std::str::FromStr for Scoring {
             "room" => Ok(Scoring::Room),
             "room-volume" => Ok(Scoring::RoomVolume),
             "critic" => Ok(Scoring::Critic),
-            _ => Err(format!("unknown search scoring {s:?}: room or critic")),
+            _ => Err(format!(
+                "unknown search scoring {s:?}: room, room-volume or critic"
+            )),
         }
     }
 }
@@ -113,6 +118,7 @@ pub struct SearchAgent {
     feasible: FeasibilityMask,
     obs: Vec<f32>,
     cands: Vec<(f32, usize)>,
+    chain_nodes: usize,
     name: String,
 }
 
@@ -141,21 +147,115 @@ impl SearchAgent {
             feasible: FeasibilityMask::default(),
             obs: Vec::new(),
             cands: Vec::new(),
+            chain_nodes: CHAIN_NODES,
             name,
         }
     }
 
-    /// Expected critic value after packing the current item by pack-mask bit `bit`.
-    fn score(&mut self, env: &PackUnpackEnv, bit: usize, next: Next) -> Option<f32> {
-        let cfg = *env.config();
+    /// Sets the node budget of the chain planner (0: off, PUN decides chains).
+    pub fn with_chain_nodes(mut self, nodes: usize) -> Self {
+        self.chain_nodes = nodes;
+        self
+    }
+
+    /// Plans an unpacking chain on `env` (a [`PackUnpackEnv::fork_known`] copy): every item
+    /// known (the current one and the buffer) is played through the MDP's own masks, depth
+    /// first, until all are packed. A plan that packs them all scores [`CHAIN_RESOLVED`] plus
+    /// the room it leaves for the next item; one that runs out of budget 1 plus the
+    /// utilization; a dead end the utilization. Returns the best score and its first action.
+    fn chain(
+        &mut self,
+        env: &PackUnpackEnv,
+        budget: &mut usize,
+        depth: usize,
+    ) -> (f32, Option<Action>) {
+        let uti = env.bin().utilization() as f32;
+        if env.current().is_none() {
+            return (
+                CHAIN_RESOLVED + self.room(env.bin().heightmap(), env.config()),
+                None,
+            );
+        }
+        if env.is_done() {
+            return (uti, None);
+        }
+        if *budget == 0 || depth == 0 {
+            return (1.0 + uti, None);
+        }
+        *budget -= 1;
+        let dims = env.config().dims;
+        let mut children: heapless::Vec<(f32, Action), CHAIN_BRANCH> = heapless::Vec::new();
+        if !env.pack_mask().is_empty() {
+            let last = env.buffer().is_empty();
+            let mut scored: Vec<(f32, usize)> = Vec::new();
+            for bit in env.pack_mask().iter() {
+                let next = match env.buffer().last() {
+                    Some(top) => Next::BufferTop((top.item, 1.0)),
+                    None => Next::Prior,
+                };
+                if let Some(v) = self.score(env, bit, next) {
+                    scored.push((v, bit));
+                }
+            }
+            scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            if last {
+                // Packing the last known item ends the chain: the score is the room left.
+                return scored.first().map_or((uti, None), |&(v, bit)| {
+                    (CHAIN_RESOLVED + v, Some(pack_action_of_bit(dims, bit)))
+                });
+            }
+            for &(v, bit) in scored.iter().take(CHAIN_BRANCH) {
+                let _ = children.push((v, pack_action_of_bit(dims, bit)));
+            }
+        } else {
+            for bit in env.unpack_mask().iter().take(CHAIN_BRANCH) {
+                let _ = children.push((0.0, unpack_action_of_bit(dims, bit)));
+            }
+        }
+        let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
+        for &(_, a) in &children {
+            let mut child = env.clone();
+            if child.step(a).is_err() {
+                continue;
+            }
+            let (v, _) = self.chain(&child, budget, depth - 1);
+            if v > best.0 {
+                best = (v, Some(a));
+            }
+        }
+        best
+    }
+
+    /// [`Scoring::Room`] of a heightmap for the next item drawn from the prior.
+    fn room(&mut self, hm: &Heightmap, cfg: &EnvConfig) -> f32 {
+        let mut total = 0.0;
+        for &(item, w) in self.prior.items() {
+            self.feasible.compute(hm, item, cfg.rule, cfg.rotation);
+            if !self.feasible.is_empty() {
+                total += w * (1.0 + ROOM_PLACES * self.feasible.mask.count() as f32);
+            }
+        }
+        total
+    }
+
+    /// Places the current item by pack-mask bit `bit` on the probe bin.
+    fn probe_after(&mut self, env: &PackUnpackEnv, bit: usize) -> Option<&Bin> {
         let cur = env.current()?;
-        let Action::Pack { x, y, o } = pack_action_of_bit(cfg.dims, bit) else {
+        let Action::Pack { x, y, o } = pack_action_of_bit(env.config().dims, bit) else {
             return None;
         };
         let probe = self.probe.get_or_insert_with(|| env.bin().clone());
         probe.clone_from(env.bin());
         let p = probe.placement_at(cur.item.oriented(o), o, x, y)?;
         probe.place(cur.item, cur.seq, p).ok()?;
+        Some(probe)
+    }
+
+    /// Expected critic value after packing the current item by pack-mask bit `bit`.
+    fn score(&mut self, env: &PackUnpackEnv, bit: usize, next: Next) -> Option<f32> {
+        let cfg = *env.config();
+        self.probe_after(env, bit)?;
+        let probe = self.probe.as_ref()?;
         self.obs.resize(env.obs_len(), 0.0);
         let buffer = env.buffer();
         let (items, rest): (&[(Item, f32)], &[SeqItem]) = match next {
@@ -194,6 +294,15 @@ impl SearchAgent {
     }
 }
 
+/// Node budget of the chain planner per decision.
+pub const CHAIN_NODES: usize = 100;
+/// Depth limit of the chain planner (actions).
+pub const CHAIN_DEPTH: usize = 24;
+/// Children tried per node of the chain planner.
+pub const CHAIN_BRANCH: usize = 8;
+/// Score offset of a chain plan that packs every known item.
+pub const CHAIN_RESOLVED: f32 = 10.0;
+
 /// What comes after the current item.
 enum Next {
     BufferTop((Item, f32)),
@@ -229,6 +338,23 @@ impl Agent for SearchAgent {
                 let _ = proposals.push(action_index(o, dims.index(x as usize, y as usize)));
             }
         }
+        if self.chain_nodes > 0 && (!env.buffer().is_empty() || env.pack_mask().is_empty()) {
+            let mut budget = self.chain_nodes;
+            let root = env.fork_known();
+            match self.chain(&root, &mut budget, CHAIN_DEPTH) {
+                // Every plan ends with the bin stuck and less in it than now: close it now
+                // rather than unpack for nothing.
+                (v, _)
+                    if env.pack_mask().is_empty()
+                        && v < 1.0
+                        && v <= env.bin().utilization() as f32 =>
+                {
+                    return None
+                }
+                (_, Some(a)) => return Some(a),
+                _ => {}
+            }
+        }
         if d.branch != Branch::Pack {
             return Some(d.action);
         }
@@ -259,17 +385,16 @@ impl Agent for SearchAgent {
             return Some(d.action);
         }
         let mut best: Option<(f32, usize)> = None;
-        let cands = std::mem::take(&mut self.cands);
-        for &(_, bit) in &cands {
+        let mut cands = std::mem::take(&mut self.cands);
+        for c in cands.iter_mut() {
             let n = match &next {
                 Next::BufferTop(t) => Next::BufferTop(*t),
                 Next::Prior => Next::Prior,
             };
-            let Some(s) = self.score(env, bit, n) else {
-                continue;
-            };
-            if best.is_none_or(|b| s > b.0) {
-                best = Some((s, bit));
+            // Candidates that cannot be scored drop to the end.
+            c.0 = self.score(env, c.1, n).unwrap_or(f32::NEG_INFINITY);
+            if c.0 > f32::NEG_INFINITY && best.is_none_or(|b| c.0 > b.0) {
+                best = Some((c.0, c.1));
             }
         }
         self.cands = cands;
@@ -281,7 +406,6 @@ impl Agent for SearchAgent {
 mod tests {
     use super::*;
     use crate::feasibility::Rule;
-    use crate::mdp::EnvConfig;
 
     #[test]
     fn the_prior_is_the_item_frequencies() {
