@@ -368,11 +368,11 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
 
     #[test]
-    fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4) {
+    fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4, stuck: bool, depth in 1u8..4) {
         let kind = [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3, DatasetKind::Rs][kind_i];
         let rule = [Rule::Code, Rule::Paper, Rule::Support(0.6)][rule_i];
         let seq = generate(kind, BinDims::STANDARD, seed);
-        let mut env = PackUnpackEnv::new(EnvConfig { buffer, rule, heuristic_masks: masks, min_item_side: kind.min_side(), ..EnvConfig::default() });
+        let mut env = PackUnpackEnv::new(EnvConfig { buffer, rule, heuristic_masks: masks, min_item_side: kind.min_side(), unpack_when_stuck: stuck, unpack_depth: depth, ..EnvConfig::default() });
         env.reset(seq.clone());
         let mut agent = MaskedRandom(ChaCha8Rng::seed_from_u64(seed));
         let mut placed_ok: Vec<bool> = Vec::new();
@@ -384,6 +384,9 @@ proptest! {
                 placed_ok.push(rule.check(env.bin().heightmap(), size, x as usize, y as usize).is_some());
             }
             let before = env.bin().items().len();
+            if stuck && matches!(a, Action::Unpack { .. }) {
+                prop_assert!(env.pack_mask().is_empty(), "an unpack offered while the item fits");
+            }
             env.step(a).expect("masked actions are valid");
             // Every item is in exactly one place.
             for k in 0..seq.len() {
@@ -452,4 +455,141 @@ fn the_unpack_limit_per_item_ends_cycles() {
     assert!(free > 2, "cycles happen without the limit ({free})");
     assert!(most_unpacks_of_one_item(2) <= 2);
     assert!(most_unpacks_of_one_item(1) <= 1);
+}
+
+fn stuck_only(buffer: usize, depth: u8) -> EnvConfig {
+    EnvConfig {
+        heuristic_masks: false,
+        unpack_when_stuck: true,
+        unpack_depth: depth,
+        ..cfg(buffer)
+    }
+}
+
+/// A 10 × 10 × 9 item on a floor covered by two slabs fits only once both are gone: one unpack
+/// at a time, and only where the rule's depth allows reaching room.
+#[test]
+fn unpack_depth_lets_two_unpacks_clear_a_stuck_item() {
+    let seq = vec![
+        Item::new(5, 10, 2),
+        Item::new(5, 10, 2),
+        Item::new(10, 10, 9),
+    ];
+    let mut shallow = PackUnpackEnv::new(stuck_only(4, 1));
+    shallow.reset(seq.clone());
+    shallow.step(pack(0, 0)).unwrap();
+    let out = shallow.step(pack(5, 0)).unwrap();
+    assert!(shallow.pack_mask().is_empty());
+    assert!(
+        out.done,
+        "no single unpack frees the item: the bin is finished"
+    );
+
+    let mut env = PackUnpackEnv::new(stuck_only(4, 2));
+    env.reset(seq);
+    env.step(pack(0, 0)).unwrap();
+    let out = env.step(pack(5, 0)).unwrap();
+    assert!(!out.done);
+    let offered: Vec<Action> = env
+        .unpack_mask()
+        .iter()
+        .map(|b| unpack_action_of_bit(env.config().dims, b))
+        .collect();
+    assert_eq!(
+        offered,
+        [Action::Unpack { x: 0, y: 0 }, Action::Unpack { x: 5, y: 0 }]
+    );
+    env.step(Action::Unpack { x: 0, y: 0 }).unwrap();
+    assert!(env.pack_mask().is_empty(), "still stuck after one");
+    assert_eq!(env.unpack_mask().count(), 1);
+    env.step(Action::Unpack { x: 5, y: 0 }).unwrap();
+    assert!(!env.pack_mask().is_empty(), "both gone: the item fits");
+    assert_eq!(env.buffer().len(), 2);
+    // No further unpack is offered once the depth is used up, even with room in the buffer.
+    let mut capped = PackUnpackEnv::new(stuck_only(1, 2));
+    capped.reset(vec![
+        Item::new(5, 10, 2),
+        Item::new(5, 10, 2),
+        Item::new(10, 10, 9),
+    ]);
+    capped.step(pack(0, 0)).unwrap();
+    let out = capped.step(pack(5, 0)).unwrap();
+    assert!(
+        out.done,
+        "a buffer of one cannot hold the two unpacks the item needs"
+    );
+}
+
+/// The item packed last may make room for a stuck item that was never unpacked, but not for
+/// one that was (that would be the same swap back and forth).
+#[test]
+fn the_last_item_packed_moves_only_for_a_fresh_item() {
+    let mut env = PackUnpackEnv::new(stuck_only(2, 1));
+    env.reset(vec![Item::new(10, 10, 5), Item::new(10, 10, 6)]);
+    env.step(pack(0, 0)).unwrap();
+    assert!(env.pack_mask().is_empty());
+    assert!(
+        env.unpack_mask().get(0),
+        "the fresh item may move the one packed last"
+    );
+    env.step(Action::Unpack { x: 0, y: 0 }).unwrap();
+    let out = env.step(pack(0, 0)).unwrap();
+    assert_eq!(env.current().map(|c| c.seq), Some(0));
+    assert!(env.pack_mask().is_empty());
+    assert!(out.done, "the unpacked item may not swap back");
+}
+
+/// A fork knows the bin, the buffer and the current item, and nothing of the conveyor after
+/// them: packing what it knows leaves it waiting, not done, and the original is untouched.
+#[test]
+fn a_fork_of_the_known_items_waits_instead_of_seeing_the_future() {
+    let mut env = PackUnpackEnv::new(stuck_only(2, 1));
+    env.reset(vec![
+        Item::new(2, 2, 2),
+        Item::new(3, 3, 3),
+        Item::new(4, 4, 4),
+    ]);
+    let mut fork = env.fork_known();
+    fork.step(pack(0, 0)).unwrap();
+    assert_eq!(fork.current(), None);
+    assert!(!fork.is_done());
+    assert!(fork.needs_item());
+    assert_eq!(env.current().map(|c| c.seq), Some(0));
+    assert!(env.bin().items().is_empty());
+    // The last item of a sequence: the fork waits as well.
+    env.step(pack(0, 0)).unwrap();
+    env.step(pack(2, 0)).unwrap();
+    let mut last = env.fork_known();
+    last.step(pack(5, 0)).unwrap();
+    assert_eq!(last.current(), None);
+    assert!(!last.is_done());
+}
+
+/// Greedy unpacking under a deeper rule packs at least as much as under the single-unpack rule
+/// on generated DATA-2 sequences, and unpacks more.
+#[test]
+fn greedy_unpacking_uses_the_deeper_rule() {
+    let run = |depth: u8| {
+        let mut uti = 0.0;
+        let mut unpacks = 0;
+        for s in 0..30u64 {
+            let mut env = PackUnpackEnv::new(EnvConfig {
+                max_unpacks_per_item: 2,
+                min_item_side: 2,
+                ..stuck_only(12, depth)
+            });
+            env.reset(generate(DatasetKind::Data2, BinDims::STANDARD, 7000 + s));
+            let p = heuristics::by_name("hm", s, 2).unwrap();
+            let mut agent = HeuristicAgent::new(p, UnpackRule::Greedy, s);
+            let r = run_episode(&mut env, &mut agent);
+            uti += r.uti;
+            unpacks += env.unpacks();
+        }
+        (uti / 30.0, unpacks)
+    };
+    let (u1, n1) = run(1);
+    let (u2, n2) = run(2);
+    println!("depth 1: Uti {u1:.3}, {n1} unpacks; depth 2: Uti {u2:.3}, {n2} unpacks");
+    assert!(n2 > n1);
+    assert!(u2 > u1, "{u2} vs {u1}");
 }

@@ -156,6 +156,15 @@ impl Agent for HeuristicAgent {
                     .first()
                     .map(|b| pack_action_of_bit(cfg.dims, b));
             }
+            // Under stuck-only unpacking nothing may be unpacked while the item fits: where the
+            // heuristic finds no place of its own (EMS without a space for it), the item goes
+            // to the first feasible position rather than closing the bin.
+            if cfg.unpack_when_stuck && self.rule != UnpackRule::None {
+                return env
+                    .pack_mask()
+                    .first()
+                    .map(|b| pack_action_of_bit(cfg.dims, b));
+            }
         }
         match self.rule {
             UnpackRule::None => None,

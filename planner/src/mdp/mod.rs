@@ -430,7 +430,7 @@ impl PackUnpackEnv {
                     .max(1)
                     .saturating_sub(self.run)
                     .min(room);
-                self.keep_unpacks_that_make_room(cur.item, left);
+                self.keep_unpacks_that_make_room(cur.item, left, protected);
             }
         }
         let limit = self.cfg.max_steps_per_item * self.expected as u32 + 16;
@@ -441,12 +441,12 @@ impl PackUnpackEnv {
 
     /// Clears the unpack candidates after whose removal `item` still has no feasible
     /// placement, even with up to `depth − 1` further candidates (uncovered then) removed too.
-    fn keep_unpacks_that_make_room(&mut self, item: Item, depth: u8) {
+    fn keep_unpacks_that_make_room(&mut self, item: Item, depth: u8, protected: Option<u32>) {
         let candidates = self.unpack_mask;
         let mut probe = self.probe.take().unwrap_or_else(|| self.bin.clone());
         for bit in candidates.iter() {
             probe.clone_from(&self.bin);
-            if !self.frees_after(&mut probe, bit, item, depth) {
+            if !self.frees_after(&mut probe, bit, item, depth, protected) {
                 self.unpack_mask.clear(bit);
             }
         }
@@ -454,8 +454,15 @@ impl PackUnpackEnv {
     }
 
     /// Whether removing the item at mask bit `bit` from `probe` (a copy of the bin, changed)
-    /// and then at most `depth − 1` more lets `item` fit.
-    fn frees_after(&mut self, probe: &mut Bin, bit: usize, item: Item, depth: u8) -> bool {
+    /// and then at most `depth − 1` more (never `protected`) lets `item` fit.
+    fn frees_after(
+        &mut self,
+        probe: &mut Bin,
+        bit: usize,
+        item: Item,
+        depth: u8,
+        protected: Option<u32>,
+    ) -> bool {
         let d = self.cfg.dims;
         let (x, y) = ((bit / d.w as usize) as u8, (bit % d.w as usize) as u8);
         if depth == 0 || probe.remove_at(x, y).is_err() {
@@ -476,7 +483,7 @@ impl PackUnpackEnv {
             .enumerate()
             .filter(|&(i, it)| {
                 it.seq < OBSTACLE_SEQ
-                    && Some(it.seq) != self.last_packed
+                    && Some(it.seq) != protected
                     && (cap == 0 || self.unpacked.get(it.seq as usize).is_none_or(|&n| n < cap))
                     && probe.is_uncovered(i)
             })
@@ -485,7 +492,7 @@ impl PackUnpackEnv {
         let before = probe.clone();
         for b in next {
             probe.clone_from(&before);
-            if self.frees_after(probe, b, item, depth - 1) {
+            if self.frees_after(probe, b, item, depth - 1, protected) {
                 return true;
             }
         }

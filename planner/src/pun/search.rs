@@ -461,4 +461,79 @@ mod tests {
         println!("untrained PUN {plain:.3}, with the lookahead {searched:.3}");
         assert!(searched > plain + 0.05, "{searched} vs {plain}");
     }
+
+    fn stuck_only(depth: u8) -> EnvConfig {
+        EnvConfig {
+            dims: BinDims::STANDARD,
+            rule: Rule::Code,
+            buffer: 4,
+            heuristic_masks: false,
+            unpack_when_stuck: true,
+            unpack_depth: depth,
+            max_unpacks_per_item: 2,
+            min_item_side: 2,
+            ..EnvConfig::default()
+        }
+    }
+
+    fn pack00() -> Action {
+        Action::Pack {
+            x: 0,
+            y: 0,
+            o: crate::geometry::Orientation::Upright,
+        }
+    }
+
+    /// A full-floor slab is in a larger stuck item's way: the planner sees that the swap ends
+    /// with more in the bin than now (the slab is then stuck for good) and makes it; with the
+    /// sizes the other way round the swap would lose volume, and it closes the bin instead.
+    #[test]
+    fn the_chain_planner_unpacks_only_where_the_bin_gains() {
+        let cfg = stuck_only(1);
+        let prior = ItemPrior::generated(DatasetKind::Data2, cfg.dims, 20, 64);
+        let mut agent = SearchAgent::new(untrained(&cfg), Scoring::Room, prior, 32, Vec::new());
+        let mut env = PackUnpackEnv::new(cfg);
+        env.reset(vec![Item::new(10, 10, 5), Item::new(10, 10, 6)]);
+        agent.reset(&env);
+        env.step(pack00()).unwrap();
+        assert!(env.pack_mask().is_empty() && env.unpack_mask().get(0));
+        assert_eq!(agent.act(&env), Some(Action::Unpack { x: 0, y: 0 }));
+        env.step(Action::Unpack { x: 0, y: 0 }).unwrap();
+        assert_eq!(agent.act(&env), Some(pack00()));
+        env.step(pack00()).unwrap();
+        assert!(env.is_done());
+        assert!((env.result().uti - 0.6).abs() < 1e-9);
+
+        env.reset(vec![Item::new(10, 10, 6), Item::new(10, 10, 5)]);
+        agent.reset(&env);
+        env.step(pack00()).unwrap();
+        assert!(env.unpack_mask().get(0), "the env offers the swap");
+        assert_eq!(agent.act(&env), None, "the planner declines it");
+    }
+
+    /// With two unpacks in a row allowed, planning the chains packs more than leaving them to
+    /// the network (here an untrained one) on generated DATA-2 sequences.
+    #[test]
+    fn planned_chains_pack_more_than_unplanned_ones() {
+        let cfg = EnvConfig {
+            buffer: 12,
+            ..stuck_only(2)
+        };
+        let seqs = generate_many(DatasetKind::Data2, cfg.dims, 4400, 16);
+        let prior = ItemPrior::generated(DatasetKind::Data2, cfg.dims, 100, 64);
+        let mut unplanned = SearchAgent::new(
+            untrained(&cfg),
+            Scoring::Room,
+            prior.clone(),
+            32,
+            Vec::new(),
+        )
+        .with_chain_nodes(0);
+        let mut planned = SearchAgent::new(untrained(&cfg), Scoring::Room, prior, 32, Vec::new())
+            .with_chain_nodes(40);
+        let a = mean_uti(cfg, &mut unplanned, &seqs);
+        let b = mean_uti(cfg, &mut planned, &seqs);
+        println!("chains left to the network {a:.3}, planned {b:.3}");
+        assert!(b > a + 0.02, "{b} vs {a}");
+    }
 }
