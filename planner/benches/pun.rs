@@ -119,6 +119,7 @@ fn bench_decisions(c: &mut Criterion) {
     percentiles_of("pun-search (tract f32)", &envs, |env| {
         black_box(search.act(env));
     });
+    whole_episodes();
     let mut g = c.benchmark_group("pun_decision");
     g.measurement_time(Duration::from_secs(3));
     let mut i = 0;
@@ -135,6 +136,68 @@ fn bench_decisions(c: &mut Criterion) {
         })
     });
     g.finish();
+}
+
+/// pun-search as `cell eval` plays it (the DATA-2 model, stuck-only unpacking two deep, at
+/// most 2 unpacks per item, B = 12): every decision of 60 generated DATA-2 bins timed, and
+/// apart those the chain planner takes (an item in the buffer, or the current one stuck).
+fn whole_episodes() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let Ok(bytes) = std::fs::read(dir.join("pun-data2.onnx")) else {
+        println!("pun-search whole episodes: models/pun-data2.onnx missing, skipped");
+        return;
+    };
+    let cfg = EnvConfig {
+        buffer: 12,
+        heuristic_masks: false,
+        unpack_when_stuck: true,
+        unpack_depth: 2,
+        max_unpacks_per_item: 2,
+        min_item_side: 2,
+        ..EnvConfig::default()
+    };
+    let mut agent = SearchAgent::new(
+        PunAgent::from_onnx(&bytes, cfg.dims, false).expect("DATA-2 model"),
+        Scoring::Room,
+        ItemPrior::generated(DatasetKind::Data2, cfg.dims, 300, 64),
+        32,
+        Vec::new(),
+    );
+    let mut all = Vec::new();
+    let mut chains = Vec::new();
+    let mut env = PackUnpackEnv::new(cfg);
+    for seq in dataset::generate_many(DatasetKind::Data2, cfg.dims, 6_000, 60) {
+        env.reset(seq);
+        agent.reset(&env);
+        while !env.is_done() {
+            let chain = !env.buffer().is_empty() || env.pack_mask().is_empty();
+            let s = Instant::now();
+            let a = agent.act(&env);
+            let t = s.elapsed();
+            all.push(t);
+            if chain {
+                chains.push(t);
+            }
+            match a {
+                Some(a) if env.step(a).is_ok() => {}
+                _ => break,
+            }
+        }
+    }
+    for (name, mut t) in [("every decision", all), ("chain decisions", chains)] {
+        t.sort();
+        let p = |q: f64| t[((t.len() as f64 * q) as usize).min(t.len().saturating_sub(1))];
+        if t.is_empty() {
+            continue;
+        }
+        println!(
+            "pun-search whole DATA-2 episodes, {name}: p50 {:?} p99 {:?} max {:?} ({} decisions)",
+            p(0.5),
+            p(0.99),
+            t[t.len() - 1],
+            t.len()
+        );
+    }
 }
 
 fn bench_training(c: &mut Criterion) {
