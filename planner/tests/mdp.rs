@@ -593,3 +593,35 @@ fn greedy_unpacking_uses_the_deeper_rule() {
     assert!(n2 > n1);
     assert!(u2 > u1, "{u2} vs {u1}");
 }
+
+/// An item taken off the buffer keeps its slot until it is packed (it is still lying there):
+/// while it is current, an unpack needs a second slot.
+#[test]
+fn the_current_item_off_the_buffer_still_takes_its_slot() {
+    let seq = vec![
+        Item::new(10, 5, 6),
+        Item::new(10, 5, 6),
+        Item::new(10, 5, 5),
+    ];
+    let play = |buffer: usize| {
+        let mut env = PackUnpackEnv::new(stuck_only(buffer, 1));
+        env.reset(seq.clone());
+        env.step(pack(0, 0)).unwrap();
+        env.step(pack(0, 5)).unwrap();
+        assert!(env.pack_mask().is_empty());
+        env.step(Action::Unpack { x: 0, y: 0 }).unwrap();
+        env.step(pack(0, 0)).unwrap();
+        // Item 0 is back from the buffer and fits nowhere; unpacking item 1 would free it.
+        assert_eq!(env.current().map(|c| c.seq), Some(0));
+        assert!(env.buffer().is_empty());
+        env
+    };
+    let one = play(1);
+    assert!(
+        one.unpack_mask().is_empty() && one.is_done(),
+        "its slot is the only one"
+    );
+    let two = play(2);
+    assert!(two.unpack_mask().get(5), "with a second slot item 1 may go");
+    assert!(!two.is_done());
+}

@@ -112,6 +112,16 @@ fn paper_figure(policy: &str, kind: Option<DatasetKind>) -> Option<f64> {
     Some(row[col])
 }
 
+/// The env a heuristic plays in, `cell eval` and the cell alike: greedy unpacking only ever
+/// clears a stuck item's way, so it gets the stuck-only masks, which let it do so through
+/// more than one unpack (`unpack_depth`).
+pub fn heuristic_env(base: EnvConfig, unpack: UnpackRule) -> EnvConfig {
+    EnvConfig {
+        unpack_when_stuck: unpack == UnpackRule::Greedy,
+        ..base
+    }
+}
+
 /// How every sequence of an evaluation is played.
 #[derive(Clone, Copy, Debug)]
 pub struct EvalSettings {
@@ -153,12 +163,10 @@ pub fn evaluate(
         heuristic_masks: false,
         min_item_side: s.min_side,
         max_unpacks_per_item: s.max_unpacks_per_item,
-        // Greedy unpacking only ever unpacks a stuck item's way clear; the env's stuck-only
-        // masks let it do so through more than one unpack.
-        unpack_when_stuck: s.unpack == UnpackRule::Greedy,
         unpack_depth: s.unpack_depth,
         ..EnvConfig::default()
     };
+    let cfg = heuristic_env(cfg, s.unpack);
     Ok(seqs
         .par_iter()
         .enumerate()

@@ -211,15 +211,17 @@ pub fn cell_model(
 
 /// What the cell's planner needs to play `policy`, for `cell run --sim` and `--config` alike:
 /// for a PUN policy its model (checked to load) and, for `pun-search`, the lookahead; and
-/// `base` with the model's training masks. A heuristic gets `(None, None, base)`.
+/// `base` with the model's training masks. A heuristic gets no model and `base` as
+/// [`super::eval::heuristic_env`] makes it for its unpacking rule.
 pub fn cell_planner(
     policy: &str,
+    unpack: UnpackRule,
     args: &PunArgs,
     kind: Option<DatasetKind>,
     base: EnvConfig,
 ) -> anyhow::Result<(Option<ModelBytes>, Option<SearchSpec>, EnvConfig)> {
     if !is_pun(policy) {
-        return Ok((None, None, base));
+        return Ok((None, None, super::eval::heuristic_env(base, unpack)));
     }
     let (model, env) = cell_model(args, kind, base)?;
     let search = (policy == planner::pun::SEARCH_POLICY)

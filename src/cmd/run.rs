@@ -103,7 +103,8 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
         unpack_depth: args.pun.unpack_depth,
         ..EnvConfig::default()
     };
-    let (model, search, env) = super::pun_eval::cell_planner(&args.policy, &args.pun, kind, env)?;
+    let (model, search, env) =
+        super::pun_eval::cell_planner(&args.policy, unpack, &args.pun, kind, env)?;
     Ok(SimRunSpec {
         cell,
         controller,

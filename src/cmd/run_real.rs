@@ -68,8 +68,9 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         quantized: cfg.planner.quantized,
         ..Default::default()
     };
-    let (model, search, env) = super::pun_eval::cell_planner(&cfg.planner.policy, &args, None, env)
-        .with_context(|| format!("{}: planner.model", path.display()))?;
+    let (model, search, env) =
+        super::pun_eval::cell_planner(&cfg.planner.policy, unpack, &args, None, env)
+            .with_context(|| format!("{}: planner.model", path.display()))?;
     // Refuse an unusable camera source before touching the robot.
     let manifests = match cfg.cameras.source {
         CameraSource::Realsense => {

@@ -187,6 +187,8 @@ pub struct PackUnpackEnv {
     next: usize,
     bin: Bin,
     current: Option<SeqItem>,
+    /// The current item came off the buffer: it still takes a buffer slot until it is packed.
+    current_in_buffer: bool,
     buffer: heapless::Vec<SeqItem, MAX_BUFFER>,
     feasible: FeasibilityMask,
     pack_mask: CellMask,
@@ -218,6 +220,7 @@ impl PackUnpackEnv {
             next: 0,
             bin: Bin::new(cfg.dims),
             current: None,
+            current_in_buffer: false,
             buffer: heapless::Vec::new(),
             feasible: FeasibilityMask::default(),
             pack_mask: CellMask::new(),
@@ -354,6 +357,7 @@ impl PackUnpackEnv {
     }
 
     fn advance_current(&mut self) {
+        self.current_in_buffer = !self.buffer.is_empty();
         self.current = match self.buffer.pop() {
             Some(b) => Some(b),
             None => {
@@ -397,7 +401,10 @@ impl PackUnpackEnv {
             self.pack_mask = self.feasible.mask;
         }
         let stuck = self.pack_mask.is_empty();
-        if self.buffer.len() < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck) {
+        // Slots in use: the buffer, and the current item if it came off it (it stays in its
+        // slot until packed).
+        let held = self.buffer.len() + self.current_in_buffer as usize;
+        if held < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck) {
             let d = self.cfg.dims;
             // The item packed last may not be unpacked right away (that would undo the step),
             // except to make room for a stuck item that has never been unpacked: then nothing
@@ -423,7 +430,7 @@ impl PackUnpackEnv {
                 }
             }
             if self.cfg.unpack_when_stuck {
-                let room = (self.cfg.buffer - self.buffer.len()).min(u8::MAX as usize) as u8;
+                let room = (self.cfg.buffer - held).min(u8::MAX as usize) as u8;
                 let left = self
                     .cfg
                     .unpack_depth
@@ -549,7 +556,8 @@ impl PackUnpackEnv {
                     item: removed.item,
                     seq: removed.seq,
                 };
-                if self.buffer.len() >= self.cfg.buffer || self.buffer.push(pushed).is_err() {
+                let held = self.buffer.len() + self.current_in_buffer as usize;
+                if held >= self.cfg.buffer || self.buffer.push(pushed).is_err() {
                     // Cannot happen through the masks; the item is lost to the episode.
                     self.done = true;
                 }
