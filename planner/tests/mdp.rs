@@ -149,7 +149,8 @@ fn step_limit_ends_pack_unpack_cycles() {
     let mut env = PackUnpackEnv::new(EnvConfig {
         heuristic_masks: false,
         max_steps_per_item: 1,
-        ..cfg(1)
+        // Two slots: the item taken back off the buffer keeps one until it is packed.
+        ..cfg(2)
     });
     // 6 high: items cannot stack, so every pack goes to the floor.
     env.reset(vec![Item::new(2, 2, 6); 3]);
