@@ -407,16 +407,18 @@ fn watchdog_stops_the_program_when_heartbeats_stop() {
     let mut s = connect(&h, 500.0);
     let mut host = HostProtocol::new(0, 0);
     start_program(&h, &mut s, &mut host);
-    // No more input packages: step the sim directly. The last packages of `start_program` may
-    // still be in flight on the sim's RTDE thread and reset the heartbeat age once, so allow the
-    // trip anywhere within 1 s (5 watchdog periods) rather than at exactly tick 101.
+    // No more input packages: step the sim directly. The last package of `start_program` may
+    // still be in flight on the sim's RTDE thread: applied after a few steps it resets the
+    // heartbeat age late (a later trip), and stepped past before it lands the age counts from
+    // the package before it (one tick earlier, seen on a loaded machine). So the trip may come
+    // from tick 100 on, anywhere within 1 s (5 watchdog periods), rather than at exactly 101.
     let mut ticks = 0;
     while h.state().watchdog_trips == 0 && ticks < 500 {
         h.step(1);
         ticks += 1;
     }
     assert!(
-        ticks > 100,
+        ticks >= 100,
         "tripped after {ticks} ticks, before 1/5 s without heartbeat"
     );
     assert_eq!(h.state().watchdog_trips, 1, "no trip within {ticks} ticks");
