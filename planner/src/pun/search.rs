@@ -16,8 +16,14 @@
 //!   so this is the one-step lookahead return; it is worse than PUN alone here (the critic ranks
 //!   states off its own policy's path poorly).
 //!
-//! The placement with the best score is taken, PUN's own choice on ties. Unpacking decisions
-//! and the choice of branch are PUN's.
+//! The placement with the best score is taken, PUN's own choice on ties.
+//!
+//! Chains are planned, not left to PUN: while the buffer holds an item or the current item is
+//! stuck, every item known (current, buffer, bin) is played out depth-first through the MDP's
+//! own masks on [`PackUnpackEnv::fork_known`] (which holds no conveyor item after them), and the
+//! first action of the best plan is taken: one that packs them all, leaving the most room, else
+//! the dead end with the most in the bin. When every plan ends stuck with less in the bin than
+//! now, the agent closes the bin (`None`) instead. Otherwise the branch is PUN's.
 
 use std::collections::HashMap;
 
