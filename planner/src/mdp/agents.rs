@@ -144,22 +144,18 @@ impl Agent for HeuristicAgent {
                 rotation: cfg.rotation,
                 feasible: env.feasible(),
             };
-            if let Some(p) = self.policy.choose(&ctx) {
+            let chosen = self.policy.choose(&ctx);
+            if let Some(p) = chosen {
                 let bit = action_index(p.orientation, cfg.dims.index(p.x as usize, p.y as usize));
-                // The env's pack mask may be heuristic-restricted; a heuristic agent packs
-                // wherever physics allows, so fall back to the first masked action if needed.
                 if env.pack_mask().get(bit) {
                     return Some(pack_action_of_bit(cfg.dims, bit));
                 }
-                return env
-                    .pack_mask()
-                    .first()
-                    .map(|b| pack_action_of_bit(cfg.dims, b));
             }
-            // Under stuck-only unpacking nothing may be unpacked while the item fits: where the
-            // heuristic finds no place of its own (EMS without a space for it), the item goes
-            // to the first feasible position rather than closing the bin.
-            if cfg.unpack_when_stuck && self.rule != UnpackRule::None {
+            // The first masked action instead: where the env's pack mask is heuristic-restricted
+            // (a heuristic agent packs wherever physics allows), and under stuck-only unpacking,
+            // where nothing may be unpacked while the item fits, when the heuristic finds no
+            // place of its own (EMS without a space for it) rather than closing the bin.
+            if chosen.is_some() || (cfg.unpack_when_stuck && self.rule != UnpackRule::None) {
                 return env
                     .pack_mask()
                     .first()

@@ -187,8 +187,6 @@ pub struct PackUnpackEnv {
     next: usize,
     bin: Bin,
     current: Option<SeqItem>,
-    /// The current item came off the buffer: it still takes a buffer slot until it is packed.
-    current_in_buffer: bool,
     buffer: heapless::Vec<SeqItem, MAX_BUFFER>,
     feasible: FeasibilityMask,
     pack_mask: CellMask,
@@ -220,7 +218,6 @@ impl PackUnpackEnv {
             next: 0,
             bin: Bin::new(cfg.dims),
             current: None,
-            current_in_buffer: false,
             buffer: heapless::Vec::new(),
             feasible: FeasibilityMask::default(),
             pack_mask: CellMask::new(),
@@ -357,7 +354,6 @@ impl PackUnpackEnv {
     }
 
     fn advance_current(&mut self) {
-        self.current_in_buffer = !self.buffer.is_empty();
         self.current = match self.buffer.pop() {
             Some(b) => Some(b),
             None => {
@@ -401,34 +397,15 @@ impl PackUnpackEnv {
             self.pack_mask = self.feasible.mask;
         }
         let stuck = self.pack_mask.is_empty();
-        // Slots in use: the buffer, and the current item if it came off it (it stays in its
-        // slot until packed).
-        let held = self.buffer.len() + self.current_in_buffer as usize;
+        let held = self.slots_held();
         if held < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck) {
-            let d = self.cfg.dims;
             // The item packed last may not be unpacked right away (that would undo the step),
             // except to make room for a stuck item that has never been unpacked: then nothing
             // is undone, and the last item is usually the one in its way.
-            let fresh = self.unpacked.get(cur.seq as usize).is_none_or(|&n| n == 0);
             let protected = self
                 .last_packed
-                .filter(|_| !(self.cfg.unpack_when_stuck && fresh));
-            for (i, it) in self.bin.items().iter().enumerate() {
-                let p = it.placement;
-                let heuristic_ok =
-                    !self.cfg.heuristic_masks || it.item.volume() <= self.cfg.unpack_volume_max;
-                let cap = self.cfg.max_unpacks_per_item;
-                let budget_ok =
-                    cap == 0 || self.unpacked.get(it.seq as usize).is_none_or(|&n| n < cap);
-                if it.seq < OBSTACLE_SEQ
-                    && Some(it.seq) != protected
-                    && heuristic_ok
-                    && budget_ok
-                    && self.bin.is_uncovered(i)
-                {
-                    self.unpack_mask.set(d.index(p.x as usize, p.y as usize));
-                }
-            }
+                .filter(|_| !(self.cfg.unpack_when_stuck && self.never_unpacked(cur.seq)));
+            self.unpack_mask = self.unpackable(&self.bin, protected);
             if self.cfg.unpack_when_stuck {
                 let room = (self.cfg.buffer - held).min(u8::MAX as usize) as u8;
                 let left = self
@@ -483,27 +460,52 @@ impl PackUnpackEnv {
         if depth == 1 {
             return false;
         }
-        let cap = self.cfg.max_unpacks_per_item;
-        let next: Vec<usize> = probe
-            .items()
-            .iter()
-            .enumerate()
-            .filter(|&(i, it)| {
-                it.seq < OBSTACLE_SEQ
-                    && Some(it.seq) != protected
-                    && (cap == 0 || self.unpacked.get(it.seq as usize).is_none_or(|&n| n < cap))
-                    && probe.is_uncovered(i)
-            })
-            .map(|(_, it)| d.index(it.placement.x as usize, it.placement.y as usize))
-            .collect();
+        let next = self.unpackable(probe, protected);
         let before = probe.clone();
-        for b in next {
+        for b in next.iter() {
             probe.clone_from(&before);
             if self.frees_after(probe, b, item, depth - 1, protected) {
                 return true;
             }
         }
         false
+    }
+
+    /// Whether item `seq` has never been unpacked. The current item came off the buffer exactly
+    /// when it has been (an item reaches the buffer only by an unpack).
+    fn never_unpacked(&self, seq: u32) -> bool {
+        self.unpacked.get(seq as usize).is_none_or(|&n| n == 0)
+    }
+
+    /// Buffer slots in use: the buffer's items, and the current item if it came off the buffer
+    /// (it lies in its slot until it is packed).
+    fn slots_held(&self) -> usize {
+        let off_buffer = self.current.is_some_and(|c| !self.never_unpacked(c.seq));
+        self.buffer.len() + off_buffer as usize
+    }
+
+    /// The corner cells of the items of `bin` the rules let be unpacked: uncovered, not an
+    /// obstacle, not `protected`, within the per-item limit and (with the heuristic masks)
+    /// small enough.
+    fn unpackable(&self, bin: &Bin, protected: Option<u32>) -> CellMask {
+        let d = self.cfg.dims;
+        let cap = self.cfg.max_unpacks_per_item;
+        let mut mask = CellMask::new();
+        for (i, it) in bin.items().iter().enumerate() {
+            let heuristic_ok =
+                !self.cfg.heuristic_masks || it.item.volume() <= self.cfg.unpack_volume_max;
+            let budget_ok = cap == 0 || self.unpacked.get(it.seq as usize).is_none_or(|&n| n < cap);
+            if it.seq < OBSTACLE_SEQ
+                && Some(it.seq) != protected
+                && heuristic_ok
+                && budget_ok
+                && bin.is_uncovered(i)
+            {
+                let p = it.placement;
+                mask.set(d.index(p.x as usize, p.y as usize));
+            }
+        }
+        mask
     }
 
     fn value_potential(&self) -> f64 {
@@ -556,8 +558,7 @@ impl PackUnpackEnv {
                     item: removed.item,
                     seq: removed.seq,
                 };
-                let held = self.buffer.len() + self.current_in_buffer as usize;
-                if held >= self.cfg.buffer || self.buffer.push(pushed).is_err() {
+                if self.slots_held() >= self.cfg.buffer || self.buffer.push(pushed).is_err() {
                     // Cannot happen through the masks; the item is lost to the episode.
                     self.done = true;
                 }

@@ -86,6 +86,11 @@ impl ItemPrior {
 /// from 0.003 up to 1 (the count dominating) the results are within 0.005 of each other.
 pub const ROOM_PLACES: f32 = 0.03;
 
+/// [`Scoring::Room`]'s share of a next item of probability `w` that fits at `places` places.
+fn room_term(w: f32, places: usize) -> f32 {
+    w * (1.0 + ROOM_PLACES * places as f32)
+}
+
 /// How a state after a candidate placement is scored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Scoring {
@@ -190,15 +195,14 @@ impl SearchAgent {
         }
         *budget -= 1;
         let dims = env.config().dims;
-        let mut children: heapless::Vec<(f32, Action), CHAIN_BRANCH> = heapless::Vec::new();
+        let mut children: heapless::Vec<Action, CHAIN_BRANCH> = heapless::Vec::new();
         if !env.pack_mask().is_empty() {
-            let last = env.buffer().is_empty();
+            let (last, next) = match env.buffer().last() {
+                Some(top) => (false, Next::BufferTop((top.item, 1.0))),
+                None => (true, Next::Prior),
+            };
             let mut scored: Vec<(f32, usize)> = Vec::new();
             for bit in env.pack_mask().iter() {
-                let next = match env.buffer().last() {
-                    Some(top) => Next::BufferTop((top.item, 1.0)),
-                    None => Next::Prior,
-                };
                 if let Some(v) = self.score(env, bit, next) {
                     scored.push((v, bit));
                 }
@@ -210,16 +214,16 @@ impl SearchAgent {
                     (CHAIN_RESOLVED + v, Some(pack_action_of_bit(dims, bit)))
                 });
             }
-            for &(v, bit) in scored.iter().take(CHAIN_BRANCH) {
-                let _ = children.push((v, pack_action_of_bit(dims, bit)));
+            for &(_, bit) in scored.iter().take(CHAIN_BRANCH) {
+                let _ = children.push(pack_action_of_bit(dims, bit));
             }
         } else {
             for bit in env.unpack_mask().iter().take(CHAIN_BRANCH) {
-                let _ = children.push((0.0, unpack_action_of_bit(dims, bit)));
+                let _ = children.push(unpack_action_of_bit(dims, bit));
             }
         }
         let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
-        for &(_, a) in &children {
+        for &a in &children {
             let mut child = env.clone();
             if child.step(a).is_err() {
                 continue;
@@ -238,7 +242,7 @@ impl SearchAgent {
         for &(item, w) in self.prior.items() {
             self.feasible.compute(hm, item, cfg.rule, cfg.rotation);
             if !self.feasible.is_empty() {
-                total += w * (1.0 + ROOM_PLACES * self.feasible.mask.count() as f32);
+                total += room_term(w, self.feasible.mask.count());
             }
         }
         total
@@ -275,14 +279,14 @@ impl SearchAgent {
             if self.feasible.is_empty() {
                 continue;
             }
-            let places = self.feasible.mask.count() as f32;
+            let places = self.feasible.mask.count();
             match self.scoring {
                 Scoring::Room => {
-                    total += w * (1.0 + ROOM_PLACES * places);
+                    total += room_term(w, places);
                     continue;
                 }
                 Scoring::RoomVolume => {
-                    total += w * (item.volume() as f32 + ROOM_PLACES * places);
+                    total += w * (item.volume() as f32 + ROOM_PLACES * places as f32);
                     continue;
                 }
                 Scoring::Critic => {}
@@ -310,6 +314,7 @@ pub const CHAIN_BRANCH: usize = 8;
 pub const CHAIN_RESOLVED: f32 = 10.0;
 
 /// What comes after the current item.
+#[derive(Clone, Copy)]
 enum Next {
     BufferTop((Item, f32)),
     Prior,
@@ -391,16 +396,13 @@ impl Agent for SearchAgent {
             return Some(d.action);
         }
         let mut best: Option<(f32, usize)> = None;
-        let mut cands = std::mem::take(&mut self.cands);
-        for c in cands.iter_mut() {
-            let n = match &next {
-                Next::BufferTop(t) => Next::BufferTop(*t),
-                Next::Prior => Next::Prior,
+        let cands = std::mem::take(&mut self.cands);
+        for &(_, bit) in &cands {
+            let Some(s) = self.score(env, bit, next) else {
+                continue;
             };
-            // Candidates that cannot be scored drop to the end.
-            c.0 = self.score(env, c.1, n).unwrap_or(f32::NEG_INFINITY);
-            if c.0 > f32::NEG_INFINITY && best.is_none_or(|b| c.0 > b.0) {
-                best = Some((c.0, c.1));
+            if best.is_none_or(|b| s > b.0) {
+                best = Some((s, bit));
             }
         }
         self.cands = cands;
