@@ -10,3 +10,4 @@ pub mod run;
 pub mod run_real;
 pub mod sim_ur5;
 pub mod train;
+pub mod value;

@@ -54,6 +54,12 @@ pub struct PunArgs {
     /// pun-search: heuristics whose placements are tried too (comma-separated, e.g. floor,hm).
     #[arg(long, default_value = "")]
     pub search_with: String,
+    /// pun-search: a learned state value (`cell value`) added to the room score.
+    #[arg(long)]
+    pub value: Option<PathBuf>,
+    /// pun-search: the weight of `--value` next to the room score.
+    #[arg(long, default_value_t = 1.0)]
+    pub value_weight: f32,
 }
 
 impl Default for PunArgs {
@@ -68,6 +74,8 @@ impl Default for PunArgs {
             search_k: 32,
             search_score: "room".into(),
             search_with: String::new(),
+            value: None,
+            value_weight: 1.0,
         }
     }
 }
@@ -106,13 +114,17 @@ pub fn search_agent(
             .ok_or_else(|| anyhow!("--search-with {h}: not a heuristic"))?;
         helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
     }
-    Ok(SearchAgent::new(
-        pun,
-        spec.scoring,
-        spec.prior,
-        spec.k,
-        helpers,
-    ))
+    let agent = SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers);
+    Ok(match &args.value {
+        Some(p) => {
+            let bytes = std::fs::read(p)
+                .map_err(|e| anyhow!("cannot read --value {}: {e}", p.display()))?;
+            let model = planner::pun::value::ValueFile::model_from_bytes(&bytes, env.dims.cells())
+                .map_err(|e| anyhow!("--value {}: {e}", p.display()))?;
+            agent.with_value(model, args.value_weight)
+        }
+        None => agent,
+    })
 }
 
 /// The models `build.rs` embedded: (file stem, bytes).

@@ -19,6 +19,7 @@ pub mod onnx;
 pub mod optim;
 pub mod search;
 pub mod train;
+pub mod value;
 
 pub use agent::{AgentError, Decision, PunAgent, UnpackMode};
 pub use infer::{HeadOutputs, ModelError, TractNet};

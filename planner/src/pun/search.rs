@@ -40,6 +40,7 @@ use crate::mdp::{
 
 use super::agent::PunAgent;
 use super::loss::Branch;
+use super::value::{self, ValueModel};
 
 /// Seed of the generated sequences an item prior is counted from (not a training seed).
 pub const PRIOR_SEED: u64 = 0x005E_A2C4_0000;
@@ -130,6 +131,17 @@ pub struct SearchAgent {
     obs: Vec<f32>,
     cands: Vec<(f32, usize)>,
     chain_nodes: usize,
+    /// A learned value of the state after a placement, and its weight next to the room score.
+    value: Option<(ValueModel, f32)>,
+    /// Features of the state after each placement the room lookahead chose (training data).
+    record: Option<Vec<f32>>,
+    vx: Vec<f32>,
+    scores: Vec<f32>,
+    /// Places per prior item / cells on the probe, for the value features.
+    fits: Vec<f32>,
+    /// Recording only: the chance of taking a random candidate instead of the best, and its
+    /// random source (seeded per episode by [`SearchAgent::explore`]).
+    explore: Option<(f32, rand_chacha::ChaCha8Rng)>,
     name: String,
 }
 
@@ -159,8 +171,39 @@ impl SearchAgent {
             obs: Vec::new(),
             cands: Vec::new(),
             chain_nodes: CHAIN_NODES,
+            value: None,
+            record: None,
+            vx: Vec::new(),
+            scores: Vec::new(),
+            fits: Vec::new(),
+            explore: None,
             name,
         }
+    }
+
+    /// Adds a learned value of the state after a placement to the room score, times `weight`.
+    pub fn with_value(mut self, model: ValueModel, weight: f32) -> Self {
+        self.value = Some((model, weight));
+        self
+    }
+
+    /// Records the value features of the state after every placement the lookahead chooses.
+    pub fn recording(mut self) -> Self {
+        self.record = Some(Vec::new());
+        self
+    }
+
+    /// While recording: take a uniformly random candidate instead of the best with chance
+    /// `eps`, from a random source seeded with `seed` (so the value also sees states off the
+    /// agent's own path).
+    pub fn explore(&mut self, eps: f32, seed: u64) {
+        use rand::SeedableRng;
+        self.explore = Some((eps, rand_chacha::ChaCha8Rng::seed_from_u64(seed)));
+    }
+
+    /// The features recorded since the last call (rows of [`value::feature_len`]).
+    pub fn take_recorded(&mut self) -> Vec<f32> {
+        self.record.as_mut().map(std::mem::take).unwrap_or_default()
     }
 
     /// Sets the node budget of the chain planner (0: off, PUN decides chains).
@@ -248,6 +291,27 @@ impl SearchAgent {
         total
     }
 
+    /// [`Self::fits`] on the probe bin: places per prior item over the cells.
+    fn prior_fits(&mut self, cfg: &EnvConfig) {
+        self.fits.clear();
+        self.fits.resize(value::PRIOR_SLOTS, 0.0);
+        let Some(probe) = self.probe.as_ref() else {
+            return;
+        };
+        let cells = cfg.dims.cells() as f32;
+        for (i, &(item, _)) in self
+            .prior
+            .items()
+            .iter()
+            .take(value::PRIOR_SLOTS)
+            .enumerate()
+        {
+            self.feasible
+                .compute(probe.heightmap(), item, cfg.rule, cfg.rotation);
+            self.fits[i] = self.feasible.mask.count() as f32 / cells;
+        }
+    }
+
     /// Places the current item by pack-mask bit `bit` on the probe bin.
     fn probe_after(&mut self, env: &PackUnpackEnv, bit: usize) -> Option<&Bin> {
         let cur = env.current()?;
@@ -273,13 +337,22 @@ impl SearchAgent {
             Next::Prior => (self.prior.items(), buffer),
         };
         let mut total = 0.0f32;
-        for &(item, w) in items {
+        let prior = matches!(next, Next::Prior);
+        if prior {
+            self.fits.clear();
+            self.fits.resize(value::PRIOR_SLOTS, 0.0);
+        }
+        let cells = cfg.dims.cells() as f32;
+        for (i, &(item, w)) in items.iter().enumerate() {
             self.feasible
                 .compute(probe.heightmap(), item, cfg.rule, cfg.rotation);
             if self.feasible.is_empty() {
                 continue;
             }
             let places = self.feasible.mask.count();
+            if prior && i < value::PRIOR_SLOTS {
+                self.fits[i] = places as f32 / cells;
+            }
             match self.scoring {
                 Scoring::Room => {
                     total += room_term(w, places);
@@ -302,6 +375,19 @@ impl SearchAgent {
         }
         Some(total)
     }
+}
+
+/// The volume of the items seen so far (from the conveyor) and of those in the buffer, as
+/// fractions of the bin volume.
+fn seen_and_buffered(env: &PackUnpackEnv) -> (f32, f32) {
+    let total = env.config().dims.volume() as f32;
+    let seq = env.sequence();
+    let seen: u32 = seq[..env.next_index().min(seq.len())]
+        .iter()
+        .map(|i| i.volume())
+        .sum();
+    let buffered: u32 = env.buffer().iter().map(|s| s.item.volume()).sum();
+    (seen as f32 / total, buffered as f32 / total)
 }
 
 /// Node budget of the chain planner per decision.
@@ -395,18 +481,64 @@ impl Agent for SearchAgent {
         if self.cands.len() <= 1 {
             return Some(d.action);
         }
-        let mut best: Option<(f32, usize)> = None;
         let cands = std::mem::take(&mut self.cands);
+        let want_features = self.value.is_some() || self.record.is_some();
+        let f = value::feature_len(dims.cells());
+        let (seen, buffered) = seen_and_buffered(env);
+        self.scores.clear();
+        self.vx.clear();
         for &(_, bit) in &cands {
-            let Some(s) = self.score(env, bit, next) else {
-                continue;
-            };
-            if best.is_none_or(|b| s > b.0) {
-                best = Some((s, bit));
+            let s = self.score(env, bit, next).unwrap_or(f32::NEG_INFINITY);
+            self.scores.push(s);
+            if want_features {
+                let at = self.vx.len();
+                self.vx.resize(at + f, 0.0);
+                if self.probe_after(env, bit).is_some() {
+                    if !matches!(next, Next::Prior) {
+                        self.prior_fits(env.config());
+                    }
+                    if let Some(p) = self.probe.as_ref() {
+                        let uti = p.utilization() as f32;
+                        let out = &mut self.vx[at..];
+                        value::features(p.heightmap(), uti, seen, buffered, &self.fits, out);
+                    }
+                }
             }
         }
+        if let Some((model, w)) = self.value.as_mut() {
+            let v = model.predict(&self.vx, cands.len());
+            for (s, &v) in self.scores.iter_mut().zip(v) {
+                *s += *w * v;
+            }
+        }
+        let mut best: Option<(f32, usize)> = None;
+        for (i, &s) in self.scores.iter().enumerate() {
+            if s > f32::NEG_INFINITY && best.is_none_or(|b| s > b.0) {
+                best = Some((s, i));
+            }
+        }
+        if let (Some((eps, rng)), Some(_)) = (self.explore.as_mut(), best) {
+            use rand::Rng;
+            if rng.random::<f32>() < *eps {
+                let live: usize = self.scores.iter().filter(|s| s.is_finite()).count();
+                let pick = rng.random_range(0..live.max(1));
+                if let Some((i, &s)) = self
+                    .scores
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, s)| s.is_finite())
+                    .nth(pick)
+                {
+                    best = Some((s, i));
+                }
+            }
+        }
+        if let (Some(rec), Some((_, i))) = (self.record.as_mut(), best) {
+            rec.extend_from_slice(&self.vx[i * f..(i + 1) * f]);
+        }
+        let chosen = best.map(|(_, i)| cands[i].1);
         self.cands = cands;
-        Some(best.map_or(d.action, |(_, bit)| pack_action_of_bit(dims, bit)))
+        Some(chosen.map_or(d.action, |bit| pack_action_of_bit(dims, bit)))
     }
 }
 

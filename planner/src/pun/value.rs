@@ -1,0 +1,355 @@
+//! A learned state value for `pun-search`'s placements: what utilization a bin will still gain
+//! from a state, learned from the agent's own episodes (one round of policy iteration).
+//!
+//! The state is the one right after a placement: the heightmap, the utilization, the volume of
+//! the items seen so far and the volume waiting in the buffer (fractions of the bin volume). The
+//! target is the episode's final utilization minus the utilization of that state, so the net
+//! learns only what is still to come. It is a five-layer ReLU MLP ([`super::net`]) whose pack
+//! value column is the prediction; the other head columns are unused.
+
+use serde::{Deserialize, Serialize};
+
+use crate::heightmap::Heightmap;
+
+use super::net::{backward, forward, Net, NetConfig, Workspace, N_TRUNK};
+use super::optim::Adam;
+
+/// Features after the heightmap: utilization, seen volume, buffered volume.
+pub const EXTRA_FEATURES: usize = 3;
+
+/// Prior item sizes whose places are features (the most frequent first; padded with 0).
+pub const PRIOR_SLOTS: usize = 64;
+
+/// Length of the feature vector for a heightmap of `cells` cells.
+pub fn feature_len(cells: usize) -> usize {
+    cells + EXTRA_FEATURES + PRIOR_SLOTS
+}
+
+/// Writes the features of a state into `out` (length [`feature_len`]): the heights over the
+/// bin height, the utilization, the seen and buffered volumes, then for each prior item size
+/// the number of places it fits over the cells (`fits`, up to [`PRIOR_SLOTS`]).
+pub fn features(hm: &Heightmap, uti: f32, seen: f32, buffered: f32, fits: &[f32], out: &mut [f32]) {
+    let h = hm.dims().h as f32;
+    let cells = hm.as_slice();
+    for (o, &v) in out.iter_mut().zip(cells) {
+        *o = v as f32 / h;
+    }
+    let n = cells.len();
+    out[n] = uti;
+    out[n + 1] = seen;
+    out[n + 2] = buffered;
+    let f = &mut out[n + EXTRA_FEATURES..n + EXTRA_FEATURES + PRIOR_SLOTS];
+    f.fill(0.0);
+    for (o, &v) in f.iter_mut().zip(fits) {
+        *o = v;
+    }
+}
+
+/// The value network's shape for `cells` heightmap cells.
+pub fn net_config(cells: usize) -> NetConfig {
+    NetConfig {
+        obs_len: feature_len(cells),
+        hidden: [128, 128, 128, 64, 64],
+        pack_actions: 0,
+        unpack_actions: 0,
+    }
+}
+
+/// A value network with its scratch, reused across calls.
+#[derive(Clone, Debug)]
+pub struct ValueModel {
+    net: Net,
+    ws: Workspace,
+    out: Vec<f32>,
+}
+
+impl ValueModel {
+    pub fn new(net: Net) -> ValueModel {
+        ValueModel {
+            net,
+            ws: Workspace::new(),
+            out: Vec::new(),
+        }
+    }
+
+    pub fn net(&self) -> &Net {
+        &self.net
+    }
+
+    /// Predicted gain of `n` states (`x` row-major `[n][feature_len]`).
+    pub fn predict(&mut self, x: &[f32], n: usize) -> &[f32] {
+        let width = self.net.cfg.head().width;
+        let v = self.net.cfg.head().pack_value;
+        let y = forward(&self.net.cfg, &self.net.params, x, n, &mut self.ws);
+        self.out.clear();
+        self.out.extend(y.chunks_exact(width).map(|r| r[v]));
+        &self.out
+    }
+}
+
+/// Settings of [`fit`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitSettings {
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f32,
+    pub seed: u64,
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        FitSettings {
+            epochs: 8,
+            batch: 256,
+            lr: 1e-3,
+            seed: 0,
+        }
+    }
+}
+
+/// What [`fit`] measured: mean squared errors per epoch on the training and held-out rows, and
+/// the held-out error of always predicting the training mean (the bar to beat).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    pub train_mse: Vec<f64>,
+    pub heldout_mse: Vec<f64>,
+    pub heldout_mse_of_mean: f64,
+}
+
+/// Mean squared error of `model` on rows `rows` of `(x, y)`.
+fn mse(model: &mut ValueModel, x: &[f32], y: &[f32], rows: std::ops::Range<usize>) -> f64 {
+    let f = model.net.cfg.obs_len;
+    let mut total = 0.0;
+    let mut k = rows.start;
+    while k < rows.end {
+        let m = (rows.end - k).min(1024);
+        let p = model.predict(&x[k * f..(k + m) * f], m);
+        total += p
+            .iter()
+            .zip(&y[k..k + m])
+            .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+            .sum::<f64>();
+        k += m;
+    }
+    total / (rows.end - rows.start).max(1) as f64
+}
+
+/// Fits a value network to `(x, y)` by mean squared error with Adam. The last tenth of the rows
+/// is held out for the report (the caller orders rows by episode, so no episode straddles it).
+pub fn fit(x: &[f32], y: &[f32], cells: usize, s: &FitSettings) -> (ValueModel, FitReport) {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    let cfg = net_config(cells);
+    let f = cfg.obs_len;
+    let n = y.len().min(x.len() / f);
+    let split = n - n / 10;
+    let mut model = ValueModel::new(Net::new(cfg.clone(), s.seed));
+    let width = cfg.head().width;
+    let col = cfg.head().pack_value;
+    let mut adam = Adam::new(model.net.params.len());
+    let mut grad = vec![0.0f32; model.net.params.len()];
+    let mut order: Vec<usize> = (0..split).collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed);
+    let mut xb = Vec::new();
+    let mut gb = Vec::new();
+    let mean = y[..split].iter().map(|&v| v as f64).sum::<f64>() / split.max(1) as f64;
+    let mut report = FitReport {
+        heldout_mse_of_mean: y[split..n]
+            .iter()
+            .map(|&v| (v as f64 - mean).powi(2))
+            .sum::<f64>()
+            / (n - split).max(1) as f64,
+        ..FitReport::default()
+    };
+    // Start the output at the mean so the first steps fit the shape, not the offset.
+    let last = cfg.layers()[N_TRUNK];
+    model.net.params[last.b + col] = mean as f32;
+    for epoch in 0..s.epochs {
+        order.shuffle(&mut rng);
+        let lr = s.lr * (1.0 - 0.9 * epoch as f32 / s.epochs.max(1) as f32);
+        for chunk in order.chunks(s.batch.max(1)) {
+            xb.clear();
+            for &r in chunk {
+                xb.extend_from_slice(&x[r * f..(r + 1) * f]);
+            }
+            let m = chunk.len();
+            let out = forward(&cfg, &model.net.params, &xb, m, &mut model.ws);
+            gb.clear();
+            gb.resize(m * width, 0.0);
+            for (i, &r) in chunk.iter().enumerate() {
+                gb[i * width + col] = 2.0 * (out[i * width + col] - y[r]) / m as f32;
+            }
+            grad.fill(0.0);
+            backward(&cfg, &model.net.params, &mut model.ws, &gb, &mut grad);
+            adam.step(&mut model.net.params, &mut grad, lr, 1.0);
+        }
+        report.train_mse.push(mse(&mut model, x, y, 0..split));
+        report.heldout_mse.push(mse(&mut model, x, y, split..n));
+        log::info!(
+            "value epoch {}: train mse {:.5}, held-out {:.5} (mean predictor {:.5})",
+            epoch + 1,
+            report.train_mse[epoch],
+            report.heldout_mse[epoch],
+            report.heldout_mse_of_mean
+        );
+    }
+    (model, report)
+}
+
+/// A value network on disk: JSON of its shape, parameters and how it was made.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ValueFile {
+    pub net: NetConfig,
+    pub params: Vec<f32>,
+    /// The command's settings and the fit report.
+    pub meta: serde_json::Value,
+}
+
+/// Errors of reading a value network.
+#[derive(Debug, thiserror::Error)]
+pub enum ValueError {
+    #[error("not a value network file: {0}")]
+    Format(#[from] serde_json::Error),
+    #[error("value network has {got} parameters, its shape needs {want}")]
+    Params { got: usize, want: usize },
+    #[error("value network takes {got} features, a {cells}-cell heightmap gives {want}")]
+    Shape {
+        got: usize,
+        want: usize,
+        cells: usize,
+    },
+    #[error("value network has a non-finite parameter")]
+    NonFinite,
+}
+
+impl ValueFile {
+    pub fn of(model: &ValueModel, meta: serde_json::Value) -> ValueFile {
+        ValueFile {
+            net: model.net.cfg.clone(),
+            params: model.net.params.clone(),
+            meta,
+        }
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        serde_json::to_vec(self).unwrap_or_default()
+    }
+
+    /// Parses and checks a file for a heightmap of `cells` cells.
+    pub fn model_from_bytes(bytes: &[u8], cells: usize) -> Result<ValueModel, ValueError> {
+        let f: ValueFile = serde_json::from_slice(bytes)?;
+        if f.params.len() != f.net.n_params() {
+            return Err(ValueError::Params {
+                got: f.params.len(),
+                want: f.net.n_params(),
+            });
+        }
+        if f.net.obs_len != feature_len(cells) {
+            return Err(ValueError::Shape {
+                got: f.net.obs_len,
+                want: feature_len(cells),
+                cells,
+            });
+        }
+        if f.params.iter().any(|p| !p.is_finite()) {
+            return Err(ValueError::NonFinite);
+        }
+        Ok(ValueModel::new(Net {
+            cfg: f.net,
+            params: f.params,
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::BinDims;
+
+    /// Random heightmaps whose target is a nonlinear function of them.
+    fn toy(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let dims = BinDims::STANDARD;
+        let f = feature_len(dims.cells());
+        let mut x = vec![0.0; n * f];
+        let mut y = Vec::with_capacity(n);
+        let mut hm = Heightmap::new(dims);
+        for r in 0..n {
+            for i in 0..dims.l as usize {
+                for j in 0..dims.w as usize {
+                    hm.set(i, j, rng.random_range(0..=dims.h));
+                }
+            }
+            let uti = rng.random_range(0.0..1.0f32);
+            features(&hm, uti, uti, 0.0, &[0.5], &mut x[r * f..(r + 1) * f]);
+            // What is left above the highest column, times what is not yet packed.
+            y.push((1.0 - hm.max() as f32 / dims.h as f32) * (1.0 - uti));
+        }
+        (x, y)
+    }
+
+    #[test]
+    fn the_features_are_the_heightmap_and_the_volumes() {
+        let dims = BinDims::STANDARD;
+        let mut hm = Heightmap::new(dims);
+        hm.set(0, 1, 5);
+        let mut out = vec![9.0; feature_len(dims.cells())];
+        features(&hm, 0.25, 0.5, 0.125, &[0.75, 0.5], &mut out);
+        assert_eq!(out[1], 0.5);
+        assert_eq!(out[0], 0.0);
+        let n = dims.cells();
+        assert_eq!(&out[n..n + 5], &[0.25, 0.5, 0.125, 0.75, 0.5]);
+        assert!(out[n + 5..].iter().all(|&v| v == 0.0));
+    }
+
+    /// The fit beats the mean predictor by far on a function it can learn, and the same seed
+    /// gives the same network.
+    #[test]
+    fn the_fit_learns_a_function_of_the_state() {
+        let (x, y) = toy(3000, 1);
+        let s = FitSettings {
+            epochs: 6,
+            ..FitSettings::default()
+        };
+        let (model, report) = fit(&x, &y, BinDims::STANDARD.cells(), &s);
+        let last = *report.heldout_mse.last().unwrap();
+        assert!(
+            last < 0.5 * report.heldout_mse_of_mean,
+            "{last} vs {}",
+            report.heldout_mse_of_mean
+        );
+        let (again, _) = fit(&x, &y, BinDims::STANDARD.cells(), &s);
+        assert_eq!(model.net().params, again.net().params);
+    }
+
+    #[test]
+    fn a_value_file_round_trips_and_bad_ones_are_refused() {
+        let cells = BinDims::STANDARD.cells();
+        let mut m = ValueModel::new(Net::new(net_config(cells), 3));
+        let (x, _) = toy(4, 2);
+        let want = m.predict(&x, 4).to_vec();
+        let bytes = ValueFile::of(&m, serde_json::json!({"k": 1})).to_bytes();
+        let mut back = ValueFile::model_from_bytes(&bytes, cells).unwrap();
+        assert_eq!(back.predict(&x, 4), &want[..]);
+        assert!(matches!(
+            ValueFile::model_from_bytes(&bytes, 64),
+            Err(ValueError::Shape { .. })
+        ));
+        assert!(matches!(
+            ValueFile::model_from_bytes(b"{\"net\":1}", cells),
+            Err(ValueError::Format(_))
+        ));
+        let mut f: ValueFile = serde_json::from_slice(&bytes).unwrap();
+        f.params[7] = f32::NAN;
+        let nan = serde_json::to_vec(&f).unwrap();
+        // serde_json writes NaN as null, which is not an f32: refused either way.
+        assert!(ValueFile::model_from_bytes(&nan, cells).is_err());
+        f.params.pop();
+        f.params[7] = 0.0;
+        assert!(matches!(
+            ValueFile::model_from_bytes(&serde_json::to_vec(&f).unwrap(), cells),
+            Err(ValueError::Params { .. })
+        ));
+    }
+}
