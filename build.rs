@@ -15,8 +15,9 @@ fn main() {
     embed_models();
 }
 
-/// Writes `OUT_DIR/embedded_models.rs`: a slice of (file stem, bytes) for every `models/*.onnx`,
-/// empty when there is none (the binary then asks for `--model`).
+/// Writes `OUT_DIR/embedded_models.rs` and `OUT_DIR/embedded_values.rs`: slices of (file stem,
+/// bytes) for every `models/*.onnx` (PUN) and `models/*.pval` (learned values), empty when
+/// there is none (the binary then asks for `--model`, or plays without a value).
 fn embed_models() {
     println!("cargo:rerun-if-changed=models");
     // Checkouts with the same layout sharing one CARGO_TARGET_DIR share this script's output
@@ -24,6 +25,11 @@ fn embed_models() {
     // models/ would look unchanged and its list would be reused. The directory cargo runs in
     // tells the checkouts apart.
     println!("cargo:rerun-if-env-changed=PWD");
+    embed("onnx", "embedded_models.rs");
+    embed("pval", "embedded_values.rs");
+}
+
+fn embed(ext: &str, out_name: &str) {
     // The manifest directory of this run, not the one this script was compiled in: the compiled
     // script is shared too, and a clone it was built in may be gone.
     let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| ".".into());
@@ -31,7 +37,7 @@ fn embed_models() {
     let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(&dir)
         .map(|rd| {
             rd.filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x == "onnx"))
+                .filter(|p| p.extension().is_some_and(|x| x == ext))
                 .collect()
         })
         .unwrap_or_default();
@@ -49,7 +55,7 @@ fn embed_models() {
     }
     code.push(']');
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR").unwrap_or_else(|_| ".".into()));
-    if let Err(e) = std::fs::write(out.join("embedded_models.rs"), code) {
-        println!("cargo:warning=cannot write embedded_models.rs: {e}");
+    if let Err(e) = std::fs::write(out.join(out_name), code) {
+        println!("cargo:warning=cannot write {out_name}: {e}");
     }
 }

@@ -11,6 +11,7 @@ use planner::geometry::{Item, Orientation, Placement};
 use planner::heuristics;
 use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, UnpackRule};
 use planner::pun::search::Scoring;
+use planner::pun::value::ValueModel;
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use std::sync::Arc;
 use std::time::Duration;
@@ -38,6 +39,8 @@ pub struct SearchSpec {
     pub k: usize,
     pub scoring: Scoring,
     pub prior: ItemPrior,
+    /// A learned state value added to the room score, and its weight.
+    pub value: Option<(ValueModel, f32)>,
 }
 
 /// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
@@ -74,13 +77,11 @@ impl PlannerSpec {
                     .search
                     .as_ref()
                     .ok_or_else(|| PlannerError::NoSearch(self.policy.clone()))?;
-                return Ok(Box::new(SearchAgent::new(
-                    agent,
-                    s.scoring,
-                    s.prior.clone(),
-                    s.k,
-                    Vec::new(),
-                )));
+                let a = SearchAgent::new(agent, s.scoring, s.prior.clone(), s.k, Vec::new());
+                return Ok(Box::new(match &s.value {
+                    Some((m, w)) => a.with_value(m.clone(), *w),
+                    None => a,
+                }));
             }
             return Ok(Box::new(agent));
         }

@@ -16,6 +16,7 @@ use planner::dataset::{DatasetKind, Sequence};
 use planner::geometry::BinDims;
 use planner::mdp::{run_episode, Agent as _, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
 use planner::metrics::EpisodeResult;
+use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -54,12 +55,16 @@ pub struct PunArgs {
     /// pun-search: heuristics whose placements are tried too (comma-separated, e.g. floor,hm).
     #[arg(long, default_value = "")]
     pub search_with: String,
-    /// pun-search: a learned state value (`cell value`) added to the room score.
+    /// pun-search: a learned state value (`cell value`) added to the room score; default: the
+    /// embedded one for the dataset (`models/pun-<dataset>.pval`).
     #[arg(long)]
     pub value: Option<PathBuf>,
-    /// pun-search: the weight of `--value` next to the room score.
-    #[arg(long, default_value_t = 1.0)]
+    /// pun-search: the weight of the value next to the room score.
+    #[arg(long, default_value_t = planner::pun::search::VALUE_WEIGHT)]
     pub value_weight: f32,
+    /// pun-search: no learned value (the room score alone).
+    #[arg(long)]
+    pub no_value: bool,
 }
 
 impl Default for PunArgs {
@@ -75,7 +80,8 @@ impl Default for PunArgs {
             search_score: "room".into(),
             search_with: String::new(),
             value: None,
-            value_weight: 1.0,
+            value_weight: planner::pun::search::VALUE_WEIGHT,
+            no_value: false,
         }
     }
 }
@@ -86,17 +92,68 @@ pub fn is_pun(name: &str) -> bool {
 }
 
 /// The lookahead of `pun-search`: its item prior is the item distribution of 300 generated
-/// sequences of the dataset (DATA-1 for a file of sequences or the real cell).
+/// sequences of the dataset (DATA-1 for a file of sequences or the real cell), its learned value
+/// the one made for that dataset.
 pub fn search_spec(
     args: &PunArgs,
     kind: Option<DatasetKind>,
     dims: BinDims,
 ) -> anyhow::Result<SearchSpec> {
+    let kind = kind.unwrap_or(DatasetKind::Data1);
     Ok(SearchSpec {
         k: args.search_k,
         scoring: args.search_score.parse().map_err(anyhow::Error::msg)?,
-        prior: ItemPrior::generated(kind.unwrap_or(DatasetKind::Data1), dims, 300, 64),
+        prior: ItemPrior::generated(kind, dims, 300, 64),
+        value: value_model(args, kind, dims)?,
     })
+}
+
+/// The learned value `args` name, or the embedded one for `kind`; none with `--no-value` or
+/// when none was embedded. Its features follow the dataset's item prior, so a file made for
+/// another dataset is refused.
+pub fn value_model(
+    args: &PunArgs,
+    kind: DatasetKind,
+    dims: BinDims,
+) -> anyhow::Result<Option<(ValueModel, f32)>> {
+    if args.no_value {
+        return Ok(None);
+    }
+    let bytes: std::borrow::Cow<'static, [u8]> = match &args.value {
+        Some(p) => std::fs::read(p)
+            .map_err(|e| anyhow!("cannot read --value {}: {e}", p.display()))?
+            .into(),
+        None => match default_value(kind) {
+            Some(b) => b.into(),
+            None => return Ok(None),
+        },
+    };
+    let file = ValueFile::from_bytes(&bytes).map_err(|e| anyhow!("value network: {e}"))?;
+    if let Some(d) = file.meta.get("dataset").and_then(|d| d.as_str()) {
+        if d != kind.name() {
+            bail!(
+                "the value network was made for {d}, the lookahead's item prior is {}",
+                kind.name()
+            );
+        }
+    }
+    let model = ValueFile::model_from_bytes(&bytes, dims.cells())
+        .map_err(|e| anyhow!("value network: {e}"))?;
+    Ok(Some((model, args.value_weight)))
+}
+
+/// The value networks `build.rs` embedded: (file stem, bytes).
+pub fn embedded_values() -> &'static [(&'static str, &'static [u8])] {
+    include!(concat!(env!("OUT_DIR"), "/embedded_values.rs"))
+}
+
+/// The embedded value network for a dataset (`models/pun-<dataset>.pval`).
+pub fn default_value(kind: DatasetKind) -> Option<&'static [u8]> {
+    let name = format!("pun-{}", kind.name());
+    embedded_values()
+        .iter()
+        .find(|(s, _)| *s == name)
+        .map(|(_, b)| *b)
 }
 
 /// PUN with the lookahead (`pun-search`).
@@ -115,14 +172,8 @@ pub fn search_agent(
         helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
     }
     let agent = SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers);
-    Ok(match &args.value {
-        Some(p) => {
-            let bytes = std::fs::read(p)
-                .map_err(|e| anyhow!("cannot read --value {}: {e}", p.display()))?;
-            let model = planner::pun::value::ValueFile::model_from_bytes(&bytes, env.dims.cells())
-                .map_err(|e| anyhow!("--value {}: {e}", p.display()))?;
-            agent.with_value(model, args.value_weight)
-        }
+    Ok(match spec.value {
+        Some((m, w)) => agent.with_value(m, w),
         None => agent,
     })
 }

@@ -99,7 +99,9 @@ pub fn run(args: ValueArgs) -> anyhow::Result<()> {
         "dataset": kind.name(), "episodes": args.episodes, "seed": args.seed,
         "buffer": args.buffer, "states": y.len(), "policy_uti": uti, "explore": args.explore,
         "fit": settings, "report": report,
-        "played_with_value": args.pun.value.as_ref().map(|p| p.display().to_string()),
+        "played_with_value": if args.pun.no_value { "none".to_string() } else {
+            args.pun.value.as_ref().map_or("embedded".to_string(), |p| p.display().to_string())
+        },
     });
     std::fs::write(&args.out, ValueFile::of(&model, meta).to_bytes())
         .with_context(|| format!("writing {}", args.out.display()))?;

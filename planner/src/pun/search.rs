@@ -133,6 +133,7 @@ pub struct SearchAgent {
     chain_nodes: usize,
     /// A learned value of the state after a placement, and its weight next to the room score.
     value: Option<(ValueModel, f32)>,
+    value_in_chain: bool,
     /// Features of the state after each placement the room lookahead chose (training data).
     record: Option<Vec<f32>>,
     vx: Vec<f32>,
@@ -172,6 +173,7 @@ impl SearchAgent {
             cands: Vec::new(),
             chain_nodes: CHAIN_NODES,
             value: None,
+            value_in_chain: std::env::var("CELL_VALUE_CHAIN").map_or(true, |v| v != "0"),
             record: None,
             vx: Vec::new(),
             scores: Vec::new(),
@@ -247,6 +249,12 @@ impl SearchAgent {
             let mut scored: Vec<(f32, usize)> = Vec::new();
             for bit in env.pack_mask().iter() {
                 if let Some(v) = self.score(env, bit, next) {
+                    // The last known item: the plan's leaf is the state after it.
+                    let v = if last && self.value_in_chain {
+                        v + self.probe_value(env)
+                    } else {
+                        v
+                    };
                     scored.push((v, bit));
                 }
             }
@@ -289,6 +297,20 @@ impl SearchAgent {
             }
         }
         total
+    }
+
+    /// The weighted learned value of the probe bin after a placement of the current item (0
+    /// without a value), with [`Self::fits`] as [`Self::score`] left them for the prior.
+    fn probe_value(&mut self, env: &PackUnpackEnv) -> f32 {
+        let (Some((model, w)), Some(p)) = (self.value.as_mut(), self.probe.as_ref()) else {
+            return 0.0;
+        };
+        let (seen, buffered) = seen_and_buffered(env);
+        self.vx.clear();
+        self.vx.resize(value::feature_len(p.dims().cells()), 0.0);
+        let uti = p.utilization() as f32;
+        value::features(p.heightmap(), uti, seen, buffered, &self.fits, &mut self.vx);
+        *w * model.predict(&self.vx, 1).first().copied().unwrap_or(0.0)
     }
 
     /// [`Self::fits`] on the probe bin: places per prior item over the cells.
@@ -389,6 +411,10 @@ fn seen_and_buffered(env: &PackUnpackEnv) -> (f32, f32) {
     let buffered: u32 = env.buffer().iter().map(|s| s.item.volume()).sum();
     (seen as f32 / total, buffered as f32 / total)
 }
+
+/// Weight of the learned value ([`super::value`]) next to the room score, chosen on held-back
+/// generated sequences (models/MODEL_CARD.md).
+pub const VALUE_WEIGHT: f32 = 3.0;
 
 /// Node budget of the chain planner per decision.
 pub const CHAIN_NODES: usize = 100;

@@ -196,20 +196,28 @@ pub fn fit(x: &[f32], y: &[f32], cells: usize, s: &FitSettings) -> (ValueModel, 
     (model, report)
 }
 
-/// A value network on disk: JSON of its shape, parameters and how it was made.
+/// A value network on disk: the 8 bytes `PUNVAL01`, a little-endian u64 header length, the
+/// JSON header (its shape and how it was made), then the parameters as little-endian f32.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ValueFile {
     pub net: NetConfig,
-    pub params: Vec<f32>,
     /// The command's settings and the fit report.
     pub meta: serde_json::Value,
+    #[serde(skip)]
+    pub params: Vec<f32>,
 }
+
+const MAGIC: &[u8; 8] = b"PUNVAL01";
 
 /// Errors of reading a value network.
 #[derive(Debug, thiserror::Error)]
 pub enum ValueError {
-    #[error("not a value network file: {0}")]
-    Format(#[from] serde_json::Error),
+    #[error("not a value network file (no PUNVAL01 header)")]
+    Magic,
+    #[error("value network file is truncated")]
+    Truncated,
+    #[error("value network header: {0}")]
+    Header(#[from] serde_json::Error),
     #[error("value network has {got} parameters, its shape needs {want}")]
     Params { got: usize, want: usize },
     #[error("value network takes {got} features, a {cells}-cell heightmap gives {want}")]
@@ -232,18 +240,51 @@ impl ValueFile {
     }
 
     pub fn to_bytes(&self) -> Vec<u8> {
-        serde_json::to_vec(self).unwrap_or_default()
+        let header = serde_json::to_vec(self).unwrap_or_default();
+        let mut out = Vec::with_capacity(16 + header.len() + 4 * self.params.len());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        out.extend_from_slice(&header);
+        for p in &self.params {
+            out.extend_from_slice(&p.to_le_bytes());
+        }
+        out
+    }
+
+    /// Parses a file, without checking it against a bin.
+    pub fn from_bytes(bytes: &[u8]) -> Result<ValueFile, ValueError> {
+        if bytes.get(..8) != Some(&MAGIC[..]) {
+            return Err(ValueError::Magic);
+        }
+        let len = bytes
+            .get(8..16)
+            .and_then(|b| b.try_into().ok())
+            .map(u64::from_le_bytes)
+            .ok_or(ValueError::Truncated)?;
+        let end = usize::try_from(len)
+            .ok()
+            .and_then(|l| l.checked_add(16))
+            .filter(|&e| e <= bytes.len())
+            .ok_or(ValueError::Truncated)?;
+        let mut f: ValueFile = serde_json::from_slice(&bytes[16..end])?;
+        let body = &bytes[end..];
+        let want = f.net.n_params();
+        if body.len() != 4 * want {
+            return Err(ValueError::Params {
+                got: body.len() / 4,
+                want,
+            });
+        }
+        f.params = body
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        Ok(f)
     }
 
     /// Parses and checks a file for a heightmap of `cells` cells.
     pub fn model_from_bytes(bytes: &[u8], cells: usize) -> Result<ValueModel, ValueError> {
-        let f: ValueFile = serde_json::from_slice(bytes)?;
-        if f.params.len() != f.net.n_params() {
-            return Err(ValueError::Params {
-                got: f.params.len(),
-                want: f.net.n_params(),
-            });
-        }
+        let f = ValueFile::from_bytes(bytes)?;
         if f.net.obs_len != feature_len(cells) {
             return Err(ValueError::Shape {
                 got: f.net.obs_len,
@@ -337,19 +378,23 @@ mod tests {
             Err(ValueError::Shape { .. })
         ));
         assert!(matches!(
-            ValueFile::model_from_bytes(b"{\"net\":1}", cells),
-            Err(ValueError::Format(_))
+            ValueFile::model_from_bytes(b"{}", cells),
+            Err(ValueError::Magic)
         ));
-        let mut f: ValueFile = serde_json::from_slice(&bytes).unwrap();
-        f.params[7] = f32::NAN;
-        let nan = serde_json::to_vec(&f).unwrap();
-        // serde_json writes NaN as null, which is not an f32: refused either way.
-        assert!(ValueFile::model_from_bytes(&nan, cells).is_err());
-        f.params.pop();
-        f.params[7] = 0.0;
         assert!(matches!(
-            ValueFile::model_from_bytes(&serde_json::to_vec(&f).unwrap(), cells),
+            ValueFile::model_from_bytes(&bytes[..bytes.len() - 3], cells),
             Err(ValueError::Params { .. })
+        ));
+        assert!(matches!(
+            ValueFile::model_from_bytes(&bytes[..20], cells),
+            Err(ValueError::Truncated)
+        ));
+        let mut f = ValueFile::from_bytes(&bytes).unwrap();
+        assert_eq!(f.meta, serde_json::json!({"k": 1}));
+        f.params[7] = f32::NAN;
+        assert!(matches!(
+            ValueFile::model_from_bytes(&f.to_bytes(), cells),
+            Err(ValueError::NonFinite)
         ));
     }
 }
