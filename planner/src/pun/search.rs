@@ -702,4 +702,117 @@ mod tests {
         println!("chains left to the network {a:.3}, planned {b:.3}");
         assert!(b > a + 0.02, "{b} vs {a}");
     }
+
+    /// A value network that predicts minus the heightmap's sum (over the bin height): one
+    /// hidden unit carries the sum through the ReLU trunk.
+    fn minus_height_sum(cells: usize) -> ValueModel {
+        let cfg = value::net_config(cells);
+        let mut net = super::super::net::Net::new(cfg.clone(), 0);
+        net.params.fill(0.0);
+        let layers = cfg.layers();
+        for i in 0..cells {
+            net.params[layers[0].w + i * layers[0].outputs] = 1.0;
+        }
+        for d in &layers[1..super::super::net::N_TRUNK] {
+            net.params[d.w] = 1.0;
+        }
+        let head = layers[super::super::net::N_TRUNK];
+        net.params[head.w + cfg.head().pack_value] = -1.0;
+        ValueModel::new(net)
+    }
+
+    /// With a value that dominates the room score, the lookahead takes the candidate whose
+    /// state the value rates best: here the placement that leaves the lowest heightmap.
+    #[test]
+    fn a_dominant_value_picks_the_state_it_rates_best() {
+        let cfg = EnvConfig {
+            buffer: 4,
+            ..stuck_only(2)
+        };
+        let cells = cfg.dims.cells();
+        let prior = ItemPrior::generated(DatasetKind::Data2, cfg.dims, 20, 64);
+        let mut agent = SearchAgent::new(untrained(&cfg), Scoring::Room, prior, 400, Vec::new())
+            .with_value(minus_height_sum(cells), 1000.0)
+            .with_chain_nodes(0);
+        let mut env = PackUnpackEnv::new(cfg);
+        let seq = generate_many(DatasetKind::Data2, cfg.dims, 4700, 1).remove(0);
+        env.reset(seq);
+        agent.reset(&env);
+        let mut checked = 0;
+        while !env.is_done() && env.next_index() + 1 < env.expected() {
+            let Some(a) = agent.act(&env) else { break };
+            let cur = env.current().expect("an item to pack").item;
+            let sum_after = |x: u8, y: u8, o| {
+                let mut b = env.bin().clone();
+                let p = b.placement_at(cur.oriented(o), o, x, y)?;
+                b.place(cur, 0, p).ok()?;
+                Some(b.heightmap().sum())
+            };
+            if env.buffer().is_empty() && env.pack_mask().count() > 1 {
+                let best = env
+                    .pack_mask()
+                    .iter()
+                    .filter_map(|bit| match pack_action_of_bit(cfg.dims, bit) {
+                        Action::Pack { x, y, o } => sum_after(x, y, o),
+                        _ => None,
+                    })
+                    .min()
+                    .expect("feasible placements");
+                let Action::Pack { x, y, o } = a else {
+                    panic!("a pack was expected, got {a:?}")
+                };
+                assert_eq!(sum_after(x, y, o), Some(best), "at step {}", env.steps());
+                checked += 1;
+            }
+            env.step(a).unwrap();
+        }
+        assert!(checked >= 5, "only {checked} decisions checked");
+    }
+
+    /// A value that rates every state the same changes no decision, and recording writes one
+    /// row of features per placement the lookahead chose: heights within the bin, the
+    /// utilization after the placement.
+    #[test]
+    fn a_constant_value_changes_nothing_and_recording_writes_the_chosen_states() {
+        let cfg = EnvConfig {
+            buffer: 4,
+            ..stuck_only(2)
+        };
+        let cells = cfg.dims.cells();
+        let f = value::feature_len(cells);
+        let prior = ItemPrior::generated(DatasetKind::Data2, cfg.dims, 20, 64);
+        let mut plain =
+            SearchAgent::new(untrained(&cfg), Scoring::Room, prior.clone(), 32, Vec::new())
+                .recording();
+        let mut net = super::super::net::Net::new(value::net_config(cells), 1);
+        net.params.fill(0.0);
+        let head = value::net_config(cells).layers()[super::super::net::N_TRUNK];
+        net.params[head.b] = 0.5;
+        let mut constant = SearchAgent::new(untrained(&cfg), Scoring::Room, prior, 32, Vec::new())
+            .with_value(ValueModel::new(net), 3.0);
+        let mut rows = 0;
+        for seq in generate_many(DatasetKind::Data2, cfg.dims, 4600, 4) {
+            let mut a = PackUnpackEnv::new(cfg);
+            let mut b = PackUnpackEnv::new(cfg);
+            a.reset(seq.clone());
+            b.reset(seq);
+            plain.reset(&a);
+            constant.reset(&b);
+            while !a.is_done() {
+                let x = plain.act(&a);
+                assert_eq!(x, constant.act(&b));
+                let Some(x) = x else { break };
+                a.step(x).unwrap();
+                b.step(x).unwrap();
+                let rec = plain.take_recorded();
+                assert_eq!(rec.len() % f, 0);
+                if let Some(row) = rec.chunks_exact(f).last() {
+                    rows += 1;
+                    assert!(row[..cells].iter().all(|&h| (0.0..=1.0).contains(&h)));
+                    assert!((row[cells] - a.bin().utilization() as f32).abs() < 1e-6);
+                }
+            }
+        }
+        assert!(rows > 10, "{rows} rows");
+    }
 }

@@ -324,8 +324,9 @@ mod tests {
             }
             let uti = rng.random_range(0.0..1.0f32);
             features(&hm, uti, uti, 0.0, &[0.5], &mut x[r * f..(r + 1) * f]);
-            // What is left above the highest column, times what is not yet packed.
-            y.push((1.0 - hm.max() as f32 / dims.h as f32) * (1.0 - uti));
+            // The mean height times what is not yet packed.
+            let mean = hm.sum() as f32 / (dims.cells() as f32 * dims.h as f32);
+            y.push(mean * (1.0 - uti));
         }
         (x, y)
     }
