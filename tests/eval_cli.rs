@@ -91,3 +91,53 @@ fn bad_arguments_are_clear_errors() {
     assert!(!ok);
     assert!(err.contains("big.txt:2: item 2"), "{err}");
 }
+
+/// `cell value` collects states from pun-search's episodes, fits a value and writes a file
+/// that `cell eval --value` plays with; the same file is refused for another dataset, whose
+/// item prior its features do not follow.
+#[test]
+fn a_value_made_by_cell_value_plays_in_eval() {
+    let dir = std::env::temp_dir().join(format!("cell-value-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let out = dir.join("v.pval");
+    let run = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args([
+            "value",
+            "--dataset",
+            "data2",
+            "--no-value",
+            "--episodes",
+            "3",
+        ])
+        .args(["--epochs", "1", "--buffer", "4", "--out"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("cell runs");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.contains("states "), "{stdout}");
+    let v = out.to_str().expect("utf8");
+    let common = ["--policy", "pun-search", "--limit", "2", "--buffer", "4"];
+    let (ok, table, err) = eval(
+        &[
+            &common[..],
+            &["--dataset", "data2", "--generated", "--value", v],
+        ]
+        .concat(),
+        "1",
+    );
+    assert!(ok, "{err}");
+    assert!(table.contains("pun-search"), "{table}");
+    let (ok, _, err) = eval(
+        &[&common[..], &["--dataset", "data3", "--value", v]].concat(),
+        "1",
+    );
+    assert!(!ok);
+    assert!(err.contains("made for data2"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -14,6 +14,7 @@ use planner::pun::net::{Net, NetConfig};
 use planner::pun::onnx::{export_f32, export_int8, Calibration};
 use planner::pun::search::{ItemPrior, Scoring, SearchAgent};
 use planner::pun::train::{TrainConfig, Trainer};
+use planner::pun::value::ValueFile;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -140,7 +141,8 @@ fn bench_decisions(c: &mut Criterion) {
 
 /// pun-search as `cell eval` plays it (the DATA-2 model, stuck-only unpacking two deep, at
 /// most 2 unpacks per item, B = 12): every decision of 60 generated DATA-2 bins timed, and
-/// apart those the chain planner takes (an item in the buffer, or the current one stuck).
+/// apart those the chain planner takes (an item in the buffer, or the current one stuck); with
+/// the shipped learned value (`models/pun-data2.pval`, the default) and without it, side by side.
 fn whole_episodes() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     let Ok(bytes) = std::fs::read(dir.join("pun-data2.onnx")) else {
@@ -156,47 +158,55 @@ fn whole_episodes() {
         min_item_side: 2,
         ..EnvConfig::default()
     };
-    let mut agent = SearchAgent::new(
-        PunAgent::from_onnx(&bytes, cfg.dims, false).expect("DATA-2 model"),
-        Scoring::Room,
-        ItemPrior::generated(DatasetKind::Data2, cfg.dims, 300, 64),
-        32,
-        Vec::new(),
-    );
-    let mut all = Vec::new();
-    let mut chains = Vec::new();
-    let mut env = PackUnpackEnv::new(cfg);
-    for seq in dataset::generate_many(DatasetKind::Data2, cfg.dims, 6_000, 60) {
-        env.reset(seq);
-        agent.reset(&env);
-        while !env.is_done() {
-            let chain = !env.buffer().is_empty() || env.pack_mask().is_empty();
-            let s = Instant::now();
-            let a = agent.act(&env);
-            let t = s.elapsed();
-            all.push(t);
-            if chain {
-                chains.push(t);
-            }
-            match a {
-                Some(a) if env.step(a).is_ok() => {}
-                _ => break,
-            }
-        }
-    }
-    for (name, mut t) in [("every decision", all), ("chain decisions", chains)] {
-        t.sort();
-        let p = |q: f64| t[((t.len() as f64 * q) as usize).min(t.len().saturating_sub(1))];
-        if t.is_empty() {
-            continue;
-        }
-        println!(
-            "pun-search whole DATA-2 episodes, {name}: p50 {:?} p99 {:?} max {:?} ({} decisions)",
-            p(0.5),
-            p(0.99),
-            t[t.len() - 1],
-            t.len()
+    let value = std::fs::read(dir.join("pun-data2.pval"))
+        .ok()
+        .and_then(|b| ValueFile::model_from_bytes(&b, cfg.dims.cells()).ok());
+    for (label, value) in [("room only", None), ("with the value", value)] {
+        let mut agent = SearchAgent::new(
+            PunAgent::from_onnx(&bytes, cfg.dims, false).expect("DATA-2 model"),
+            Scoring::Room,
+            ItemPrior::generated(DatasetKind::Data2, cfg.dims, 300, 64),
+            32,
+            Vec::new(),
         );
+        if let Some(v) = value {
+            agent = agent.with_value(v, planner::pun::search::VALUE_WEIGHT);
+        }
+        let mut all = Vec::new();
+        let mut chains = Vec::new();
+        let mut env = PackUnpackEnv::new(cfg);
+        for seq in dataset::generate_many(DatasetKind::Data2, cfg.dims, 6_000, 60) {
+            env.reset(seq);
+            agent.reset(&env);
+            while !env.is_done() {
+                let chain = !env.buffer().is_empty() || env.pack_mask().is_empty();
+                let s = Instant::now();
+                let a = agent.act(&env);
+                let t = s.elapsed();
+                all.push(t);
+                if chain {
+                    chains.push(t);
+                }
+                match a {
+                    Some(a) if env.step(a).is_ok() => {}
+                    _ => break,
+                }
+            }
+        }
+        for (name, mut t) in [("every decision", all), ("chain decisions", chains)] {
+            t.sort();
+            let p = |q: f64| t[((t.len() as f64 * q) as usize).min(t.len().saturating_sub(1))];
+            if t.is_empty() {
+                continue;
+            }
+            println!(
+                "pun-search ({label}) whole DATA-2 episodes, {name}: p50 {:?} p99 {:?} max {:?} ({} decisions)",
+                p(0.5),
+                p(0.99),
+                t[t.len() - 1],
+                t.len()
+            );
+        }
     }
 }
 

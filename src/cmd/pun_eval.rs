@@ -386,4 +386,42 @@ mod tests {
         let real = default_model(None, false).expect("a default without a dataset");
         assert!(planner::pun::onnx::env_of(real).is_some());
     }
+
+    /// Every embedded value network loads for the standard bin and names the dataset it was
+    /// made for; pun-search picks it up by default, leaves it out with `--no-value`, and refuses
+    /// one made for another dataset's prior.
+    #[test]
+    fn embedded_values_load_and_match_their_dataset() {
+        let dims = BinDims::STANDARD;
+        assert!(!embedded_values().is_empty(), "no value network embedded");
+        for (stem, bytes) in embedded_values() {
+            let f = ValueFile::from_bytes(bytes).expect("a value file");
+            let d = f.meta["dataset"].as_str().expect("its dataset");
+            assert_eq!(*stem, format!("pun-{d}"));
+            ValueFile::model_from_bytes(bytes, dims.cells()).expect("loads");
+            let kind = DatasetKind::parse(d).expect("a dataset name");
+            let args = PunArgs::default();
+            assert!(value_model(&args, kind, dims).unwrap().is_some());
+            let off = PunArgs {
+                no_value: true,
+                ..PunArgs::default()
+            };
+            assert!(value_model(&off, kind, dims).unwrap().is_none());
+            let other = [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3]
+                .into_iter()
+                .find(|k| *k != kind)
+                .unwrap();
+            let dir = std::env::temp_dir().join(format!("cell-value-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let path = dir.join(format!("{stem}.pval"));
+            std::fs::write(&path, bytes).unwrap();
+            let foreign = PunArgs {
+                value: Some(path.clone()),
+                ..PunArgs::default()
+            };
+            let err = value_model(&foreign, other, dims).unwrap_err().to_string();
+            assert!(err.contains("made for"), "{err}");
+            let _ = std::fs::remove_file(&path);
+        }
+    }
 }

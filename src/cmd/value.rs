@@ -26,7 +26,7 @@ pub struct ValueArgs {
     #[arg(long, default_value_t = 12)]
     pub buffer: usize,
     /// Training epochs over the collected states.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 6)]
     pub epochs: usize,
     /// Chance per placement of taking a random one of the lookahead's candidates instead of
     /// the best, so the value also learns states off the agent's path.

@@ -781,9 +781,14 @@ mod tests {
         let cells = cfg.dims.cells();
         let f = value::feature_len(cells);
         let prior = ItemPrior::generated(DatasetKind::Data2, cfg.dims, 20, 64);
-        let mut plain =
-            SearchAgent::new(untrained(&cfg), Scoring::Room, prior.clone(), 32, Vec::new())
-                .recording();
+        let mut plain = SearchAgent::new(
+            untrained(&cfg),
+            Scoring::Room,
+            prior.clone(),
+            32,
+            Vec::new(),
+        )
+        .recording();
         let mut net = super::super::net::Net::new(value::net_config(cells), 1);
         net.params.fill(0.0);
         let head = value::net_config(cells).layers()[super::super::net::N_TRUNK];

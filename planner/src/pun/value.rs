@@ -99,7 +99,7 @@ pub struct FitSettings {
 impl Default for FitSettings {
     fn default() -> Self {
         FitSettings {
-            epochs: 8,
+            epochs: 6,
             batch: 256,
             lr: 1e-3,
             seed: 0,
