@@ -50,18 +50,12 @@ pub fn run(args: ValueArgs) -> anyhow::Result<()> {
         .ok_or_else(|| anyhow!("--dataset {}: not data1|data2|data3|rs", args.dataset))?;
     let dims = BinDims::STANDARD;
     let seqs = dataset::generate_many(kind, dims, args.seed, args.episodes);
-    let min_side = seqs
-        .iter()
-        .flatten()
-        .map(|i| i.min_side())
-        .min()
-        .unwrap_or(1);
     let base = EnvConfig {
         dims,
         rule: Rule::Code,
         rotation: false,
         buffer: args.buffer,
-        min_item_side: min_side,
+        min_item_side: kind.min_side(),
         ..EnvConfig::default()
     };
     let bytes = super::pun_eval::model_bytes(&args.pun, Some(kind))?;
