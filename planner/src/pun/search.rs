@@ -133,7 +133,6 @@ pub struct SearchAgent {
     chain_nodes: usize,
     /// A learned value of the state after a placement, and its weight next to the room score.
     value: Option<(ValueModel, f32)>,
-    value_in_chain: bool,
     /// Features of the state after each placement the room lookahead chose (training data).
     record: Option<Vec<f32>>,
     vx: Vec<f32>,
@@ -173,7 +172,6 @@ impl SearchAgent {
             cands: Vec::new(),
             chain_nodes: CHAIN_NODES,
             value: None,
-            value_in_chain: std::env::var("CELL_VALUE_CHAIN").map_or(true, |v| v != "0"),
             record: None,
             vx: Vec::new(),
             scores: Vec::new(),
@@ -250,11 +248,7 @@ impl SearchAgent {
             for bit in env.pack_mask().iter() {
                 if let Some(v) = self.score(env, bit, next) {
                     // The last known item: the plan's leaf is the state after it.
-                    let v = if last && self.value_in_chain {
-                        v + self.probe_value(env)
-                    } else {
-                        v
-                    };
+                    let v = if last { v + self.probe_value(env) } else { v };
                     scored.push((v, bit));
                 }
             }
