@@ -508,12 +508,13 @@ impl Agent for SearchAgent {
         self.scores.clear();
         self.vx.clear();
         for &(_, bit) in &cands {
-            let s = self.score(env, bit, next).unwrap_or(f32::NEG_INFINITY);
-            self.scores.push(s);
+            let scored = self.score(env, bit, next);
+            self.scores.push(scored.unwrap_or(f32::NEG_INFINITY));
             if want_features {
                 let at = self.vx.len();
                 self.vx.resize(at + f, 0.0);
-                if self.probe_after(env, bit).is_some() {
+                // A scored candidate left the probe in its state after the placement.
+                if scored.is_some() || self.probe_after(env, bit).is_some() {
                     if !matches!(next, Next::Prior) {
                         self.prior_fits(env.config());
                     }
