@@ -141,3 +141,63 @@ fn a_value_made_by_cell_value_plays_in_eval() {
     assert!(err.contains("made for data2"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `cell value --branch-p` plays alternatives out beside the chosen placements and saves the
+/// states with their groups; a refit on two copies of that file sees twice the states and can
+/// start from the first fit; paired rollouts with exploration are refused.
+#[test]
+fn paired_rollouts_are_collected_saved_and_refit() {
+    let dir = std::env::temp_dir().join(format!("cell-value-pairs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let value = |args: &[&str]| {
+        let run = Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args(["value", "--dataset", "data2", "--no-value", "--buffer", "4"])
+            .args(["--epochs", "1"])
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("cell runs");
+        let out = String::from_utf8_lossy(&run.stdout).to_string();
+        let err = String::from_utf8_lossy(&run.stderr).to_string();
+        (run.status.success(), out, err)
+    };
+    let states = |out: &str| -> usize {
+        out.split("states ")
+            .nth(1)
+            .and_then(|s| s.split(',').next())
+            .and_then(|s| s.trim().parse().ok())
+            .unwrap_or(0)
+    };
+    let p = |name: &str| dir.join(name).to_str().expect("utf8").to_string();
+    let (ok, out, err) = value(&[
+        "--episodes",
+        "2",
+        "--explore",
+        "0",
+        "--branch-p",
+        "1",
+        "--save-data",
+        &p("d.bin"),
+        "--out",
+        &p("a.pval"),
+    ]);
+    assert!(ok, "{err}");
+    let n = states(&out);
+    assert!(n > 0, "{out}");
+    let (ok, out, err) = value(&[
+        "--data",
+        &p("d.bin"),
+        "--data",
+        &p("d.bin"),
+        "--init",
+        &p("a.pval"),
+        "--out",
+        &p("b.pval"),
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(states(&out), 2 * n, "{out}");
+    let (ok, _, err) = value(&["--episodes", "1", "--branch-p", "1", "--out", &p("c.pval")]);
+    assert!(!ok);
+    assert!(err.contains("--explore 0"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

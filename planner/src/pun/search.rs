@@ -142,6 +142,9 @@ pub struct SearchAgent {
     /// Recording only: the chance of taking a random candidate instead of the best, and its
     /// random source (seeded per episode by [`SearchAgent::explore`]).
     explore: Option<(f32, rand_chacha::ChaCha8Rng)>,
+    /// The candidates of the last decision the room lookahead made, with their scores (empty
+    /// when the last decision was not one), for collecting paired rollouts.
+    last_room: Vec<(f32, usize)>,
     name: String,
 }
 
@@ -177,6 +180,7 @@ impl SearchAgent {
             scores: Vec::new(),
             fits: Vec::new(),
             explore: None,
+            last_room: Vec::new(),
             name,
         }
     }
@@ -201,9 +205,39 @@ impl SearchAgent {
         self.explore = Some((eps, rand_chacha::ChaCha8Rng::seed_from_u64(seed)));
     }
 
+    /// How many feature rows are recorded and not yet taken.
+    pub fn recorded_rows(&self) -> usize {
+        let f = value::feature_len(self.pun.space().cells);
+        self.record.as_ref().map_or(0, |r| r.len() / f.max(1))
+    }
+
     /// The features recorded since the last call (rows of [`value::feature_len`]).
     pub fn take_recorded(&mut self) -> Vec<f32> {
         self.record.as_mut().map(std::mem::take).unwrap_or_default()
+    }
+
+    /// The candidate placements (score, pack-mask bit) of the last decision, if the one-step
+    /// lookahead made it and had more than one; best score first.
+    pub fn last_candidates(&self) -> &[(f32, usize)] {
+        &self.last_room
+    }
+
+    /// The value features of the state after packing the current item of `env` by pack-mask
+    /// bit `bit` (as the lookahead sees it), into `out`; `false` if that placement is invalid.
+    pub fn features_after(&mut self, env: &PackUnpackEnv, bit: usize, out: &mut Vec<f32>) -> bool {
+        if self.probe_after(env, bit).is_none() {
+            return false;
+        }
+        self.prior_fits(env.config());
+        let (seen, buffered) = seen_and_buffered(env);
+        let Some(p) = self.probe.as_ref() else {
+            return false;
+        };
+        out.clear();
+        out.resize(value::feature_len(p.dims().cells()), 0.0);
+        let uti = p.utilization() as f32;
+        value::features(p.heightmap(), uti, seen, buffered, &self.fits, out);
+        true
     }
 
     /// Sets the node budget of the chain planner (0: off, PUN decides chains).
@@ -439,6 +473,7 @@ impl Agent for SearchAgent {
     }
 
     fn act(&mut self, env: &PackUnpackEnv) -> Option<Action> {
+        self.last_room.clear();
         let d = match self.pun.decide(env) {
             Ok(Some(d)) => d,
             Ok(None) => return None,
@@ -554,6 +589,13 @@ impl Agent for SearchAgent {
                 }
             }
         }
+        for (&s, c) in self.scores.iter().zip(&cands) {
+            if s.is_finite() {
+                self.last_room.push((s, c.1));
+            }
+        }
+        self.last_room
+            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         if let (Some(rec), Some((_, i))) = (self.record.as_mut(), best) {
             rec.extend_from_slice(&self.vx[i * f..(i + 1) * f]);
         }

@@ -94,6 +94,11 @@ pub struct FitSettings {
     pub batch: usize,
     pub lr: f32,
     pub seed: u64,
+    /// Weight of the paired loss of [`fit_grouped`]: within a group of rows that are
+    /// alternatives from one state played out on the same future, the differences of the
+    /// predictions are fitted to the differences of the targets.
+    #[serde(default)]
+    pub pair_weight: f32,
 }
 
 impl Default for FitSettings {
@@ -103,6 +108,7 @@ impl Default for FitSettings {
             batch: 256,
             lr: 1e-3,
             seed: 0,
+            pair_weight: 0.0,
         }
     }
 }
@@ -114,6 +120,56 @@ pub struct FitReport {
     pub train_mse: Vec<f64>,
     pub heldout_mse: Vec<f64>,
     pub heldout_mse_of_mean: f64,
+    /// Per epoch, on the held-out groups of two or more rows: the mean squared error of the
+    /// prediction differences (each prediction and target minus its group's mean).
+    #[serde(default)]
+    pub heldout_pair_mse: Vec<f64>,
+    /// The same error of a prediction that is equal within every group (the bar to beat).
+    #[serde(default)]
+    pub heldout_pair_mse_of_equal: f64,
+}
+
+/// Rows `rows` of `gid` gathered by group, in order of each group's first row.
+fn groups_of(gid: &[u32], rows: std::ops::Range<usize>) -> Vec<Vec<usize>> {
+    let mut at: std::collections::HashMap<u32, usize> = std::collections::HashMap::new();
+    let mut out: Vec<Vec<usize>> = Vec::new();
+    for r in rows {
+        let g = gid.get(r).copied().unwrap_or(u32::MAX - r as u32);
+        let k = *at.entry(g).or_insert_with(|| {
+            out.push(Vec::new());
+            out.len() - 1
+        });
+        out[k].push(r);
+    }
+    out
+}
+
+/// Mean squared error of the centred predictions against the centred targets over the groups
+/// of two or more rows (`None`: the prediction equal within each group); 0 without such groups.
+fn pair_mse(model: Option<&mut ValueModel>, x: &[f32], y: &[f32], groups: &[Vec<usize>]) -> f64 {
+    let mut model = model;
+    let (mut total, mut count) = (0.0f64, 0usize);
+    let mut xb = Vec::new();
+    for g in groups.iter().filter(|g| g.len() > 1) {
+        let p: Vec<f32> = match model.as_deref_mut() {
+            Some(m) => {
+                let f = m.net.cfg.obs_len;
+                xb.clear();
+                for &r in g {
+                    xb.extend_from_slice(&x[r * f..(r + 1) * f]);
+                }
+                m.predict(&xb, g.len()).to_vec()
+            }
+            None => vec![0.0; g.len()],
+        };
+        let mp = p.iter().map(|&v| v as f64).sum::<f64>() / g.len() as f64;
+        let my = g.iter().map(|&r| y[r] as f64).sum::<f64>() / g.len() as f64;
+        for (&r, &v) in g.iter().zip(&p) {
+            total += ((v as f64 - mp) - (y[r] as f64 - my)).powi(2);
+            count += 1;
+        }
+    }
+    total / count.max(1) as f64
 }
 
 /// Mean squared error of `model` on rows `rows` of `(x, y)`.
@@ -137,21 +193,41 @@ fn mse(model: &mut ValueModel, x: &[f32], y: &[f32], rows: std::ops::Range<usize
 /// Fits a value network to `(x, y)` by mean squared error with Adam. The last tenth of the rows
 /// is held out for the report (the caller orders rows by episode, so no episode straddles it).
 pub fn fit(x: &[f32], y: &[f32], cells: usize, s: &FitSettings) -> (ValueModel, FitReport) {
+    fit_grouped(x, y, &[], None, cells, s)
+}
+
+/// [`fit`] with groups: rows of equal `gid` (rows past its end are each their own group) are
+/// alternatives from one state played out on the same future, and besides the squared error
+/// each group's centred predictions are fitted to its centred targets with weight
+/// `s.pair_weight`. That difference carries the choice between the alternatives without the
+/// noise of the future they share. `init` starts from a fitted network instead of a new one.
+pub fn fit_grouped(
+    x: &[f32],
+    y: &[f32],
+    gid: &[u32],
+    init: Option<ValueModel>,
+    cells: usize,
+    s: &FitSettings,
+) -> (ValueModel, FitReport) {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     let cfg = net_config(cells);
     let f = cfg.obs_len;
     let n = y.len().min(x.len() / f);
     let split = n - n / 10;
-    let mut model = ValueModel::new(Net::new(cfg.clone(), s.seed));
+    let fresh = init.is_none();
+    let mut model = init.unwrap_or_else(|| ValueModel::new(Net::new(cfg.clone(), s.seed)));
     let width = cfg.head().width;
     let col = cfg.head().pack_value;
     let mut adam = Adam::new(model.net.params.len());
     let mut grad = vec![0.0f32; model.net.params.len()];
-    let mut order: Vec<usize> = (0..split).collect();
+    let mut order = groups_of(gid, 0..split);
+    let held = groups_of(gid, split..n);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed);
     let mut xb = Vec::new();
     let mut gb = Vec::new();
+    let mut rows: Vec<usize> = Vec::new();
+    let mut units: Vec<(usize, usize)> = Vec::new();
     let mean = y[..split].iter().map(|&v| v as f64).sum::<f64>() / split.max(1) as f64;
     let mut report = FitReport {
         heldout_mse_of_mean: y[split..n]
@@ -159,38 +235,74 @@ pub fn fit(x: &[f32], y: &[f32], cells: usize, s: &FitSettings) -> (ValueModel, 
             .map(|&v| (v as f64 - mean).powi(2))
             .sum::<f64>()
             / (n - split).max(1) as f64,
+        heldout_pair_mse_of_equal: pair_mse(None, x, y, &held),
         ..FitReport::default()
     };
-    // Start the output at the mean so the first steps fit the shape, not the offset.
-    let last = cfg.layers()[N_TRUNK];
-    model.net.params[last.b + col] = mean as f32;
+    if fresh {
+        // Start the output at the mean so the first steps fit the shape, not the offset.
+        let last = cfg.layers()[N_TRUNK];
+        model.net.params[last.b + col] = mean as f32;
+    } else {
+        log::info!(
+            "value start: held-out mse {:.5}, paired {:.5} (equal within groups {:.5})",
+            mse(&mut model, x, y, split..n),
+            pair_mse(Some(&mut model), x, y, &held),
+            report.heldout_pair_mse_of_equal
+        );
+    }
+    let mut k = 0;
     for epoch in 0..s.epochs {
         order.shuffle(&mut rng);
         let lr = s.lr * (1.0 - 0.9 * epoch as f32 / s.epochs.max(1) as f32);
-        for chunk in order.chunks(s.batch.max(1)) {
+        let mut next = 0;
+        while next < order.len() {
+            rows.clear();
+            units.clear();
+            while next < order.len() && rows.len() < s.batch.max(1) {
+                units.push((rows.len(), order[next].len()));
+                rows.extend_from_slice(&order[next]);
+                next += 1;
+            }
             xb.clear();
-            for &r in chunk {
+            for &r in &rows {
                 xb.extend_from_slice(&x[r * f..(r + 1) * f]);
             }
-            let m = chunk.len();
+            let m = rows.len();
             let out = forward(&cfg, &model.net.params, &xb, m, &mut model.ws);
             gb.clear();
             gb.resize(m * width, 0.0);
-            for (i, &r) in chunk.iter().enumerate() {
+            for (i, &r) in rows.iter().enumerate() {
                 gb[i * width + col] = 2.0 * (out[i * width + col] - y[r]) / m as f32;
+            }
+            if s.pair_weight > 0.0 {
+                for &(at, len) in units.iter().filter(|u| u.1 > 1) {
+                    let span = at..at + len;
+                    let mp = span.clone().map(|i| out[i * width + col]).sum::<f32>() / len as f32;
+                    let my = span.clone().map(|i| y[rows[i]]).sum::<f32>() / len as f32;
+                    for i in span {
+                        let r = (out[i * width + col] - mp) - (y[rows[i]] - my);
+                        gb[i * width + col] += s.pair_weight * 2.0 * r / m as f32;
+                    }
+                }
             }
             grad.fill(0.0);
             backward(&cfg, &model.net.params, &mut model.ws, &gb, &mut grad);
             adam.step(&mut model.net.params, &mut grad, lr, 1.0);
+            k += 1;
         }
         report.train_mse.push(mse(&mut model, x, y, 0..split));
         report.heldout_mse.push(mse(&mut model, x, y, split..n));
+        report
+            .heldout_pair_mse
+            .push(pair_mse(Some(&mut model), x, y, &held));
         log::info!(
-            "value epoch {}: train mse {:.5}, held-out {:.5} (mean predictor {:.5})",
+            "value epoch {}: train mse {:.5}, held-out {:.5} (mean predictor {:.5}), paired {:.5} (equal {:.5}), {k} steps",
             epoch + 1,
             report.train_mse[epoch],
             report.heldout_mse[epoch],
-            report.heldout_mse_of_mean
+            report.heldout_mse_of_mean,
+            report.heldout_pair_mse[epoch],
+            report.heldout_pair_mse_of_equal
         );
     }
     (model, report)
@@ -363,6 +475,65 @@ mod tests {
         );
         let (again, _) = fit(&x, &y, BinDims::STANDARD.cells(), &s);
         assert_eq!(model.net().params, again.net().params);
+    }
+
+    /// Pairs of rows that share a large random offset (the future both alternatives met): the
+    /// paired loss learns the difference within each pair far better than the squared error
+    /// alone, and the grouping is what does it (the same rows ungrouped learn no better).
+    #[test]
+    fn the_paired_loss_learns_differences_through_shared_noise() {
+        use rand::{Rng, SeedableRng};
+        let (x, mut y) = toy(4000, 5);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        for pair in y.chunks_mut(2) {
+            let shared = rng.random_range(-0.4..0.4f32);
+            for v in pair {
+                *v += shared;
+            }
+        }
+        let gid: Vec<u32> = (0..y.len() as u32).map(|r| r / 2).collect();
+        let cells = BinDims::STANDARD.cells();
+        let run = |gid: &[u32], w: f32| {
+            let s = FitSettings {
+                epochs: 6,
+                pair_weight: w,
+                ..FitSettings::default()
+            };
+            let (mut m, _) = fit_grouped(&x, &y, gid, None, cells, &s);
+            // Judged on the pairs held out, whatever the fit saw.
+            let held = groups_of(&gid_pairs(y.len()), y.len() - y.len() / 10..y.len());
+            (
+                pair_mse(Some(&mut m), &x, &y, &held),
+                pair_mse(None, &x, &y, &held),
+            )
+        };
+        let (paired, equal) = run(&gid, 20.0);
+        let (plain, _) = run(&[], 0.0);
+        println!("paired loss {paired:.5}, squared error only {plain:.5}, equal {equal:.5}");
+        assert!(paired < 0.5 * equal, "{paired} vs {equal}");
+        assert!(paired < 0.7 * plain, "{paired} vs {plain}");
+        // Started from the paired fit, zero epochs change nothing.
+        let s0 = FitSettings {
+            epochs: 0,
+            ..FitSettings::default()
+        };
+        let (m, _) = fit_grouped(
+            &x,
+            &y,
+            &gid,
+            None,
+            cells,
+            &FitSettings {
+                epochs: 1,
+                ..s0.clone()
+            },
+        );
+        let (again, _) = fit_grouped(&x, &y, &gid, Some(m.clone()), cells, &s0);
+        assert_eq!(m.net().params, again.net().params);
+    }
+
+    fn gid_pairs(n: usize) -> Vec<u32> {
+        (0..n as u32).map(|r| r / 2).collect()
     }
 
     #[test]
