@@ -216,8 +216,8 @@ impl SearchAgent {
         self.record.as_mut().map(std::mem::take).unwrap_or_default()
     }
 
-    /// The candidate placements (score, pack-mask bit) of the last decision, if the one-step
-    /// lookahead made it and had more than one; best score first.
+    /// While recording: the candidate placements (score, pack-mask bit) of the last decision,
+    /// if the one-step lookahead made it and had more than one; best score first.
     pub fn last_candidates(&self) -> &[(f32, usize)] {
         &self.last_room
     }
@@ -589,13 +589,16 @@ impl Agent for SearchAgent {
                 }
             }
         }
-        for (&s, c) in self.scores.iter().zip(&cands) {
-            if s.is_finite() {
-                self.last_room.push((s, c.1));
+        // Only collection reads the candidates back: the cell's planner does not pay for them.
+        if self.record.is_some() {
+            for (&s, c) in self.scores.iter().zip(&cands) {
+                if s.is_finite() {
+                    self.last_room.push((s, c.1));
+                }
             }
+            self.last_room
+                .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         }
-        self.last_room
-            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         if let (Some(rec), Some((_, i))) = (self.record.as_mut(), best) {
             rec.extend_from_slice(&self.vx[i * f..(i + 1) * f]);
         }
