@@ -5,7 +5,7 @@ use anyhow::{anyhow, Context};
 use clap::Args;
 use planner::dataset::{self, DatasetKind};
 use planner::geometry::BinDims;
-use planner::mdp::{EnvConfig, PackUnpackEnv};
+use planner::mdp::{run_episode, EnvConfig, PackUnpackEnv};
 use planner::pun::value::{self, FitSettings, ValueFile};
 use planner::Rule;
 use rayon::prelude::*;
@@ -153,10 +153,6 @@ pub fn run(args: ValueArgs) -> anyhow::Result<()> {
 /// Features (rows of [`value::feature_len`]), targets, group ids, mean final utilization.
 type Collected = (Vec<f32>, Vec<f32>, Vec<u32>, f64);
 
-/// Rows of one episode per group id: `episode * GROUP_SPAN` plus the group (paired decisions)
-/// or `GROUP_SPAN / 2` plus the row (rows on their own).
-const GROUP_SPAN: u32 = 1 << 12;
-
 /// Plays `seqs` with pun-search (exploring, or with paired rollouts) and returns the states
 /// after its placements, the gain still to come from each, their group ids, and the mean
 /// final utilization of the main episodes.
@@ -187,14 +183,23 @@ fn collect(
     let mut gid = Vec::new();
     let mut uti = 0.0;
     let (mut paired, mut gain) = (0usize, 0.0f64);
-    for (k, p) in played.iter().enumerate() {
+    // Group ids are unique over the collection: an episode's paired groups first, then one id
+    // per row on its own.
+    let mut next_gid = 0u32;
+    for p in &played {
         uti += p.uti;
-        let base = k as u32 * GROUP_SPAN;
+        let base = next_gid;
+        next_gid += p.groups.iter().flatten().max().map_or(0, |&g| g + 1);
         for (i, r) in p.rows.chunks_exact(f).enumerate() {
             x.extend_from_slice(r);
             y.push((p.finals[i] - r[cells]).max(0.0));
-            let g = p.groups[i];
-            gid.push(base + g.unwrap_or(GROUP_SPAN / 2 + (i as u32 % (GROUP_SPAN / 2))));
+            gid.push(match p.groups[i] {
+                Some(g) => base + g,
+                None => {
+                    next_gid += 1;
+                    next_gid - 1
+                }
+            });
         }
         paired += p.pairs.len();
         gain += p.pairs.iter().sum::<f64>();
@@ -248,10 +253,7 @@ fn play(
             .iter()
             .find(|c| pack_action_of_bit(dims, c.1) == a)
             .map(|c| c.1);
-        if let (Some(chosen), true) = (
-            chosen,
-            cands.len() > 1 && in_group.len() < (GROUP_SPAN / 2) as usize,
-        ) {
+        if let (Some(chosen), true) = (chosen, cands.len() > 1) {
             if args.branch_p > 0.0 && rng.random::<f32>() < args.branch_p {
                 let mut pool: Vec<usize> = cands
                     .iter()
@@ -270,15 +272,8 @@ fn play(
                     if fork.step(pack_action_of_bit(dims, bit)).is_err() {
                         continue;
                     }
-                    alt.reset(&fork);
                     alt.take_recorded();
-                    while !fork.is_done() {
-                        let Some(b) = alt.act(&fork) else { break };
-                        if fork.step(b).is_err() {
-                            break;
-                        }
-                    }
-                    let fin = fork.result().uti;
+                    let fin = run_episode(&mut fork, alt).uti;
                     alt_rows.extend_from_slice(&feat);
                     alt_finals.push(fin as f32);
                     alt_groups.push(Some(g));
