@@ -41,6 +41,8 @@ pub struct SearchSpec {
     pub prior: ItemPrior,
     /// A learned state value added to the room score, and its weight.
     pub value: Option<(ValueModel, f32)>,
+    /// Weight of the wasted space after a placement, subtracted from its score.
+    pub waste: f32,
 }
 
 /// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
@@ -77,7 +79,8 @@ impl PlannerSpec {
                     .search
                     .as_ref()
                     .ok_or_else(|| PlannerError::NoSearch(self.policy.clone()))?;
-                let a = SearchAgent::new(agent, s.scoring, s.prior.clone(), s.k, Vec::new());
+                let a = SearchAgent::new(agent, s.scoring, s.prior.clone(), s.k, Vec::new())
+                    .with_waste(s.waste);
                 return Ok(Box::new(match &s.value {
                     Some((m, w)) => a.with_value(m.clone(), *w),
                     None => a,

@@ -65,6 +65,13 @@ pub struct PunArgs {
     /// pun-search: no learned value (the room score alone).
     #[arg(long)]
     pub no_value: bool,
+    /// pun-search: the next item's prior conditioned on the sequence's progress (volume seen,
+    /// items to come), counted from this many generated sequences; 0: the plain item frequencies.
+    #[arg(long, default_value_t = 0)]
+    pub prior_cond: usize,
+    /// pun-search: weight of the wasted space (r_w) after a placement, subtracted from its score.
+    #[arg(long, default_value_t = 0.0)]
+    pub waste_weight: f32,
 }
 
 impl Default for PunArgs {
@@ -82,6 +89,8 @@ impl Default for PunArgs {
             value: None,
             value_weight: planner::pun::search::VALUE_WEIGHT,
             no_value: false,
+            prior_cond: 0,
+            waste_weight: 0.0,
         }
     }
 }
@@ -103,8 +112,13 @@ pub fn search_spec(
     Ok(SearchSpec {
         k: args.search_k,
         scoring: args.search_score.parse().map_err(anyhow::Error::msg)?,
-        prior: ItemPrior::generated(kind, dims, 300, 64),
+        prior: if args.prior_cond > 0 {
+            ItemPrior::generated_conditioned(kind, dims, 300, 64, args.prior_cond)
+        } else {
+            ItemPrior::generated(kind, dims, 300, 64)
+        },
         value: value_model(args, kind, dims)?,
+        waste: args.waste_weight,
     })
 }
 
@@ -171,7 +185,8 @@ pub fn search_agent(
             .ok_or_else(|| anyhow!("--search-with {h}: not a heuristic"))?;
         helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
     }
-    let agent = SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers);
+    let agent =
+        SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers).with_waste(spec.waste);
     Ok(match spec.value {
         Some((m, w)) => agent.with_value(m, w),
         None => agent,

@@ -32,6 +32,7 @@ use crate::dataset::{generate_many, DatasetKind, Sequence};
 use crate::feasibility::{action_index, FeasibilityMask};
 use crate::geometry::{BinDims, Item};
 use crate::heightmap::Heightmap;
+use crate::mdp::wasted::wasted_ratio;
 use crate::mdp::EnvConfig;
 use crate::mdp::{
     observe_state, pack_action_of_bit, unpack_action_of_bit, Action, Agent, HeuristicAgent,
@@ -45,10 +46,30 @@ use super::value::{self, ValueModel};
 /// Seed of the generated sequences an item prior is counted from (not a training seed).
 pub const PRIOR_SEED: u64 = 0x005E_A2C4_0000;
 
-/// A distribution over item sizes: (item, probability), most frequent first.
+/// A distribution over item sizes: (item, probability), most frequent first; optionally also
+/// conditioned on how far the sequence has come ([`ItemPrior::conditioned`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ItemPrior {
     items: Vec<(Item, f32)>,
+    cond: Option<CondTable>,
+}
+
+/// The next item's distribution given the volume seen so far and how many items are still to
+/// come: one row of probabilities per (seen bucket, remaining count) cell, aligned with
+/// [`ItemPrior::items`].
+#[derive(Clone, Debug, PartialEq)]
+struct CondTable {
+    buckets: usize,
+    max_remaining: usize,
+    rows: Vec<f32>,
+}
+
+impl CondTable {
+    fn cell(&self, seen: f32, remaining: usize) -> usize {
+        let b = ((seen.max(0.0) * self.buckets as f32) as usize).min(self.buckets - 1);
+        let r = remaining.clamp(1, self.max_remaining) - 1;
+        b * self.max_remaining + r
+    }
 }
 
 impl ItemPrior {
@@ -69,7 +90,96 @@ impl ItemPrior {
                 .into_iter()
                 .map(|(it, c)| (it, c as f32 / total.max(1) as f32))
                 .collect(),
+            cond: None,
         }
+    }
+
+    /// Adds the next item's distribution given the progress of the sequence, counted from
+    /// `seqs` (whose bin volume is `volume`): the volume seen before an item, as a fraction of
+    /// the bin in `buckets` equal buckets, and the number of items from it to the end of the
+    /// sequence, capped at `max_remaining`. Each cell's counts are smoothed towards the
+    /// unconditional prior with the weight of `alpha` items. Items outside the prior are not
+    /// counted.
+    pub fn conditioned<'a>(
+        mut self,
+        seqs: impl IntoIterator<Item = &'a Sequence>,
+        volume: u32,
+        buckets: usize,
+        max_remaining: usize,
+        alpha: f32,
+    ) -> Self {
+        let mut t = CondTable {
+            buckets: buckets.max(1),
+            max_remaining: max_remaining.max(1),
+            rows: Vec::new(),
+        };
+        let n = self.items.len();
+        let cells = t.buckets * t.max_remaining;
+        let mut counts = vec![0.0f32; cells * n];
+        let index: HashMap<Item, usize> = self
+            .items
+            .iter()
+            .enumerate()
+            .map(|(i, &(it, _))| (it, i))
+            .collect();
+        let volume = volume.max(1) as f32;
+        for s in seqs {
+            let mut seen = 0u32;
+            for (i, it) in s.iter().enumerate() {
+                if let Some(&k) = index.get(it) {
+                    let c = t.cell(seen as f32 / volume, s.len() - i);
+                    counts[c * n + k] += 1.0;
+                }
+                seen += it.volume();
+            }
+        }
+        for row in counts.chunks_mut(n.max(1)) {
+            let total: f32 = row.iter().sum::<f32>() + alpha;
+            for (c, &(_, p)) in row.iter_mut().zip(&self.items) {
+                *c = (*c + alpha * p) / total.max(f32::MIN_POSITIVE);
+            }
+        }
+        t.rows = counts;
+        self.cond = Some(t);
+        self
+    }
+
+    /// [`ItemPrior::generated`] conditioned on the progress of the sequence
+    /// ([`ItemPrior::conditioned`]), counted from `n_cond` generated sequences.
+    pub fn generated_conditioned(
+        kind: DatasetKind,
+        dims: BinDims,
+        n: usize,
+        max: usize,
+        n_cond: usize,
+    ) -> Self {
+        let seqs = generate_many(kind, dims, PRIOR_SEED, n.max(n_cond));
+        ItemPrior::from_sequences(&seqs[..n.min(seqs.len())], max).conditioned(
+            &seqs,
+            dims.volume(),
+            COND_BUCKETS,
+            COND_REMAINING,
+            COND_ALPHA,
+        )
+    }
+
+    /// The probabilities of [`ItemPrior::items`] for the next conveyor item, when `seen` of the
+    /// bin's volume has come so far (the current item included) and `remaining` items are still
+    /// to come; the unconditional ones without a conditional table.
+    pub fn weights(&self, seen: f32, remaining: usize) -> Weights<'_> {
+        match &self.cond {
+            Some(t) => {
+                let n = self.items.len();
+                let c = t.cell(seen, remaining);
+                Weights::Cond(&t.rows[c * n..(c + 1) * n])
+            }
+            None => Weights::Plain(&self.items),
+        }
+    }
+
+    /// Whether the prior is conditioned on the progress of the sequence.
+    pub fn is_conditioned(&self) -> bool {
+        self.cond.is_some()
     }
 
     /// The prior of a dataset's generator: `n` generated sequences counted.
@@ -79,6 +189,30 @@ impl ItemPrior {
 
     pub fn items(&self) -> &[(Item, f32)] {
         &self.items
+    }
+}
+
+/// Buckets of the seen volume of [`ItemPrior::generated_conditioned`].
+pub const COND_BUCKETS: usize = 20;
+/// Cap on the remaining item count of [`ItemPrior::generated_conditioned`].
+pub const COND_REMAINING: usize = 4;
+/// Smoothing weight (items) of [`ItemPrior::generated_conditioned`].
+pub const COND_ALPHA: f32 = 8.0;
+
+/// The next item's probabilities, aligned with [`ItemPrior::items`].
+#[derive(Clone, Copy, Debug)]
+pub enum Weights<'a> {
+    Plain(&'a [(Item, f32)]),
+    Cond(&'a [f32]),
+}
+
+impl Weights<'_> {
+    /// The probability of the prior's `i`-th item.
+    pub fn get(&self, i: usize) -> f32 {
+        match self {
+            Weights::Plain(v) => v.get(i).map_or(0.0, |x| x.1),
+            Weights::Cond(v) => v.get(i).copied().unwrap_or(0.0),
+        }
     }
 }
 
@@ -145,6 +279,9 @@ pub struct SearchAgent {
     /// The candidates of the last decision the room lookahead made, with their scores (empty
     /// when the last decision was not one), for collecting paired rollouts.
     last_room: Vec<(f32, usize)>,
+    /// Weight of the wasted space (`r_w`) of the state after a placement, subtracted from its
+    /// score.
+    waste: f32,
     name: String,
 }
 
@@ -181,6 +318,7 @@ impl SearchAgent {
             fits: Vec::new(),
             explore: None,
             last_room: Vec::new(),
+            waste: 0.0,
             name,
         }
     }
@@ -188,6 +326,13 @@ impl SearchAgent {
     /// Adds a learned value of the state after a placement to the room score, times `weight`.
     pub fn with_value(mut self, model: ValueModel, weight: f32) -> Self {
         self.value = Some((model, weight));
+        self
+    }
+
+    /// Subtracts `weight` times the wasted-space ratio of the state after a placement from its
+    /// score.
+    pub fn with_waste(mut self, weight: f32) -> Self {
+        self.waste = weight;
         self
     }
 
@@ -259,10 +404,9 @@ impl SearchAgent {
     ) -> (f32, Option<Action>) {
         let uti = env.bin().utilization() as f32;
         if env.current().is_none() {
-            return (
-                CHAIN_RESOLVED + self.room(env.bin().heightmap(), env.config()),
-                None,
-            );
+            let waste = self.waste * wasted_ratio(env.bin(), env.config().min_item_side) as f32;
+            let room = self.room(env.bin().heightmap(), env.config(), progress(env));
+            return (CHAIN_RESOLVED + room - waste, None);
         }
         if env.is_done() {
             return (uti, None);
@@ -316,12 +460,13 @@ impl SearchAgent {
     }
 
     /// [`Scoring::Room`] of a heightmap for the next item drawn from the prior.
-    fn room(&mut self, hm: &Heightmap, cfg: &EnvConfig) -> f32 {
+    fn room(&mut self, hm: &Heightmap, cfg: &EnvConfig, progress: (f32, usize)) -> f32 {
         let mut total = 0.0;
-        for &(item, w) in self.prior.items() {
+        let weights = self.prior.weights(progress.0, progress.1);
+        for (i, &(item, _)) in self.prior.items().iter().enumerate() {
             self.feasible.compute(hm, item, cfg.rule, cfg.rotation);
             if !self.feasible.is_empty() {
-                total += room_term(w, self.feasible.mask.count());
+                total += room_term(weights.get(i), self.feasible.mask.count());
             }
         }
         total
@@ -388,12 +533,15 @@ impl SearchAgent {
         };
         let mut total = 0.0f32;
         let prior = matches!(next, Next::Prior);
+        let (seen, remaining) = progress(env);
+        let weights = self.prior.weights(seen, remaining);
         if prior {
             self.fits.clear();
             self.fits.resize(value::PRIOR_SLOTS, 0.0);
         }
         let cells = cfg.dims.cells() as f32;
         for (i, &(item, w)) in items.iter().enumerate() {
+            let w = if prior { weights.get(i) } else { w };
             self.feasible
                 .compute(probe.heightmap(), item, cfg.rule, cfg.rotation);
             if self.feasible.is_empty() {
@@ -423,8 +571,18 @@ impl SearchAgent {
                 }
             }
         }
+        if self.waste > 0.0 {
+            total -= self.waste * wasted_ratio(probe, cfg.min_item_side) as f32;
+        }
         Some(total)
     }
+}
+
+/// What the next conveyor item's distribution is conditioned on: the volume seen so far (as
+/// [`seen_and_buffered`]) and how many conveyor items are still to come.
+fn progress(env: &PackUnpackEnv) -> (f32, usize) {
+    let remaining = env.expected().saturating_sub(env.next_index());
+    (seen_and_buffered(env).0, remaining)
 }
 
 /// The volume of the items seen so far (from the conveyor) and of those in the buffer, as
@@ -625,6 +783,44 @@ mod tests {
         let total: f32 = g.items().iter().map(|x| x.1).sum();
         assert!((total - 1.0).abs() < 1e-5);
         assert!(g.items().windows(2).all(|w| w[0].1 >= w[1].1));
+    }
+
+    /// The conditional prior is a distribution in every cell, and it knows that on a cut the
+    /// last item fills what volume is left: with 5 % of the bin to come in one item, items
+    /// larger than that are rare, though common overall.
+    #[test]
+    fn the_conditional_prior_follows_the_sequence() {
+        let dims = BinDims::STANDARD;
+        let p = ItemPrior::generated_conditioned(DatasetKind::Data2, dims, 300, 64, 3000);
+        assert!(p.is_conditioned());
+        let n = p.items().len();
+        for b in 0..COND_BUCKETS {
+            for r in 1..=COND_REMAINING + 1 {
+                let w = p.weights((b as f32 + 0.5) / COND_BUCKETS as f32, r);
+                let total: f32 = (0..n).map(|i| w.get(i)).sum();
+                assert!(
+                    (total - 1.0).abs() < 1e-4,
+                    "bucket {b} remaining {r}: {total}"
+                );
+            }
+        }
+        let big = |w: Weights| -> f32 {
+            (0..n)
+                .filter(|&i| p.items()[i].0.volume() > 50)
+                .map(|i| w.get(i))
+                .sum()
+        };
+        let plain = ItemPrior::generated(DatasetKind::Data2, dims, 300, 64);
+        let overall = big(plain.weights(0.97, 1));
+        let last = big(p.weights(0.97, 1));
+        assert!(overall > 0.2, "{overall}");
+        assert!(last < overall / 3.0, "last {last} vs overall {overall}");
+        // Early in the sequence the conditional prior is close to the plain one.
+        let early = big(p.weights(0.1, 20));
+        assert!(
+            (early - overall).abs() < 0.15,
+            "early {early} vs overall {overall}"
+        );
     }
 
     fn untrained(cfg: &EnvConfig) -> PunAgent {
