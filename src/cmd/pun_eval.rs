@@ -16,6 +16,7 @@ use planner::dataset::{DatasetKind, Sequence};
 use planner::geometry::BinDims;
 use planner::mdp::{run_episode, Agent as _, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
 use planner::metrics::EpisodeResult;
+use planner::pun::search::default_waste;
 use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use rayon::prelude::*;
@@ -69,9 +70,10 @@ pub struct PunArgs {
     /// items to come), counted from this many generated sequences; 0: the plain item frequencies.
     #[arg(long, default_value_t = 0)]
     pub prior_cond: usize,
-    /// pun-search: weight of the wasted space (r_w) after a placement, subtracted from its score.
-    #[arg(long, default_value_t = 0.0)]
-    pub waste_weight: f32,
+    /// pun-search: weight of the wasted space (r_w) after a placement, subtracted from its
+    /// score; default: the dataset's (`planner::pun::search::default_waste`).
+    #[arg(long)]
+    pub waste_weight: Option<f32>,
 }
 
 impl Default for PunArgs {
@@ -90,7 +92,7 @@ impl Default for PunArgs {
             value_weight: planner::pun::search::VALUE_WEIGHT,
             no_value: false,
             prior_cond: 0,
-            waste_weight: 0.0,
+            waste_weight: None,
         }
     }
 }
@@ -118,7 +120,7 @@ pub fn search_spec(
             ItemPrior::generated(kind, dims, 300, 64)
         },
         value: value_model(args, kind, dims)?,
-        waste: args.waste_weight,
+        waste: args.waste_weight.unwrap_or(default_waste(kind)),
     })
 }
 

@@ -598,6 +598,23 @@ fn seen_and_buffered(env: &PackUnpackEnv) -> (f32, f32) {
     (seen as f32 / total, buffered as f32 / total)
 }
 
+/// Weight of the wasted space (`r_w`, [`crate::mdp::wasted`]) of the state after a placement,
+/// subtracted from its score, by dataset; chosen on held-back generated sequences
+/// (models/MODEL_CARD.md). On the cut sets it dominates the room score (a placement that wastes
+/// no space wins, the room score breaks ties); on DATA-1, whose smallest side is 1, only space
+/// trapped under overhangs counts and it matters less.
+pub fn default_waste(kind: DatasetKind) -> f32 {
+    match kind {
+        DatasetKind::Data1 => WASTE_WEIGHT_DATA1,
+        DatasetKind::Data2 | DatasetKind::Data3 | DatasetKind::Rs => WASTE_WEIGHT,
+    }
+}
+
+/// [`default_waste`] on the cut sets (2 ≤ sides ≤ 5) and RS.
+pub const WASTE_WEIGHT: f32 = 20.0;
+/// [`default_waste`] on DATA-1.
+pub const WASTE_WEIGHT_DATA1: f32 = 5.0;
+
 /// Weight of the learned value ([`super::value`]) next to the room score, chosen on held-back
 /// generated sequences (models/MODEL_CARD.md).
 pub const VALUE_WEIGHT: f32 = 3.0;
@@ -770,6 +787,7 @@ impl Agent for SearchAgent {
 mod tests {
     use super::*;
     use crate::feasibility::Rule;
+    use crate::mdp::run_episode;
 
     #[test]
     fn the_prior_is_the_item_frequencies() {
@@ -841,6 +859,40 @@ mod tests {
             total += env.result().uti;
         }
         total / seqs.len() as f64
+    }
+
+    /// The wasted-space term does what it says: over the same bins the lookahead with it leaves
+    /// less space that no item can use, and packs more.
+    #[test]
+    fn the_waste_term_leaves_less_wasted_space() {
+        let cfg = stuck_only(2);
+        let seqs = generate_many(DatasetKind::Data3, cfg.dims, 900, 24);
+        let prior = ItemPrior::generated(DatasetKind::Data3, cfg.dims, 100, 64);
+        let mut play = |waste: f32| {
+            let mut agent = SearchAgent::new(
+                untrained(&cfg),
+                Scoring::Room,
+                prior.clone(),
+                32,
+                Vec::new(),
+            )
+            .with_waste(waste);
+            let mut env = PackUnpackEnv::new(cfg);
+            let (mut uti, mut wasted) = (0.0, 0.0);
+            for s in &seqs {
+                env.reset(s.clone());
+                let r = run_episode(&mut env, &mut agent);
+                uti += r.uti;
+                wasted += wasted_ratio(env.bin(), cfg.min_item_side);
+            }
+            let n = seqs.len() as f64;
+            (uti / n, wasted / n)
+        };
+        let (uti0, wasted0) = play(0.0);
+        let (uti1, wasted1) = play(20.0);
+        println!("without: Uti {uti0:.3}, wasted {wasted0:.3}; with: {uti1:.3}, {wasted1:.3}");
+        assert!(wasted1 < 0.7 * wasted0, "{wasted1} vs {wasted0}");
+        assert!(uti1 > uti0, "{uti1} vs {uti0}");
     }
 
     /// The lookahead keeps to the masks and packs better than the network it wraps (here an
