@@ -601,8 +601,9 @@ fn seen_and_buffered(env: &PackUnpackEnv) -> (f32, f32) {
 /// Weight of the wasted space (`r_w`, [`crate::mdp::wasted`]) of the state after a placement,
 /// subtracted from its score, by dataset; chosen on held-back generated sequences
 /// (models/MODEL_CARD.md). On the cut sets it dominates the room score (a placement that wastes
-/// no space wins, the room score breaks ties); on DATA-1, whose smallest side is 1, only space
-/// trapped under overhangs counts and it matters less.
+/// no space wins, the room score breaks ties; weights 20 to 200 play alike). On DATA-1, whose
+/// smallest side is 1, only space trapped under overhangs counts: weight 5 gained 0.003 on 500
+/// held-back bins (noise), so it stays off there.
 pub fn default_waste(kind: DatasetKind) -> f32 {
     match kind {
         DatasetKind::Data1 => WASTE_WEIGHT_DATA1,
@@ -613,7 +614,7 @@ pub fn default_waste(kind: DatasetKind) -> f32 {
 /// [`default_waste`] on the cut sets (2 ≤ sides ≤ 5) and RS.
 pub const WASTE_WEIGHT: f32 = 20.0;
 /// [`default_waste`] on DATA-1.
-pub const WASTE_WEIGHT_DATA1: f32 = 5.0;
+pub const WASTE_WEIGHT_DATA1: f32 = 0.0;
 
 /// Weight of the learned value ([`super::value`]) next to the room score, chosen on held-back
 /// generated sequences (models/MODEL_CARD.md).
