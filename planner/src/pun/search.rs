@@ -869,7 +869,7 @@ mod tests {
         let cfg = stuck_only(2);
         let seqs = generate_many(DatasetKind::Data3, cfg.dims, 900, 24);
         let prior = ItemPrior::generated(DatasetKind::Data3, cfg.dims, 100, 64);
-        let mut play = |waste: f32| {
+        let play = |waste: f32| {
             let mut agent = SearchAgent::new(
                 untrained(&cfg),
                 Scoring::Room,
