@@ -31,7 +31,6 @@ use crate::bin::Bin;
 use crate::dataset::{generate_many, DatasetKind, Sequence};
 use crate::feasibility::{action_index, FeasibilityMask};
 use crate::geometry::{BinDims, Item};
-use crate::heightmap::Heightmap;
 use crate::mdp::wasted::wasted_ratio;
 use crate::mdp::EnvConfig;
 use crate::mdp::{
@@ -172,6 +171,18 @@ impl ItemPrior {
                 let n = self.items.len();
                 let c = t.cell(seen, remaining);
                 Weights::Cond(&t.rows[c * n..(c + 1) * n])
+            }
+            None => Weights::Plain(&self.items),
+        }
+    }
+
+    /// [`ItemPrior::weights`] for the next conveyor item of `env`; the progress of its sequence
+    /// is only read when the prior is conditioned on it.
+    fn weights_for(&self, env: &PackUnpackEnv) -> Weights<'_> {
+        match self.cond {
+            Some(_) => {
+                let (seen, remaining) = progress(env);
+                self.weights(seen, remaining)
             }
             None => Weights::Plain(&self.items),
         }
@@ -404,9 +415,10 @@ impl SearchAgent {
     ) -> (f32, Option<Action>) {
         let uti = env.bin().utilization() as f32;
         if env.current().is_none() {
-            let waste = self.waste * wasted_ratio(env.bin(), env.config().min_item_side) as f32;
-            let room = self.room(env.bin().heightmap(), env.config(), progress(env));
-            return (CHAIN_RESOLVED + room - waste, None);
+            return (
+                CHAIN_RESOLVED + self.room(env) - self.waste_of(env.bin(), env.config()),
+                None,
+            );
         }
         if env.is_done() {
             return (uti, None);
@@ -459,10 +471,11 @@ impl SearchAgent {
         best
     }
 
-    /// [`Scoring::Room`] of a heightmap for the next item drawn from the prior.
-    fn room(&mut self, hm: &Heightmap, cfg: &EnvConfig, progress: (f32, usize)) -> f32 {
+    /// [`Scoring::Room`] of the bin of `env` for the next item drawn from the prior.
+    fn room(&mut self, env: &PackUnpackEnv) -> f32 {
+        let (hm, cfg) = (env.bin().heightmap(), env.config());
         let mut total = 0.0;
-        let weights = self.prior.weights(progress.0, progress.1);
+        let weights = self.prior.weights_for(env);
         for (i, &(item, _)) in self.prior.items().iter().enumerate() {
             self.feasible.compute(hm, item, cfg.rule, cfg.rotation);
             if !self.feasible.is_empty() {
@@ -533,8 +546,7 @@ impl SearchAgent {
         };
         let mut total = 0.0f32;
         let prior = matches!(next, Next::Prior);
-        let (seen, remaining) = progress(env);
-        let weights = self.prior.weights(seen, remaining);
+        let weights = self.prior.weights_for(env);
         if prior {
             self.fits.clear();
             self.fits.resize(value::PRIOR_SLOTS, 0.0);
@@ -571,10 +583,16 @@ impl SearchAgent {
                 }
             }
         }
+        Some(total - self.waste_of(probe, &cfg))
+    }
+
+    /// The weighted wasted space of `bin` (0 without the term, and then not computed).
+    fn waste_of(&self, bin: &Bin, cfg: &EnvConfig) -> f32 {
         if self.waste > 0.0 {
-            total -= self.waste * wasted_ratio(probe, cfg.min_item_side) as f32;
+            self.waste * wasted_ratio(bin, cfg.min_item_side) as f32
+        } else {
+            0.0
         }
-        Some(total)
     }
 }
 
