@@ -30,6 +30,8 @@ enum Command {
     Heightmap(cmd::heightmap::HeightmapArgs),
     /// Train PUN (A2C) and export it to ONNX.
     Train(cmd::train::TrainArgs),
+    /// Make the int8 model of an f32 PUN export again (calibrated like `cell train`'s).
+    Quantize(cmd::quantize::QuantizeArgs),
     /// Learn a state value for pun-search from its own episodes.
     Value(cmd::value::ValueArgs),
     /// Run a simulated UR5 controller (RTDE, dashboard, script port) on loopback.
@@ -49,6 +51,7 @@ fn main() -> anyhow::Result<()> {
         Command::Calibrate(args) => cmd::calibrate::run(args),
         Command::Heightmap(args) => cmd::heightmap::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Quantize(args) => cmd::quantize::run(args),
         Command::Value(args) => cmd::value::run(args),
         Command::SimUr5(args) => cmd::sim_ur5::run(args),
         Command::Plot(args) => cmd::plot::run(args),

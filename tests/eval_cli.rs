@@ -201,3 +201,37 @@ fn paired_rollouts_are_collected_saved_and_refit() {
     assert!(err.contains("--explore 0"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn quantize_makes_the_shipped_int8_model_again_and_refuses_an_int8_input() {
+    let dir = std::env::temp_dir().join(format!("cell-quantize-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let out = dir.join("q.onnx");
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/models");
+    let run = |model: &str, out: &std::path::Path| {
+        Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args(["quantize", "--model", model, "--dataset", "data3", "--out"])
+            .arg(out)
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("cell runs")
+    };
+    let f32_model = format!("{models}/pun-data3.onnx");
+    let r = run(&f32_model, &out);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    // The shipped int8 file is exactly what the command writes from the shipped f32 one.
+    let made = std::fs::read(&out).expect("written");
+    let shipped = std::fs::read(format!("{models}/pun-data3-int8.onnx")).expect("shipped");
+    assert!(
+        made == shipped,
+        "models/pun-data3-int8.onnx is not cell quantize's output"
+    );
+    // An int8 file is not an f32 export: a clear error, nothing written.
+    let again = dir.join("again.onnx");
+    let r = run(&format!("{models}/pun-data3-int8.onnx"), &again);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("only f32 exports"), "{err}");
+    assert!(!again.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -46,6 +46,7 @@ fn compare(py: &str, model: &[u8], obs: &[f32], obs_len: usize, tol: f32) -> f32
     let mut tract = TractNet::from_bytes(model).expect("tract");
     let mut worst = 0.0f32;
     let mut k = 0;
+    let (mut big, mut agree, mut rows) = (0.0f32, 0usize, 0usize);
     for o in obs.chunks(obs_len) {
         let t = tract.run(o).expect("tract run");
         let row: Vec<f32> = t
@@ -56,15 +57,30 @@ fn compare(py: &str, model: &[u8], obs: &[f32], obs_len: usize, tol: f32) -> f32
             .chain(t.unpack_logits.iter().copied())
             .chain([t.unpack_value])
             .collect();
+        let n = t.pack_logits.len();
+        if ort.len() >= k + n {
+            agree += (arg_max(&row[..n]) == arg_max(&ort[k..k + n])) as usize;
+        }
+        rows += 1;
         for v in row {
-            worst = worst.max((v - ort[k]).abs());
+            big = big.max(v.abs());
+            worst = worst.max((v - ort.get(k).copied().unwrap_or(f32::NAN)).abs());
             k += 1;
         }
     }
+    eprintln!("largest |output| {big:.3}; the pack arg-max agrees on {agree}/{rows} states");
     assert_eq!(k, ort.len(), "output count");
     let _ = std::fs::remove_dir_all(&dir);
     assert!(worst < tol, "largest |tract − onnxruntime| = {worst}");
+    assert_eq!(agree, rows, "the pack arg-max differs");
     worst
+}
+
+fn arg_max(v: &[f32]) -> Option<usize> {
+    v.iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|x| x.0)
 }
 
 #[test]
@@ -100,28 +116,26 @@ fn onnxruntime_agrees_with_tract() {
     eprintln!("f32: largest difference {w:.2e}");
     // The int8 graph uses only standard operators too; integer products are exact, so the only
     // differences are float rounding of the dequantization and requantization ties.
+    // The weights are 7-bit (planner::pun::onnx::WEIGHT_MAX), so onnxruntime's u8 x s8 kernels
+    // cannot saturate on any x86 (with full-range weights they differed by 0.17 on an AVX2 CPU
+    // without VNNI).
     let calib = Calibration::from_states(&net, &obs);
-    if x86_without_vnni() {
-        // onnxruntime's u8 x s8 kernels for x86 without VNNI add pairs of products in 16 bits,
-        // which saturates for weights outside [-64, 63] (its own fix, the session option
-        // `session.x64quantprecision` of onnxruntime PR #12088, fails to load this graph in
-        // 1.31.1). Its int8 outputs are then not exact, so they are only reported.
-        let w = compare(&py, &export_int8(&net, &calib), &obs, ol, f32::INFINITY);
-        eprintln!("int8: largest difference {w:.2e} (x86 without VNNI: onnxruntime saturates; not checked)");
-        return;
-    }
     let w = compare(&py, &export_int8(&net, &calib), &obs, ol, 0.05);
     eprintln!("int8: largest difference {w:.2e}");
-}
-
-/// Whether this is an x86 CPU without VNNI (no `avx512_vnni` or `avx_vnni` in /proc/cpuinfo).
-fn x86_without_vnni() -> bool {
-    if !cfg!(any(target_arch = "x86_64", target_arch = "x86")) {
-        return false;
+    // The shipped models, on the same states (every shipped model takes B = 12 observations).
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
+    let mut shipped = 0;
+    for entry in std::fs::read_dir(models).expect("models/") {
+        let path = entry.expect("entry").path();
+        if path.extension().and_then(|e| e.to_str()) != Some("onnx") {
+            continue;
+        }
+        let bytes = std::fs::read(&path).expect("read model");
+        let int8 = TractNet::from_bytes(&bytes).expect("tract").is_quantized();
+        // Their logits reach ±60, so f32 rounding differs by up to ~3·10⁻⁵ there.
+        let w = compare(&py, &bytes, &obs, ol, if int8 { 0.05 } else { 1e-4 });
+        eprintln!("{}: largest difference {w:.2e}", path.display());
+        shipped += 1;
     }
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let flags = info.lines().find(|l| l.starts_with("flags")).unwrap_or("");
-    !flags
-        .split_whitespace()
-        .any(|f| f == "avx512_vnni" || f == "avx_vnni")
+    assert!(shipped >= 2, "no shipped models found in {models}");
 }

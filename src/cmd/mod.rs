@@ -5,6 +5,7 @@ pub mod eval;
 pub mod heightmap;
 pub mod plot;
 pub mod pun_eval;
+pub mod quantize;
 pub mod replay;
 pub mod run;
 pub mod run_real;

@@ -16,10 +16,20 @@
 //! The int8 graph quantizes every dense layer: the layer input goes through `QuantizeLinear` to
 //! uint8 (scale calibrated as the largest value seen on recorded states / 255, zero point 0; every
 //! layer input is non-negative: the observation is normalised to [0, 1] and the rest are ReLU
-//! outputs), the weights are stored as int8, symmetric per output column (zero point 0), the
-//! product is an integer `MatMulInteger` (int32 accumulator), then `Cast` to f32, a `Mul` by
-//! `s_x·s_w[j]` and the f32 bias `Add`. tract maps `MatMulInteger` onto its integer matrix
-//! kernels, so the products really run in int8 (a QDQ graph would be folded back to f32).
+//! outputs), the weights are stored as int8, symmetric per output column (zero point 0) in the
+//! reduced range [−63, 63] ([`WEIGHT_MAX`]), the product is an integer `MatMulInteger` (int32
+//! accumulator), then `Cast` to f32, a `Mul` by `s_x·s_w[j]` and the f32 bias `Add`. tract maps
+//! `MatMulInteger` onto its integer matrix kernels, so the products really run in int8 (a QDQ
+//! graph would be folded back to f32).
+//!
+//! The reduced weight range makes the file exact on every runtime: onnxruntime's u8 × s8
+//! kernels for x86 without VNNI add pairs of products into 16 bits, which overflows when
+//! `255 · |w| · 2 > 32767`, i.e. for weights outside [−64, 63] (onnxruntime's own quantizer
+//! offers the same 7-bit weights as `reduce_range`). With full-range weights onnxruntime 1.31.1
+//! on an AVX2 EPYC differed from tract by 0.17 in the outputs; with these, by 0.
+//!
+//! [`import_f32`] reads an f32 export back into a [`Net`], so an int8 model can be made again
+//! from a shipped f32 file (`cell quantize`).
 
 use prost::Message;
 use tract_onnx::pb::{
@@ -275,7 +285,12 @@ pub fn export_f32(net: &Net) -> Vec<u8> {
     model(&net.cfg, g, "f32").encode_to_vec()
 }
 
-/// Symmetric per-column int8 quantization of a `[inputs][outputs]` matrix: values and scales.
+/// Largest magnitude of a quantized weight: 7 bits, so that no pair of u8 × s8 products
+/// overflows 16 bits (see the module documentation).
+pub const WEIGHT_MAX: f32 = 63.0;
+
+/// Symmetric per-column quantization of a `[inputs][outputs]` matrix to integers in
+/// [−[`WEIGHT_MAX`], [`WEIGHT_MAX`]]: values and scales.
 pub fn quantize_columns(w: &[f32], inputs: usize, outputs: usize) -> (Vec<i8>, Vec<f32>) {
     let mut scale = vec![0.0f32; outputs];
     for i in 0..inputs {
@@ -284,12 +299,16 @@ pub fn quantize_columns(w: &[f32], inputs: usize, outputs: usize) -> (Vec<i8>, V
         }
     }
     for s in &mut scale {
-        *s = if *s > 0.0 { *s / 127.0 } else { 1.0 };
+        *s = if *s > 0.0 { *s / WEIGHT_MAX } else { 1.0 };
     }
     let q = w
         .iter()
         .enumerate()
-        .map(|(k, &v)| (v / scale[k % outputs]).round().clamp(-127.0, 127.0) as i8)
+        .map(|(k, &v)| {
+            (v / scale[k % outputs])
+                .round()
+                .clamp(-WEIGHT_MAX, WEIGHT_MAX) as i8
+        })
         .collect();
     (q, scale)
 }
@@ -367,6 +386,104 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
     model(&net.cfg, g, "int8").encode_to_vec()
 }
 
+/// Why an ONNX file could not be read back into a [`Net`].
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ImportError {
+    #[error("not an ONNX model: {0}")]
+    Decode(String),
+    #[error("the model carries no pun.config metadata (not a PUN export)")]
+    NoConfig,
+    #[error("the model is a {0} export; only f32 exports can be read back")]
+    Precision(String),
+    #[error("initializer {0} is missing")]
+    Missing(String),
+    #[error("initializer {name} has {got} values, expected {want} (f32, raw data)")]
+    Shape {
+        name: String,
+        got: usize,
+        want: usize,
+    },
+    #[error("initializer {0} holds a non-finite value")]
+    NonFinite(String),
+}
+
+/// Reads an f32 export ([`export_f32`]) back into the [`Net`] it was made from: its
+/// configuration from the metadata, every weight and bias from the initializers.
+pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
+    let m = ModelProto::decode(bytes).map_err(|e| ImportError::Decode(e.to_string()))?;
+    let cfg = config_of(bytes).ok_or(ImportError::NoConfig)?;
+    if let Some(p) = m.metadata_props.iter().find(|p| p.key == "pun.precision") {
+        if p.value != "f32" {
+            return Err(ImportError::Precision(p.value.clone()));
+        }
+    }
+    let graph = m.graph.unwrap_or_default();
+    let read = |name: &str, want: usize| -> Result<Vec<f32>, ImportError> {
+        let t = graph
+            .initializer
+            .iter()
+            .find(|t| t.name == name)
+            .ok_or_else(|| ImportError::Missing(name.into()))?;
+        if t.data_type != DataType::Float as i32 || t.raw_data.len() != want * 4 {
+            return Err(ImportError::Shape {
+                name: name.into(),
+                got: t.raw_data.len() / 4,
+                want,
+            });
+        }
+        let v: Vec<f32> = t
+            .raw_data
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(ImportError::NonFinite(name.into()));
+        }
+        Ok(v)
+    };
+    // A configuration larger than the initializers is refused before anything is allocated.
+    let held: usize = graph.initializer.iter().map(|t| t.raw_data.len() / 4).sum();
+    if cfg.n_params() > held {
+        return Err(ImportError::Shape {
+            name: "pun.config".into(),
+            got: held,
+            want: cfg.n_params(),
+        });
+    }
+    let mut net = Net {
+        params: vec![0.0; cfg.n_params()],
+        cfg,
+    };
+    let dense = net.cfg.layers();
+    // The same layers, names and column ranges as `layers`, in reverse.
+    let head = net.cfg.head();
+    let mut parts: Vec<(String, Dense, std::ops::Range<usize>)> = dense
+        .iter()
+        .take(N_TRUNK)
+        .enumerate()
+        .map(|(k, d)| (format!("trunk{k}"), *d, 0..d.outputs))
+        .collect();
+    let d = dense[N_TRUNK];
+    for (name, cols) in [
+        (OUTPUTS[0], head.pack.clone()),
+        (OUTPUTS[1], head.pack_value..head.pack_value + 1),
+        (OUTPUTS[2], head.unpack.clone()),
+        (OUTPUTS[3], head.unpack_value..head.unpack_value + 1),
+    ] {
+        parts.push((name.to_string(), d, cols));
+    }
+    for (name, d, cols) in parts {
+        let n = cols.len();
+        let w = read(&format!("{name}.w"), d.inputs * n)?;
+        let b = read(&format!("{name}.b"), n)?;
+        for i in 0..d.inputs {
+            net.params[d.w + i * d.outputs + cols.start..][..n].copy_from_slice(&w[i * n..][..n]);
+        }
+        net.params[d.b + cols.start..d.b + cols.end].copy_from_slice(&b);
+    }
+    Ok(net)
+}
+
 /// The MDP settings a model was trained under, recorded in its metadata as `pun.env`, so that
 /// evaluation and the cell act under the same masks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -405,6 +522,86 @@ pub fn config_of(bytes: &[u8]) -> Option<NetConfig> {
 mod tests {
     use super::*;
 
+    fn small_net() -> Net {
+        let cfg = NetConfig {
+            obs_len: 7,
+            hidden: [5, 4, 6, 3, 4],
+            pack_actions: 6,
+            unpack_actions: 3,
+        };
+        Net::new(cfg, 9)
+    }
+
+    #[test]
+    fn an_f32_export_reads_back_into_the_same_net() {
+        let net = small_net();
+        let back = import_f32(&export_f32(&net)).expect("import");
+        assert_eq!(back, net);
+        // An int8 export is not an f32 one; garbage is no model.
+        let calib = Calibration::from_states(&net, &[0.5; 7]);
+        assert_eq!(
+            import_f32(&export_int8(&net, &calib)),
+            Err(ImportError::Precision("int8".into()))
+        );
+        assert!(matches!(
+            import_f32(b"not a model"),
+            Err(ImportError::Decode(_)) | Err(ImportError::NoConfig)
+        ));
+    }
+
+    #[test]
+    fn a_non_finite_or_missing_weight_is_refused() {
+        let net = small_net();
+        let mut m = ModelProto::decode(export_f32(&net).as_slice()).expect("decode");
+        let g = m.graph.as_mut().expect("graph");
+        let t = g
+            .initializer
+            .iter_mut()
+            .find(|t| t.name == "trunk2.w")
+            .expect("trunk2.w");
+        t.raw_data[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert_eq!(
+            import_f32(&m.encode_to_vec()),
+            Err(ImportError::NonFinite("trunk2.w".into()))
+        );
+        let mut m = ModelProto::decode(export_f32(&net).as_slice()).expect("decode");
+        let g = m.graph.as_mut().expect("graph");
+        let t = g
+            .initializer
+            .iter_mut()
+            .find(|t| t.name == "pack_value.b")
+            .expect("bias");
+        t.name = "renamed".into();
+        assert_eq!(
+            import_f32(&m.encode_to_vec()),
+            Err(ImportError::Missing("pack_value.b".into()))
+        );
+        // Fewer values than the configuration needs: refused before anything is allocated.
+        let g = m.graph.as_mut().expect("graph");
+        g.initializer.retain(|t| t.name != "renamed");
+        assert!(matches!(
+            import_f32(&m.encode_to_vec()),
+            Err(ImportError::Shape { .. })
+        ));
+    }
+
+    #[test]
+    fn quantized_weights_stay_within_seven_bits() {
+        let net = small_net();
+        let d = net.cfg.layers()[1];
+        let w = &net.params[d.w..d.w + d.inputs * d.outputs];
+        let (q, s) = quantize_columns(w, d.inputs, d.outputs);
+        assert!(q.iter().all(|&v| (-63..=63).contains(&v)));
+        // Each column's largest weight maps onto the end of the range.
+        for j in 0..d.outputs {
+            let top = (0..d.inputs)
+                .map(|i| q[i * d.outputs + j].unsigned_abs())
+                .max();
+            assert_eq!(top, Some(63));
+            assert!(s[j] > 0.0);
+        }
+    }
+
     #[test]
     fn per_column_quantization_round_trips() {
         let w = [0.5f32, -2.0, 0.25, 1.0, -0.5, 0.0];
@@ -414,7 +611,7 @@ mod tests {
             let back = q[k] as f32 * s[k % 3];
             assert!((back - v).abs() <= s[k % 3] * 0.5 + 1e-7);
         }
-        assert_eq!(q[1], -127);
+        assert_eq!(q[1], -63);
     }
 
     #[test]

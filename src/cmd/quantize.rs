@@ -1,0 +1,79 @@
+//! `cell quantize`: makes the int8 model of an f32 export again, calibrated as `cell train`
+//! calibrates its own export (the arg-max policy's states on 50 generated sequences of the
+//! dataset, seeds 2 000 000..), with the exporter's current weight range.
+
+use anyhow::{anyhow, bail, Context};
+use clap::Args;
+use planner::dataset::DatasetKind;
+use planner::geometry::BinDims;
+use planner::mdp::EnvConfig;
+use planner::pun::onnx::{self, Calibration};
+use std::path::PathBuf;
+
+#[derive(Args, Debug, Clone)]
+pub struct QuantizeArgs {
+    /// The f32 model (ONNX from `cell train`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// data1 | data2 | data3: the generator of the calibration sequences (data1 for a model
+    /// trained on the mix, as `cell train` does).
+    #[arg(long)]
+    pub dataset: String,
+    /// Buffer capacity B the model was trained for.
+    #[arg(long, default_value_t = 12)]
+    pub buffer: usize,
+    /// Calibration sequences.
+    #[arg(long, default_value_t = 50)]
+    pub sequences: usize,
+    /// Output file (the int8 ONNX model).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn run(args: QuantizeArgs) -> anyhow::Result<()> {
+    let kind = DatasetKind::parse(&args.dataset)
+        .ok_or_else(|| anyhow!("--dataset must be data1, data2 or data3"))?;
+    if args.buffer > planner::mdp::MAX_BUFFER {
+        bail!("--buffer at most {}", planner::mdp::MAX_BUFFER);
+    }
+    let bytes = std::fs::read(&args.model)
+        .with_context(|| format!("cannot read --model {}", args.model.display()))?;
+    let net = onnx::import_f32(&bytes).map_err(|e| anyhow!("{}: {e}", args.model.display()))?;
+    // The masks it was trained under (a model without them is a first-generation one, trained
+    // with the heuristic masks), as its own export was calibrated.
+    let trained = onnx::env_of(&bytes);
+    let env_cfg = EnvConfig {
+        dims: BinDims::STANDARD,
+        buffer: args.buffer,
+        heuristic_masks: trained.is_none_or(|t| t.heuristic_masks),
+        unpack_when_stuck: trained.is_some_and(|t| t.unpack_when_stuck),
+        min_item_side: kind.min_side(),
+        ..EnvConfig::default()
+    };
+    if net.cfg.obs_len != planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer) {
+        bail!(
+            "the model takes {} inputs, a {}-item buffer gives {}: pass the --buffer it was trained for",
+            net.cfg.obs_len,
+            env_cfg.buffer,
+            planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer)
+        );
+    }
+    let states = super::train::calibration_states(&net, env_cfg, kind, args.sequences)?;
+    let calib = Calibration::from_states(&net, &states);
+    let mut out = onnx::export_int8(&net, &calib);
+    if let Some(env) = trained {
+        out =
+            onnx::with_env(&out, env).ok_or_else(|| anyhow!("the int8 export does not decode"))?;
+    }
+    std::fs::write(&args.out, &out)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    log::info!(
+        "{}: {} calibration states, layer input maxima {:?} -> {} ({} bytes)",
+        args.model.display(),
+        states.len() / net.cfg.obs_len.max(1),
+        calib.max_input,
+        args.out.display(),
+        out.len()
+    );
+    Ok(())
+}
