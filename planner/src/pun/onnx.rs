@@ -549,29 +549,26 @@ mod tests {
         ));
     }
 
+    /// The f32 export of `net` with `edit` applied to its initializer `name`.
+    fn tampered(net: &Net, name: &str, edit: impl FnOnce(&mut TensorProto)) -> ModelProto {
+        let mut m = ModelProto::decode(export_f32(net).as_slice()).expect("decode");
+        let g = m.graph.as_mut().expect("graph");
+        let t = g.initializer.iter_mut().find(|t| t.name == name);
+        edit(t.expect("initializer"));
+        m
+    }
+
     #[test]
     fn a_non_finite_or_missing_weight_is_refused() {
         let net = small_net();
-        let mut m = ModelProto::decode(export_f32(&net).as_slice()).expect("decode");
-        let g = m.graph.as_mut().expect("graph");
-        let t = g
-            .initializer
-            .iter_mut()
-            .find(|t| t.name == "trunk2.w")
-            .expect("trunk2.w");
-        t.raw_data[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let m = tampered(&net, "trunk2.w", |t| {
+            t.raw_data[0..4].copy_from_slice(&f32::NAN.to_le_bytes())
+        });
         assert_eq!(
             import_f32(&m.encode_to_vec()),
             Err(ImportError::NonFinite("trunk2.w".into()))
         );
-        let mut m = ModelProto::decode(export_f32(&net).as_slice()).expect("decode");
-        let g = m.graph.as_mut().expect("graph");
-        let t = g
-            .initializer
-            .iter_mut()
-            .find(|t| t.name == "pack_value.b")
-            .expect("bias");
-        t.name = "renamed".into();
+        let mut m = tampered(&net, "pack_value.b", |t| t.name = "renamed".into());
         assert_eq!(
             import_f32(&m.encode_to_vec()),
             Err(ImportError::Missing("pack_value.b".into()))
