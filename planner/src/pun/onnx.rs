@@ -26,7 +26,8 @@
 //! kernels for x86 without VNNI add pairs of products into 16 bits, which overflows when
 //! `255 · |w| · 2 > 32767`, i.e. for weights outside [−64, 63] (onnxruntime's own quantizer
 //! offers the same 7-bit weights as `reduce_range`). With full-range weights onnxruntime 1.31.1
-//! on an AVX2 EPYC differed from tract by 0.17 in the outputs; with these, by 0.
+//! on an AVX2 EPYC differed from tract by up to 2.16 in the shipped models' outputs; with these,
+//! by 0.
 //!
 //! [`import_f32`] reads an f32 export back into a [`Net`], so an int8 model can be made again
 //! from a shipped f32 file (`cell quantize`).
@@ -166,6 +167,17 @@ struct Layer {
     calib: usize,
 }
 
+/// The four graph outputs and their columns of the fused head layer.
+fn head_outputs(cfg: &NetConfig) -> [(&'static str, std::ops::Range<usize>); 4] {
+    let head = cfg.head();
+    [
+        (OUTPUTS[0], head.pack.clone()),
+        (OUTPUTS[1], head.pack_value..head.pack_value + 1),
+        (OUTPUTS[2], head.unpack.clone()),
+        (OUTPUTS[3], head.unpack_value..head.unpack_value + 1),
+    ]
+}
+
 fn layers(net: &Net) -> Vec<Layer> {
     let dense = net.cfg.layers();
     let mut out = Vec::new();
@@ -186,15 +198,8 @@ fn layers(net: &Net) -> Vec<Layer> {
         });
         input = output;
     }
-    let head = net.cfg.head();
     let d = &dense[N_TRUNK];
-    let heads = [
-        (OUTPUTS[0], head.pack.clone()),
-        (OUTPUTS[1], head.pack_value..head.pack_value + 1),
-        (OUTPUTS[2], head.unpack.clone()),
-        (OUTPUTS[3], head.unpack_value..head.unpack_value + 1),
-    ];
-    for (name, cols) in heads {
+    for (name, cols) in head_outputs(&net.cfg) {
         let outputs = cols.len();
         let (w, b) = columns(&net.params, d, cols);
         out.push(Layer {
@@ -386,6 +391,9 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
     model(&net.cfg, g, "int8").encode_to_vec()
 }
 
+/// The largest layer width or input length [`import_f32`] accepts.
+pub const MAX_WIDTH: usize = 1 << 16;
+
 /// Why an ONNX file could not be read back into a [`Net`].
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ImportError {
@@ -393,6 +401,8 @@ pub enum ImportError {
     Decode(String),
     #[error("the model carries no pun.config metadata (not a PUN export)")]
     NoConfig,
+    #[error("the model's pun.config has a size of 0 or above {MAX_WIDTH}: {0}")]
+    Config(String),
     #[error("the model is a {0} export; only f32 exports can be read back")]
     Precision(String),
     #[error("initializer {0} is missing")]
@@ -412,6 +422,15 @@ pub enum ImportError {
 pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
     let m = ModelProto::decode(bytes).map_err(|e| ImportError::Decode(e.to_string()))?;
     let cfg = config_of(bytes).ok_or(ImportError::NoConfig)?;
+    // Sizes beyond any PUN network are refused before they are multiplied.
+    let sizes = [cfg.obs_len, cfg.pack_actions, cfg.unpack_actions];
+    if sizes
+        .iter()
+        .chain(&cfg.hidden)
+        .any(|&n| n == 0 || n > MAX_WIDTH)
+    {
+        return Err(ImportError::Config(format!("{cfg:?}")));
+    }
     if let Some(p) = m.metadata_props.iter().find(|p| p.key == "pun.precision") {
         if p.value != "f32" {
             return Err(ImportError::Precision(p.value.clone()));
@@ -456,21 +475,14 @@ pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
     };
     let dense = net.cfg.layers();
     // The same layers, names and column ranges as `layers`, in reverse.
-    let head = net.cfg.head();
     let mut parts: Vec<(String, Dense, std::ops::Range<usize>)> = dense
         .iter()
         .take(N_TRUNK)
         .enumerate()
         .map(|(k, d)| (format!("trunk{k}"), *d, 0..d.outputs))
         .collect();
-    let d = dense[N_TRUNK];
-    for (name, cols) in [
-        (OUTPUTS[0], head.pack.clone()),
-        (OUTPUTS[1], head.pack_value..head.pack_value + 1),
-        (OUTPUTS[2], head.unpack.clone()),
-        (OUTPUTS[3], head.unpack_value..head.unpack_value + 1),
-    ] {
-        parts.push((name.to_string(), d, cols));
+    for (name, cols) in head_outputs(&net.cfg) {
+        parts.push((name.to_string(), dense[N_TRUNK], cols));
     }
     for (name, d, cols) in parts {
         let n = cols.len();
@@ -558,6 +570,17 @@ mod tests {
         m
     }
 
+    /// The f32 export of [`small_net`] with its metadata claiming `net.cfg` instead.
+    fn export_config_only(net: &Net) -> Vec<u8> {
+        let mut m = ModelProto::decode(export_f32(&small_net()).as_slice()).expect("decode");
+        for p in &mut m.metadata_props {
+            if p.key == "pun.config" {
+                p.value = serde_json::to_string(&net.cfg).expect("json");
+            }
+        }
+        m.encode_to_vec()
+    }
+
     #[test]
     fn a_non_finite_or_missing_weight_is_refused() {
         let net = small_net();
@@ -573,6 +596,11 @@ mod tests {
             import_f32(&m.encode_to_vec()),
             Err(ImportError::Missing("pack_value.b".into()))
         );
+        // A configuration of absurd size is refused before it is multiplied out.
+        let mut huge = net.clone();
+        huge.cfg.obs_len = usize::MAX;
+        let bytes = export_config_only(&huge);
+        assert!(matches!(import_f32(&bytes), Err(ImportError::Config(_))));
         // Fewer values than the configuration needs: refused before anything is allocated.
         let g = m.graph.as_mut().expect("graph");
         g.initializer.retain(|t| t.name != "renamed");
