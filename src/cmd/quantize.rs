@@ -7,7 +7,7 @@ use clap::Args;
 use planner::dataset::DatasetKind;
 use planner::geometry::BinDims;
 use planner::mdp::EnvConfig;
-use planner::pun::onnx::{self, Calibration};
+use planner::pun::onnx;
 use std::path::PathBuf;
 
 #[derive(Args, Debug, Clone)]
@@ -23,7 +23,7 @@ pub struct QuantizeArgs {
     #[arg(long, default_value_t = 12)]
     pub buffer: usize,
     /// Calibration sequences.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = super::train::CALIBRATION_SEQUENCES)]
     pub sequences: usize,
     /// Output file (the int8 ONNX model).
     #[arg(long)]
@@ -58,19 +58,14 @@ pub fn run(args: QuantizeArgs) -> anyhow::Result<()> {
             planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer)
         );
     }
-    let states = super::train::calibration_states(&net, env_cfg, kind, args.sequences)?;
-    let calib = Calibration::from_states(&net, &states);
-    let mut out = onnx::export_int8(&net, &calib);
-    if let Some(env) = trained {
-        out =
-            onnx::with_env(&out, env).ok_or_else(|| anyhow!("the int8 export does not decode"))?;
-    }
+    let (out, calib, states) =
+        super::train::int8_export(&net, env_cfg, kind, args.sequences, trained)?;
     std::fs::write(&args.out, &out)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     log::info!(
         "{}: {} calibration states, layer input maxima {:?} -> {} ({} bytes)",
         args.model.display(),
-        states.len() / net.cfg.obs_len.max(1),
+        states,
         calib.max_input,
         args.out.display(),
         out.len()

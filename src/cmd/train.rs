@@ -200,13 +200,32 @@ fn export(t: &Trainer, kind: DatasetKind, out: &Path) -> anyhow::Result<()> {
         onnx::with_env(&bytes, env).ok_or_else(|| anyhow::anyhow!("exported model does not decode"))
     };
     std::fs::write(out.join("pun.onnx"), tag(onnx::export_f32(&t.net))?)?;
-    let states = calibration_states(&t.net, t.cfg.env, kind, 50)?;
-    let calib = Calibration::from_states(&t.net, &states);
-    std::fs::write(
-        out.join("pun-int8.onnx"),
-        tag(onnx::export_int8(&t.net, &calib))?,
-    )?;
+    let (int8, _, _) = int8_export(&t.net, t.cfg.env, kind, CALIBRATION_SEQUENCES, Some(env))?;
+    std::fs::write(out.join("pun-int8.onnx"), int8)?;
     Ok(())
+}
+
+/// Calibration sequences of an int8 export.
+pub const CALIBRATION_SEQUENCES: usize = 50;
+
+/// The int8 export of `net`, calibrated on the states of `n` calibration sequences
+/// ([`calibration_states`]) under `env_cfg`, tagged with `env` if given; with its calibration and
+/// the number of states it was calibrated on.
+pub fn int8_export(
+    net: &planner::pun::Net,
+    env_cfg: EnvConfig,
+    kind: DatasetKind,
+    n: usize,
+    env: Option<onnx::ModelEnv>,
+) -> anyhow::Result<(Vec<u8>, Calibration, usize)> {
+    let states = calibration_states(net, env_cfg, kind, n)?;
+    let calib = Calibration::from_states(net, &states);
+    let mut bytes = onnx::export_int8(net, &calib);
+    if let Some(env) = env {
+        bytes = onnx::with_env(&bytes, env)
+            .ok_or_else(|| anyhow::anyhow!("exported model does not decode"))?;
+    }
+    Ok((bytes, calib, states.len() / net.cfg.obs_len.max(1)))
 }
 
 fn write_plot(out: &Path) -> anyhow::Result<()> {
