@@ -43,6 +43,8 @@ pub struct SearchSpec {
     pub value: Option<(ValueModel, f32)>,
     /// Weight of the wasted space after a placement, subtracted from its score.
     pub waste: f32,
+    /// Proactive swaps and their margin (`None`: off).
+    pub swap_margin: Option<f32>,
 }
 
 /// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
@@ -79,8 +81,11 @@ impl PlannerSpec {
                     .search
                     .as_ref()
                     .ok_or_else(|| PlannerError::NoSearch(self.policy.clone()))?;
-                let a = SearchAgent::new(agent, s.scoring, s.prior.clone(), s.k, Vec::new())
+                let mut a = SearchAgent::new(agent, s.scoring, s.prior.clone(), s.k, Vec::new())
                     .with_waste(s.waste);
+                if let Some(m) = s.swap_margin {
+                    a = a.with_swaps(m);
+                }
                 return Ok(Box::new(match &s.value {
                     Some((m, w)) => a.with_value(m.clone(), *w),
                     None => a,

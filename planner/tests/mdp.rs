@@ -369,16 +369,22 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
 
     #[test]
-    fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4, stuck: bool, depth in 1u8..4) {
+    fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4, stuck: bool, depth in 1u8..4, swap: bool) {
         let kind = [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3, DatasetKind::Rs][kind_i];
         let rule = [Rule::Code, Rule::Paper, Rule::Support(0.6)][rule_i];
         let seq = generate(kind, BinDims::STANDARD, seed);
-        let mut env = PackUnpackEnv::new(EnvConfig { buffer, rule, heuristic_masks: masks, min_item_side: kind.min_side(), unpack_when_stuck: stuck, unpack_depth: depth, ..EnvConfig::default() });
+        let mut env = PackUnpackEnv::new(EnvConfig { buffer, rule, heuristic_masks: masks, min_item_side: kind.min_side(), unpack_when_stuck: stuck, unpack_depth: depth, swap_unpacks: swap, ..EnvConfig::default() });
         env.reset(seq.clone());
         let mut agent = MaskedRandom(ChaCha8Rng::seed_from_u64(seed));
         let mut placed_ok: Vec<bool> = Vec::new();
+        let mut moved = std::collections::HashSet::new();
         while !env.is_done() {
             let Some(a) = agent.act(&env) else { break };
+            if let Action::Unpack { x, y } = a {
+                if let Some(it) = env.bin().items().iter().find(|i| i.placement.x == x && i.placement.y == y) {
+                    moved.insert(it.seq);
+                }
+            }
             if let Action::Pack { x, y, o } = a {
                 let cur = env.current().expect("current").item;
                 let size = cur.oriented(o);
@@ -386,7 +392,9 @@ proptest! {
             }
             let before = env.bin().items().len();
             if stuck && matches!(a, Action::Unpack { .. }) {
-                prop_assert!(env.pack_mask().is_empty(), "an unpack offered while the item fits");
+                // A swap only for an item just off the conveyor, with the buffer empty.
+                let fresh = swap && env.buffer().is_empty() && env.current().is_some_and(|c| !moved.contains(&c.seq));
+                prop_assert!(env.pack_mask().is_empty() || fresh, "an unpack offered while the item fits");
             }
             env.step(a).expect("masked actions are valid");
             // Every item is in exactly one place.
@@ -625,4 +633,54 @@ fn the_current_item_off_the_buffer_still_takes_its_slot() {
     let two = play(2);
     assert!(two.unpack_mask().get(5), "with a second slot item 1 may go");
     assert!(!two.is_done());
+}
+
+/// Swaps: while the current item fits, every uncovered item, the one packed last included, is
+/// offered for unpacking once, when the item has just arrived; not after that unpack, not to the
+/// unpacked item when it comes back, and never without the setting.
+#[test]
+fn a_swap_is_offered_once_per_arriving_item() {
+    let seq = vec![Item::new(5, 10, 2), Item::new(5, 10, 3), Item::new(2, 2, 2)];
+    let swaps = EnvConfig {
+        swap_unpacks: true,
+        max_unpacks_per_item: 2,
+        ..stuck_only(4, 2)
+    };
+    let mut plain = PackUnpackEnv::new(stuck_only(4, 2));
+    plain.reset(seq.clone());
+    plain.step(pack(0, 0)).unwrap();
+    assert!(!plain.pack_mask().is_empty() && plain.unpack_mask().is_empty());
+
+    let mut env = PackUnpackEnv::new(swaps);
+    env.reset(seq);
+    assert!(env.unpack_mask().is_empty(), "nothing in the bin to swap");
+    env.step(pack(0, 0)).unwrap();
+    assert!(!env.pack_mask().is_empty());
+    assert_eq!(
+        env.unpack_mask().iter().collect::<Vec<_>>(),
+        [0],
+        "the item packed last may move for the new one"
+    );
+    env.step(Action::Unpack { x: 0, y: 0 }).unwrap();
+    assert_eq!(env.current().map(|c| c.seq), Some(1));
+    assert!(env.unpack_mask().is_empty(), "one swap per item");
+    env.step(pack(0, 0)).unwrap();
+    assert_eq!(
+        env.current().map(|c| c.seq),
+        Some(0),
+        "the unpacked item comes back"
+    );
+    assert!(!env.pack_mask().is_empty());
+    assert!(
+        env.unpack_mask().is_empty(),
+        "no swap for an item off the buffer"
+    );
+    env.step(pack(5, 0)).unwrap();
+    assert_eq!(env.current().map(|c| c.seq), Some(2));
+    assert_eq!(
+        env.unpack_mask().count(),
+        2,
+        "the next arrival may swap either uncovered item"
+    );
+    assert_eq!(env.unpacks(), 1);
 }

@@ -74,6 +74,15 @@ pub struct PunArgs {
     /// score; default: the dataset's (`planner::pun::search::default_waste`).
     #[arg(long)]
     pub waste_weight: Option<f32>,
+    /// pun-search: the margin of a proactive swap. While the current item still fits, one item
+    /// of the bin may be unpacked for it once (`EnvConfig::swap_unpacks`): when the best plan
+    /// after the unpack (the item placed, then the unpacked one) scores this much more than the
+    /// best direct placement.
+    #[arg(long, default_value_t = planner::pun::search::SWAP_MARGIN)]
+    pub swap_margin: f32,
+    /// pun-search: no proactive swaps (unpack only when the item is stuck).
+    #[arg(long)]
+    pub no_swaps: bool,
 }
 
 impl Default for PunArgs {
@@ -93,6 +102,8 @@ impl Default for PunArgs {
             no_value: false,
             prior_cond: 0,
             waste_weight: None,
+            swap_margin: planner::pun::search::SWAP_MARGIN,
+            no_swaps: false,
         }
     }
 }
@@ -121,6 +132,7 @@ pub fn search_spec(
         },
         value: value_model(args, kind, dims)?,
         waste: args.waste_weight.unwrap_or(default_waste(kind)),
+        swap_margin: (!args.no_swaps).then_some(args.swap_margin),
     })
 }
 
@@ -187,8 +199,11 @@ pub fn search_agent(
             .ok_or_else(|| anyhow!("--search-with {h}: not a heuristic"))?;
         helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
     }
-    let agent =
+    let mut agent =
         SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers).with_waste(spec.waste);
+    if let Some(m) = spec.swap_margin {
+        agent = agent.with_swaps(m);
+    }
     Ok(match spec.value {
         Some((m, w)) => agent.with_value(m, w),
         None => agent,
@@ -262,6 +277,7 @@ pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig
         unpack_depth: args.unpack_depth,
         ..base
     };
+
     if let Some(t) = trained {
         log::info!(
             "model trained with {t:?}: acting with heuristic_masks={} unpack_when_stuck={}",
@@ -270,6 +286,15 @@ pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig
         );
     }
     env
+}
+
+/// `env` as `pun-search` plays it: with proactive swaps offered unless `--no-swaps` (only under
+/// stuck-only unpacking, which they extend).
+pub fn search_env(args: &PunArgs, env: EnvConfig) -> EnvConfig {
+    EnvConfig {
+        swap_unpacks: !args.no_swaps && env.unpack_when_stuck,
+        ..env
+    }
 }
 
 /// The model and the MDP settings with which the cell's planner plays a PUN policy: the model
@@ -307,6 +332,11 @@ pub fn cell_planner(
     let search = (policy == planner::pun::SEARCH_POLICY)
         .then(|| search_spec(args, kind, env.dims))
         .transpose()?;
+    let env = if search.is_some() {
+        search_env(args, env)
+    } else {
+        env
+    };
     Ok((Some(model), search, env))
 }
 
@@ -341,6 +371,7 @@ pub fn evaluate(
     // Fail early on a bad model, before spawning workers.
     load_agent(args, kind, &env)?;
     if search {
+        let env = search_env(args, env);
         search_agent(args, kind, &env, s.seed)?;
         return seqs
             .par_iter()

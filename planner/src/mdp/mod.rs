@@ -108,6 +108,12 @@ pub struct EnvConfig {
     /// together with one more, …). An unpack is offered only if the stuck item fits once it and
     /// at most `unpack_depth − 1` further unpacks (counted from the last pack) are done.
     pub unpack_depth: u8,
+    /// Under [`EnvConfig::unpack_when_stuck`], also offer every uncovered item for unpacking
+    /// while the current item still fits, once per conveyor item: when it has just arrived
+    /// (never unpacked, buffer empty, no unpack since the last pack). A planner can then swap
+    /// the item packed before beneath or beside the new one (the paper's free unpacking, kept
+    /// to one move per item so it cannot churn).
+    pub swap_unpacks: bool,
 }
 
 impl Default for EnvConfig {
@@ -127,6 +133,7 @@ impl Default for EnvConfig {
             unpack_when_stuck: false,
             max_unpacks_per_item: 0,
             unpack_depth: 1,
+            swap_unpacks: false,
         }
     }
 }
@@ -398,7 +405,13 @@ impl PackUnpackEnv {
         }
         let stuck = self.pack_mask.is_empty();
         let held = self.slots_held();
-        if held < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck) {
+        let swap = self.cfg.unpack_when_stuck
+            && self.cfg.swap_unpacks
+            && !stuck
+            && self.buffer.is_empty()
+            && self.run == 0
+            && self.never_unpacked(cur.seq);
+        if held < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck || swap) {
             // The item packed last may not be unpacked right away (that would undo the step),
             // except to make room for a stuck item that has never been unpacked: then nothing
             // is undone, and the last item is usually the one in its way.
@@ -406,7 +419,7 @@ impl PackUnpackEnv {
                 .last_packed
                 .filter(|_| !(self.cfg.unpack_when_stuck && self.never_unpacked(cur.seq)));
             self.unpack_mask = self.unpackable(&self.bin, protected);
-            if self.cfg.unpack_when_stuck {
+            if self.cfg.unpack_when_stuck && stuck {
                 let room = (self.cfg.buffer - held).min(u8::MAX as usize) as u8;
                 let left = self
                     .cfg

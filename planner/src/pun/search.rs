@@ -293,6 +293,9 @@ pub struct SearchAgent {
     /// Weight of the wasted space (`r_w`) of the state after a placement, subtracted from its
     /// score.
     waste: f32,
+    /// Proactive swaps ([`EnvConfig::swap_unpacks`]): an unpack is taken when the best plan
+    /// after it beats the best direct placement by this much (`None`: never).
+    swap_margin: Option<f32>,
     name: String,
 }
 
@@ -330,6 +333,7 @@ impl SearchAgent {
             explore: None,
             last_room: Vec::new(),
             waste: 0.0,
+            swap_margin: None,
             name,
         }
     }
@@ -337,6 +341,14 @@ impl SearchAgent {
     /// Adds a learned value of the state after a placement to the room score, times `weight`.
     pub fn with_value(mut self, model: ValueModel, weight: f32) -> Self {
         self.value = Some((model, weight));
+        self
+    }
+
+    /// Takes a proactive unpack where the MDP offers one ([`EnvConfig::swap_unpacks`]) and the
+    /// best plan after it (the current item placed, then the unpacked one) scores `margin` more
+    /// than the best direct placement.
+    pub fn with_swaps(mut self, margin: f32) -> Self {
+        self.swap_margin = Some(margin);
         self
     }
 
@@ -586,6 +598,51 @@ impl SearchAgent {
         Some(total - self.waste_of(probe, &cfg))
     }
 
+    /// The best score of a swap: unpack the item at unpack-mask bit `u`, pack the current item
+    /// at one of its [`SWAP_BRANCH`] best placements (scored against the unpacked item, which
+    /// comes next), then the unpacked item at one of the [`SWAP_LEAVES`] placements that waste
+    /// least, scored as a direct placement is (room, value, waste). `-inf` if no plan packs both.
+    fn swap_score(&mut self, env: &PackUnpackEnv, u: usize) -> f32 {
+        let dims = env.config().dims;
+        let mut child = env.fork_known();
+        if child.step(unpack_action_of_bit(dims, u)).is_err() {
+            return f32::NEG_INFINITY;
+        }
+        let Some(top) = child.buffer().last().map(|t| t.item) else {
+            return f32::NEG_INFINITY;
+        };
+        let mut firsts: Vec<(f32, usize)> = Vec::new();
+        for bit in child.pack_mask().iter() {
+            if let Some(v) = self.score(&child, bit, Next::BufferTop((top, 1.0))) {
+                firsts.push((v, bit));
+            }
+        }
+        firsts.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let mut best = f32::NEG_INFINITY;
+        let mut leaves: Vec<(f32, usize)> = Vec::new();
+        for &(_, bit) in firsts.iter().take(SWAP_BRANCH) {
+            let mut g = child.clone();
+            if g.step(pack_action_of_bit(dims, bit)).is_err() || g.current().is_none() {
+                continue;
+            }
+            let s = g.config().min_item_side;
+            leaves.clear();
+            for b in g.pack_mask().iter() {
+                if let Some(p) = self.probe_after(&g, b) {
+                    leaves.push((-(wasted_ratio(p, s) as f32), b));
+                }
+            }
+            leaves.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            for i in 0..leaves.len().min(SWAP_LEAVES) {
+                let b = leaves[i].1;
+                if let Some(v) = self.score(&g, b, Next::Prior) {
+                    best = best.max(v + self.probe_value(&g));
+                }
+            }
+        }
+        best
+    }
+
     /// The weighted wasted space of `bin` (0 without the term, and then not computed).
     fn waste_of(&self, bin: &Bin, cfg: &EnvConfig) -> f32 {
         if self.waste > 0.0 {
@@ -644,6 +701,14 @@ pub const CHAIN_NODES: usize = 100;
 pub const CHAIN_DEPTH: usize = 24;
 /// Children tried per node of the chain planner.
 pub const CHAIN_BRANCH: usize = 8;
+/// Margin of a proactive swap over the best direct placement ([`SearchAgent::with_swaps`]),
+/// in score units (one voxel of wasted space is 0.02 at [`WASTE_WEIGHT`]); chosen on held-back
+/// generated sequences (models/MODEL_CARD.md).
+pub const SWAP_MARGIN: f32 = 0.1;
+/// Placements of the current item a swap tries ([`SearchAgent::swap_score`]).
+pub const SWAP_BRANCH: usize = 3;
+/// Placements of the unpacked item a swap scores in full, after each of those.
+pub const SWAP_LEAVES: usize = 4;
 /// Score offset of a chain plan that packs every known item.
 pub const CHAIN_RESOLVED: f32 = 10.0;
 
@@ -701,18 +766,37 @@ impl Agent for SearchAgent {
                 _ => {}
             }
         }
-        if d.branch != Branch::Pack {
+        let mask = env.pack_mask();
+        // A proactive unpack is offered (the item fits): the branch is the planner's, and PUN's
+        // own choice falls back to its packing arg-max.
+        let swaps = self.swap_margin.filter(|_| {
+            env.config().swap_unpacks && !mask.is_empty() && !env.unpack_mask().is_empty()
+        });
+        let space = *self.pun.space();
+        let logits = self.pun.last_pack_logits();
+        let d_action = if swaps.is_some() && d.branch != Branch::Pack {
+            let mut top: Option<(f32, usize)> = None;
+            for bit in mask.iter() {
+                let l = logits[space.logit(Branch::Pack, bit)];
+                if top.is_none_or(|t| l > t.0) {
+                    top = Some((l, bit));
+                }
+            }
+            match top {
+                Some((_, bit)) => pack_action_of_bit(dims, bit),
+                None => return Some(d.action),
+            }
+        } else if d.branch != Branch::Pack {
             return Some(d.action);
-        }
+        } else {
+            d.action
+        };
         let next = match env.buffer().last() {
             Some(top) => Next::BufferTop((top.item, 1.0)),
             None if env.next_index() < env.expected() => Next::Prior,
             // The last item: every placement ends the episode with the same utilization.
-            None => return Some(d.action),
+            None => return Some(d_action),
         };
-        let mask = env.pack_mask();
-        let space = *self.pun.space();
-        let logits = self.pun.last_pack_logits();
         self.cands.clear();
         for bit in mask.iter() {
             self.cands
@@ -727,8 +811,8 @@ impl Agent for SearchAgent {
                 self.cands.push((f32::NEG_INFINITY, bit));
             }
         }
-        if self.cands.len() <= 1 {
-            return Some(d.action);
+        if self.cands.len() <= 1 && swaps.is_none() {
+            return Some(d_action);
         }
         let cands = std::mem::take(&mut self.cands);
         let want_features = self.value.is_some() || self.record.is_some();
@@ -798,7 +882,20 @@ impl Agent for SearchAgent {
         }
         let chosen = best.map(|(_, i)| cands[i].1);
         self.cands = cands;
-        Some(chosen.map_or(d.action, |bit| pack_action_of_bit(dims, bit)))
+        if let Some(margin) = swaps {
+            let direct = best.map_or(f32::NEG_INFINITY, |b| b.0);
+            let mut swap: Option<(f32, usize)> = None;
+            for u in env.unpack_mask().iter() {
+                let v = self.swap_score(env, u);
+                if v > direct + margin && swap.is_none_or(|s| v > s.0) {
+                    swap = Some((v, u));
+                }
+            }
+            if let Some((_, u)) = swap {
+                return Some(unpack_action_of_bit(dims, u));
+            }
+        }
+        Some(chosen.map_or(d_action, |bit| pack_action_of_bit(dims, bit)))
     }
 }
 
@@ -933,6 +1030,48 @@ mod tests {
         let searched = mean_uti(cfg, &mut search, &seqs);
         println!("untrained PUN {plain:.3}, with the lookahead {searched:.3}");
         assert!(searched > plain + 0.05, "{searched} vs {plain}");
+    }
+
+    /// Swaps pay: over the same bins the lookahead with them (each taken only where its plan
+    /// beats the best direct placement) packs more than with stuck-only unpacking, and takes
+    /// some; without [`EnvConfig::swap_unpacks`] the agent's setting changes nothing.
+    #[test]
+    fn swaps_pack_more_than_stuck_only_unpacking() {
+        let plain = stuck_only(2);
+        let swaps = EnvConfig {
+            swap_unpacks: true,
+            ..plain
+        };
+        let seqs = generate_many(DatasetKind::Data2, plain.dims, 900, 16);
+        let prior = ItemPrior::generated(DatasetKind::Data2, plain.dims, 100, 64);
+        let play = |cfg: EnvConfig, margin: Option<f32>| {
+            let mut agent = SearchAgent::new(
+                untrained(&cfg),
+                Scoring::Room,
+                prior.clone(),
+                32,
+                Vec::new(),
+            )
+            .with_waste(WASTE_WEIGHT);
+            if let Some(m) = margin {
+                agent = agent.with_swaps(m);
+            }
+            let mut env = PackUnpackEnv::new(cfg);
+            let (mut uti, mut unpacks) = (0.0, 0);
+            for s in &seqs {
+                env.reset(s.clone());
+                let r = run_episode(&mut env, &mut agent);
+                uti += r.uti;
+                unpacks += env.unpacks();
+            }
+            (uti / seqs.len() as f64, unpacks)
+        };
+        let (uti0, unpacks0) = play(plain, None);
+        assert_eq!(play(plain, Some(SWAP_MARGIN)), (uti0, unpacks0));
+        let (uti1, unpacks1) = play(swaps, Some(SWAP_MARGIN));
+        println!("stuck-only: Uti {uti0:.3}, {unpacks0} unpacks; swaps: {uti1:.3}, {unpacks1}");
+        assert!(uti1 > uti0 + 0.005, "{uti1} vs {uti0}");
+        assert_ne!(unpacks1, unpacks0);
     }
 
     fn stuck_only(depth: u8) -> EnvConfig {
