@@ -24,6 +24,14 @@
 //! first action of the best plan is taken: one that packs them all, leaving the most room, else
 //! the dead end with the most in the bin. When every plan ends stuck with less in the bin than
 //! now, the agent closes the bin (`None`) instead. Otherwise the branch is PUN's.
+//!
+//! Swaps ([`SearchAgent::with_swaps`], under [`EnvConfig::swap_unpacks`]): when an item arrives
+//! and still fits, each uncovered item of the bin is tried as a swap: unpack it, place the new
+//! item at one of its best places, then the unpacked one at one of the places that waste least,
+//! the end state scored as a direct placement is. The best swap is taken (its unpack first; the
+//! chain planner then places both) when it beats the best direct placement by the margin. This
+//! is the paper's unpacking used to put a later item beneath or beside an earlier one, kept to
+//! one move per item.
 
 use std::collections::HashMap;
 
@@ -633,8 +641,7 @@ impl SearchAgent {
                 }
             }
             leaves.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-            for i in 0..leaves.len().min(SWAP_LEAVES) {
-                let b = leaves[i].1;
+            for &(_, b) in leaves.iter().take(SWAP_LEAVES) {
                 if let Some(v) = self.score(&g, b, Next::Prior) {
                     best = best.max(v + self.probe_value(&g));
                 }
