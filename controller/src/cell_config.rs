@@ -69,6 +69,14 @@ pub struct PlannerSection {
     /// For a PUN policy: the model is the int8 export.
     #[serde(default)]
     pub quantized: bool,
+    /// For `pun-search`: proactive swaps (one item of the bin set aside for an arriving item
+    /// when that packs better); `false` unpacks only for an item that fits nowhere.
+    #[serde(default = "default_swaps")]
+    pub swaps: bool,
+}
+
+fn default_swaps() -> bool {
+    true
 }
 
 fn default_policy() -> String {
@@ -87,6 +95,7 @@ impl Default for PlannerSection {
             seed: 0,
             model: None,
             quantized: false,
+            swaps: default_swaps(),
         }
     }
 }

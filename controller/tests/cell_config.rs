@@ -72,3 +72,23 @@ fn a_missing_calibration_is_refused() {
     let e = CellConfig::load(&path).unwrap_err().to_string();
     assert!(e.contains("calibration") && e.contains("nope.toml"), "{e}");
 }
+
+/// `pun-search` swaps by default; `swaps = false` turns them off, and a value that is not a
+/// boolean is refused.
+#[test]
+fn swaps_are_on_unless_the_config_says_no() {
+    let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
+    assert!(c.planner.swaps);
+    let off = EXAMPLE.replacen(
+        "policy = \"pun\"",
+        "policy = \"pun-search\"\nswaps = false",
+        1,
+    );
+    let c = CellConfig::from_toml_str(&off, "cell.toml").unwrap();
+    assert!(!c.planner.swaps);
+    assert!(CellConfig::from_toml_str(
+        &EXAMPLE.replacen("policy = \"pun\"", "policy = \"pun\"\nswaps = 3", 1),
+        "cell.toml"
+    )
+    .is_err());
+}

@@ -66,6 +66,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     let args = super::pun_eval::PunArgs {
         model: cfg.model_path(path),
         quantized: cfg.planner.quantized,
+        no_swaps: !cfg.planner.swaps,
         ..Default::default()
     };
     let (model, search, env) =
