@@ -380,11 +380,7 @@ proptest! {
         let mut moved = std::collections::HashSet::new();
         while !env.is_done() {
             let Some(a) = agent.act(&env) else { break };
-            if let Action::Unpack { x, y } = a {
-                if let Some(it) = env.bin().items().iter().find(|i| i.placement.x == x && i.placement.y == y) {
-                    moved.insert(it.seq);
-                }
-            }
+
             if let Action::Pack { x, y, o } = a {
                 let cur = env.current().expect("current").item;
                 let size = cur.oriented(o);
@@ -397,6 +393,11 @@ proptest! {
                 prop_assert!(env.pack_mask().is_empty() || fresh, "an unpack offered while the item fits");
             }
             env.step(a).expect("masked actions are valid");
+            if matches!(a, Action::Unpack { .. }) {
+                if let Some(b) = env.buffer().last() {
+                    moved.insert(b.seq);
+                }
+            }
             // Every item is in exactly one place.
             for k in 0..seq.len() {
                 let places = [
@@ -683,4 +684,19 @@ fn a_swap_is_offered_once_per_arriving_item() {
         "the next arrival may swap either uncovered item"
     );
     assert_eq!(env.unpacks(), 1);
+
+    // A slab level with its neighbour carries the new item; without either of them the surface
+    // is a step the item cannot stand on, so neither is offered as a swap.
+    let mut env = PackUnpackEnv::new(swaps);
+    env.reset(vec![
+        Item::new(5, 10, 2),
+        Item::new(5, 10, 4),
+        Item::new(5, 10, 2),
+        Item::new(10, 10, 6),
+    ]);
+    env.step(pack(0, 0)).unwrap();
+    env.step(pack(5, 0)).unwrap();
+    env.step(pack(0, 0)).unwrap();
+    assert!(env.pack_mask().get(0), "the item fits on the level top");
+    assert!(env.unpack_mask().is_empty(), "no swap that leaves it stuck");
 }

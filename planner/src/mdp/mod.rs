@@ -112,7 +112,9 @@ pub struct EnvConfig {
     /// while the current item still fits, once per conveyor item: when it has just arrived
     /// (never unpacked, buffer empty, no unpack since the last pack). A planner can then swap
     /// the item packed before beneath or beside the new one (the paper's free unpacking, kept
-    /// to one move per item so it cannot churn).
+    /// to one move per item so it cannot churn). Only swaps after which the item still fits are
+    /// offered. Meant for a planner that judges each swap (`pun-search`); a policy that only
+    /// picks a branch would take them unguided.
     pub swap_unpacks: bool,
 }
 
@@ -419,6 +421,9 @@ impl PackUnpackEnv {
                 .last_packed
                 .filter(|_| !(self.cfg.unpack_when_stuck && self.never_unpacked(cur.seq)));
             self.unpack_mask = self.unpackable(&self.bin, protected);
+            if swap {
+                self.keep_unpacks_that_leave_a_place(cur.item);
+            }
             if self.cfg.unpack_when_stuck && stuck {
                 let room = (self.cfg.buffer - held).min(u8::MAX as usize) as u8;
                 let left = self
@@ -434,6 +439,20 @@ impl PackUnpackEnv {
         if (self.pack_mask.is_empty() && self.unpack_mask.is_empty()) || self.steps >= limit {
             self.done = true;
         }
+    }
+
+    /// Clears the swap candidates after whose removal `item` no longer fits (its places all
+    /// rested on the removed item): such a swap would only make it stuck.
+    fn keep_unpacks_that_leave_a_place(&mut self, item: Item) {
+        let candidates = self.unpack_mask;
+        let mut probe = self.probe.take().unwrap_or_else(|| self.bin.clone());
+        for bit in candidates.iter() {
+            probe.clone_from(&self.bin);
+            if !self.frees_after(&mut probe, bit, item, 1, None) {
+                self.unpack_mask.clear(bit);
+            }
+        }
+        self.probe = Some(probe);
     }
 
     /// Clears the unpack candidates after whose removal `item` still has no feasible

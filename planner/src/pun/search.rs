@@ -776,12 +776,15 @@ impl Agent for SearchAgent {
         let mask = env.pack_mask();
         // A proactive unpack is offered (the item fits): the branch is the planner's, and PUN's
         // own choice falls back to its packing arg-max.
-        let swaps = self.swap_margin.filter(|_| {
-            env.config().swap_unpacks && !mask.is_empty() && !env.unpack_mask().is_empty()
-        });
+        let offered =
+            env.config().swap_unpacks && !mask.is_empty() && !env.unpack_mask().is_empty();
+        // Recording states for a value never swaps: the row recorded is the direct placement's.
+        let swaps = self
+            .swap_margin
+            .filter(|_| offered && self.record.is_none());
         let space = *self.pun.space();
         let logits = self.pun.last_pack_logits();
-        let d_action = if swaps.is_some() && d.branch != Branch::Pack {
+        let d_action = if offered && d.branch != Branch::Pack {
             let mut top: Option<(f32, usize)> = None;
             for bit in mask.iter() {
                 let l = logits[space.logit(Branch::Pack, bit)];
@@ -1064,21 +1067,31 @@ mod tests {
                 agent = agent.with_swaps(m);
             }
             let mut env = PackUnpackEnv::new(cfg);
-            let (mut uti, mut unpacks) = (0.0, 0);
+            let (mut uti, mut unpacks, mut taken) = (0.0, 0, 0);
             for s in &seqs {
                 env.reset(s.clone());
-                let r = run_episode(&mut env, &mut agent);
-                uti += r.uti;
+                agent.reset(&env);
+                while !env.is_done() {
+                    let Some(a) = agent.act(&env) else { break };
+                    if matches!(a, Action::Unpack { .. }) && !env.pack_mask().is_empty() {
+                        taken += 1;
+                    }
+                    env.step(a).expect("the agent acts within the masks");
+                }
+                uti += env.result().uti;
                 unpacks += env.unpacks();
             }
-            (uti / seqs.len() as f64, unpacks)
+            (uti / seqs.len() as f64, unpacks, taken)
         };
-        let (uti0, unpacks0) = play(plain, None);
-        assert_eq!(play(plain, Some(SWAP_MARGIN)), (uti0, unpacks0));
-        let (uti1, unpacks1) = play(swaps, Some(SWAP_MARGIN));
-        println!("stuck-only: Uti {uti0:.3}, {unpacks0} unpacks; swaps: {uti1:.3}, {unpacks1}");
+        let (uti0, unpacks0, taken0) = play(plain, None);
+        assert_eq!(taken0, 0);
+        assert_eq!(play(plain, Some(SWAP_MARGIN)), (uti0, unpacks0, 0));
+        let (uti1, unpacks1, taken1) = play(swaps, Some(SWAP_MARGIN));
+        println!(
+            "stuck-only: Uti {uti0:.3}, {unpacks0} unpacks; swaps: {uti1:.3}, {unpacks1} ({taken1} swaps)"
+        );
         assert!(uti1 > uti0 + 0.005, "{uti1} vs {uti0}");
-        assert_ne!(unpacks1, unpacks0);
+        assert!(taken1 > 0);
     }
 
     fn stuck_only(depth: u8) -> EnvConfig {
