@@ -71,9 +71,15 @@ fn cell_run_sim_with_pun_matches_cell_eval() {
     assert!(unpacks > 0.0, "the PUN run unpacks");
 }
 
-/// PUN with the lookahead (`pun-search`) plays the cell as it plays `cell eval`.
+/// PUN with the lookahead (`pun-search`) plays the cell as it plays `cell eval`, with swaps (the
+/// default) and without.
 #[test]
 fn cell_run_sim_with_pun_search_matches_cell_eval() {
     let unpacks = sim_matches_eval("data3", "pun-search", "2", 2, &[]);
-    assert!(unpacks > 0.0, "the run unpacks");
+    // The same with stuck-only unpacking: the default run's extra unpacks are its swaps.
+    let stuck_only = sim_matches_eval("data3", "pun-search", "2", 2, &["--no-swaps"]);
+    assert!(
+        stuck_only > 0.0 && unpacks > stuck_only,
+        "the run swaps: {unpacks} unpacks, {stuck_only} without swaps"
+    );
 }
