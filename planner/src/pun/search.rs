@@ -971,6 +971,11 @@ mod tests {
         PunAgent::untrained(cfg, 32, 3)
     }
 
+    /// The room lookahead over an untrained network, 32 candidates, no helpers.
+    fn room_search(cfg: &EnvConfig, prior: &ItemPrior) -> SearchAgent {
+        SearchAgent::new(untrained(cfg), Scoring::Room, prior.clone(), 32, Vec::new())
+    }
+
     /// Plays `agent` on `seqs`, every action checked by the env; the mean utilization.
     fn mean_uti(cfg: EnvConfig, agent: &mut dyn Agent, seqs: &[Sequence]) -> f64 {
         let mut env = PackUnpackEnv::new(cfg);
@@ -995,14 +1000,7 @@ mod tests {
         let seqs = generate_many(DatasetKind::Data3, cfg.dims, 900, 24);
         let prior = ItemPrior::generated(DatasetKind::Data3, cfg.dims, 100, 64);
         let play = |waste: f32| {
-            let mut agent = SearchAgent::new(
-                untrained(&cfg),
-                Scoring::Room,
-                prior.clone(),
-                32,
-                Vec::new(),
-            )
-            .with_waste(waste);
+            let mut agent = room_search(&cfg, &prior).with_waste(waste);
             let mut env = PackUnpackEnv::new(cfg);
             let (mut uti, mut wasted) = (0.0, 0.0);
             for s in &seqs {
@@ -1055,14 +1053,7 @@ mod tests {
         let seqs = generate_many(DatasetKind::Data2, plain.dims, 900, 16);
         let prior = ItemPrior::generated(DatasetKind::Data2, plain.dims, 100, 64);
         let play = |cfg: EnvConfig, margin: Option<f32>| {
-            let mut agent = SearchAgent::new(
-                untrained(&cfg),
-                Scoring::Room,
-                prior.clone(),
-                32,
-                Vec::new(),
-            )
-            .with_waste(WASTE_WEIGHT);
+            let mut agent = room_search(&cfg, &prior).with_waste(WASTE_WEIGHT);
             if let Some(m) = margin {
                 agent = agent.with_swaps(m);
             }
