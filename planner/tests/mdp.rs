@@ -369,7 +369,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
 
     #[test]
-    fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4, stuck: bool, depth in 1u8..4, swap: bool) {
+    fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4, stuck: bool, depth in 1u8..4, swap in 0u8..3) {
         let kind = [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3, DatasetKind::Rs][kind_i];
         let rule = [Rule::Code, Rule::Paper, Rule::Support(0.6)][rule_i];
         let seq = generate(kind, BinDims::STANDARD, seed);
@@ -378,6 +378,7 @@ proptest! {
         let mut agent = MaskedRandom(ChaCha8Rng::seed_from_u64(seed));
         let mut placed_ok: Vec<bool> = Vec::new();
         let mut moved = std::collections::HashSet::new();
+        let mut since_pack = 0usize;
         while !env.is_done() {
             let Some(a) = agent.act(&env) else { break };
 
@@ -388,11 +389,14 @@ proptest! {
             }
             let before = env.bin().items().len();
             if stuck && matches!(a, Action::Unpack { .. }) {
-                // A swap only for an item just off the conveyor, with the buffer empty.
-                let fresh = swap && env.buffer().is_empty() && env.current().is_some_and(|c| !moved.contains(&c.seq));
+                // A swap only for an item just off the conveyor, at most `swap` of them, every
+                // item in the buffer unpacked for it since the last pack.
+                let held = env.buffer().len();
+                let fresh = held < swap as usize && held == since_pack && env.current().is_some_and(|c| !moved.contains(&c.seq));
                 prop_assert!(env.pack_mask().is_empty() || fresh, "an unpack offered while the item fits");
             }
             env.step(a).expect("masked actions are valid");
+            since_pack = if matches!(a, Action::Unpack { .. }) { since_pack + 1 } else { 0 };
             if matches!(a, Action::Unpack { .. }) {
                 if let Some(b) = env.buffer().last() {
                     moved.insert(b.seq);
@@ -643,7 +647,7 @@ fn the_current_item_off_the_buffer_still_takes_its_slot() {
 fn a_swap_is_offered_once_per_arriving_item() {
     let seq = vec![Item::new(5, 10, 2), Item::new(5, 10, 3), Item::new(2, 2, 2)];
     let swaps = EnvConfig {
-        swap_unpacks: true,
+        swap_unpacks: 1,
         max_unpacks_per_item: 2,
         ..stuck_only(4, 2)
     };
@@ -699,4 +703,62 @@ fn a_swap_is_offered_once_per_arriving_item() {
     env.step(pack(0, 0)).unwrap();
     assert!(env.pack_mask().get(0), "the item fits on the level top");
     assert!(env.unpack_mask().is_empty(), "no swap that leaves it stuck");
+}
+
+/// Swaps of two: with `swap_unpacks = 2` a second uncovered item may be set aside for the same
+/// arriving item after the first, never a third; the two come back last in, first out, and
+/// neither may swap in turn.
+#[test]
+fn a_swap_of_two_is_offered_once_and_no_further() {
+    let seq = vec![
+        Item::new(5, 10, 2),
+        Item::new(5, 10, 2),
+        Item::new(2, 2, 2),
+        Item::new(2, 2, 2),
+    ];
+    let cfg = |n| EnvConfig {
+        swap_unpacks: n,
+        max_unpacks_per_item: 2,
+        ..stuck_only(4, 2)
+    };
+    let mut env = PackUnpackEnv::new(cfg(2));
+    env.reset(seq.clone());
+    env.step(pack(0, 0)).unwrap();
+    env.step(pack(5, 0)).unwrap();
+    assert_eq!(env.current().map(|c| c.seq), Some(2));
+    assert_eq!(env.unpack_mask().count(), 2, "both slabs are uncovered");
+    env.step(Action::Unpack { x: 0, y: 0 }).unwrap();
+    assert_eq!(
+        env.unpack_mask().iter().collect::<Vec<_>>(),
+        [50],
+        "a second item may go for the same arrival"
+    );
+    env.step(Action::Unpack { x: 5, y: 0 }).unwrap();
+    assert_eq!(env.buffer().len(), 2);
+    assert!(env.unpack_mask().is_empty(), "never a third");
+    assert!(env.pack_mask().get(0), "the new item still fits");
+    env.step(pack(0, 0)).unwrap();
+    assert_eq!(env.current().map(|c| c.seq), Some(1), "last in, first out");
+    assert!(
+        env.unpack_mask().is_empty(),
+        "no swap for an item off the buffer"
+    );
+    env.step(pack(5, 0)).unwrap();
+    assert_eq!(env.current().map(|c| c.seq), Some(0));
+    assert!(env.unpack_mask().is_empty());
+    env.step(pack(5, 0)).unwrap();
+    assert_eq!(env.current().map(|c| c.seq), Some(3));
+    assert!(
+        !env.unpack_mask().is_empty(),
+        "the next arrival may swap again"
+    );
+    assert_eq!(env.unpacks(), 2);
+
+    // With one, the first unpack is the only one.
+    let mut one = PackUnpackEnv::new(cfg(1));
+    one.reset(seq);
+    one.step(pack(0, 0)).unwrap();
+    one.step(pack(5, 0)).unwrap();
+    one.step(Action::Unpack { x: 0, y: 0 }).unwrap();
+    assert!(one.unpack_mask().is_empty(), "one swap per item");
 }

@@ -83,6 +83,9 @@ pub struct PunArgs {
     /// pun-search: no proactive swaps (unpack only when the item is stuck).
     #[arg(long)]
     pub no_swaps: bool,
+    /// pun-search: how many items one swap may set aside for an arriving item (1 or 2).
+    #[arg(long, default_value_t = planner::pun::search::SWAP_DEPTH)]
+    pub swap_depth: u8,
 }
 
 impl Default for PunArgs {
@@ -104,6 +107,7 @@ impl Default for PunArgs {
             waste_weight: None,
             swap_margin: planner::pun::search::SWAP_MARGIN,
             no_swaps: false,
+            swap_depth: planner::pun::search::SWAP_DEPTH,
         }
     }
 }
@@ -292,7 +296,11 @@ pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig
 /// stuck-only unpacking, which they extend).
 pub fn search_env(args: &PunArgs, env: EnvConfig) -> EnvConfig {
     EnvConfig {
-        swap_unpacks: !args.no_swaps && env.unpack_when_stuck,
+        swap_unpacks: if args.no_swaps || !env.unpack_when_stuck {
+            0
+        } else {
+            args.swap_depth.clamp(1, 2)
+        },
         ..env
     }
 }

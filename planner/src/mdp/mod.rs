@@ -109,13 +109,14 @@ pub struct EnvConfig {
     /// at most `unpack_depth − 1` further unpacks (counted from the last pack) are done.
     pub unpack_depth: u8,
     /// Under [`EnvConfig::unpack_when_stuck`], also offer every uncovered item for unpacking
-    /// while the current item still fits, once per conveyor item: when it has just arrived
-    /// (never unpacked, buffer empty, no unpack since the last pack). A planner can then swap
-    /// the item packed before beneath or beside the new one (the paper's free unpacking, kept
-    /// to one move per item so it cannot churn). Only swaps after which the item still fits are
-    /// offered. Meant for a planner that judges each swap (`pun-search`); a policy that only
-    /// picks a branch would take them unguided.
-    pub swap_unpacks: bool,
+    /// while the current item still fits, up to this many in a row per conveyor item (0: never):
+    /// while it has just arrived (never unpacked, and every item in the buffer unpacked for it
+    /// since the last pack). A planner can then swap the items packed before beneath or beside
+    /// the new one (the paper's free unpacking, kept to a few moves per item so it cannot
+    /// churn). Only swaps after which the item still fits are offered. Meant for a planner that
+    /// judges each swap (`pun-search`); a policy that only picks a branch would take them
+    /// unguided.
+    pub swap_unpacks: u8,
 }
 
 impl Default for EnvConfig {
@@ -135,7 +136,7 @@ impl Default for EnvConfig {
             unpack_when_stuck: false,
             max_unpacks_per_item: 0,
             unpack_depth: 1,
-            swap_unpacks: false,
+            swap_unpacks: 0,
         }
     }
 }
@@ -408,10 +409,9 @@ impl PackUnpackEnv {
         let stuck = self.pack_mask.is_empty();
         let held = self.slots_held();
         let swap = self.cfg.unpack_when_stuck
-            && self.cfg.swap_unpacks
             && !stuck
-            && self.buffer.is_empty()
-            && self.run == 0
+            && self.run < self.cfg.swap_unpacks
+            && self.buffer.len() == self.run as usize
             && self.never_unpacked(cur.seq);
         if held < self.cfg.buffer && (stuck || !self.cfg.unpack_when_stuck || swap) {
             // The item packed last may not be unpacked right away (that would undo the step),

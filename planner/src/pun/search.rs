@@ -31,7 +31,10 @@
 //! the end state scored as a direct placement is. The best swap is taken (its unpack first; the
 //! chain planner then places both) when it beats the best direct placement by the margin. This
 //! is the paper's unpacking used to put a later item beneath or beside an earlier one, kept to
-//! one move per item.
+//! one move per item. Where the MDP allows two ([`EnvConfig::swap_unpacks`] = 2), the
+//! [`PAIR_FIRSTS`] best single swaps are each extended by a second unpack: the new item, then
+//! the second unpacked, then the first, each at one of a few best places; the agent then takes
+//! the second unpack on the next step, and the chain planner places all three.
 
 use std::collections::HashMap;
 
@@ -304,6 +307,9 @@ pub struct SearchAgent {
     /// Proactive swaps ([`EnvConfig::swap_unpacks`]): an unpack is taken when the best plan
     /// after it beats the best direct placement by this much (`None`: never).
     swap_margin: Option<f32>,
+    /// The second unpack of a swap of two, taken next: (the current item's sequence number,
+    /// unpack-mask bit).
+    pending: Option<(u32, usize)>,
     name: String,
 }
 
@@ -342,6 +348,7 @@ impl SearchAgent {
             last_room: Vec::new(),
             waste: 0.0,
             swap_margin: None,
+            pending: None,
             name,
         }
     }
@@ -606,46 +613,107 @@ impl SearchAgent {
         Some(total - self.waste_of(probe, &cfg))
     }
 
-    /// The best score of a swap: unpack the item at unpack-mask bit `u`, pack the current item
-    /// at one of its [`SWAP_BRANCH`] best placements (scored against the unpacked item, which
-    /// comes next), then the unpacked item at one of the [`SWAP_LEAVES`] placements that waste
-    /// least, scored as a direct placement is (room, value, waste). `-inf` if no plan packs both.
-    fn swap_score(&mut self, env: &PackUnpackEnv, u: usize) -> f32 {
+    /// The best score of a swap on `root` (a [`PackUnpackEnv::fork_known`] copy): unpack the
+    /// item at unpack-mask bit `u`, then play out the
+    /// plan of [`Self::plan_score`] with `widths` placements of the current item and of every
+    /// unpacked item but the last, and `leaves` of the last. `-inf` if no plan packs them all.
+    /// The state after the unpack is returned too, for a second unpack.
+    fn swap_score(
+        &mut self,
+        root: &PackUnpackEnv,
+        u: usize,
+        widths: &[usize],
+        leaves: usize,
+    ) -> (f32, Option<PackUnpackEnv>) {
+        let mut child = root.clone();
+        if child
+            .step(unpack_action_of_bit(root.config().dims, u))
+            .is_err()
+        {
+            return (f32::NEG_INFINITY, None);
+        }
+        let v = self.plan_score(&child, widths, leaves);
+        (v, Some(child))
+    }
+
+    /// The best swap of `env` that scores above `bar`: its first unpack-mask bit and, for a
+    /// swap of two items ([`EnvConfig::swap_unpacks`] ≥ 2), the second one's on the state
+    /// after the first. Every single swap is scored; the [`PAIR_FIRSTS`] best of them are each
+    /// extended by every second unpack the MDP then offers.
+    fn best_swap(&mut self, env: &PackUnpackEnv, bar: f32) -> Option<(usize, Option<usize>)> {
+        let root = env.fork_known();
         let dims = env.config().dims;
-        let mut child = env.fork_known();
-        if child.step(unpack_action_of_bit(dims, u)).is_err() {
+        let pairs = env.config().swap_unpacks >= 2;
+        let mut best: Option<(f32, usize, Option<usize>)> = None;
+        let mut singles: Vec<(f32, usize, PackUnpackEnv)> = Vec::new();
+        for u in root.unpack_mask().iter() {
+            let (v, child) = self.swap_score(&root, u, &[SWAP_BRANCH], SWAP_LEAVES);
+            if v > bar && best.is_none_or(|b| v > b.0) {
+                best = Some((v, u, None));
+            }
+            if let Some(c) = child.filter(|c| pairs && !c.unpack_mask().is_empty()) {
+                singles.push((v, u, c));
+            }
+        }
+        singles.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        for (_, u, child) in singles.iter().take(PAIR_FIRSTS) {
+            for u2 in child.unpack_mask().iter() {
+                let mut g = child.clone();
+                if g.step(unpack_action_of_bit(dims, u2)).is_err() {
+                    continue;
+                }
+                let v = self.plan_score(&g, &[PAIR_BRANCH, PAIR_BRANCH], PAIR_LEAVES);
+                if v > bar && best.is_none_or(|b| v > b.0) {
+                    best = Some((v, *u, Some(u2)));
+                }
+            }
+        }
+        best.map(|(_, u, u2)| (u, u2))
+    }
+
+    /// The best plan that packs every known item of `env` (a [`PackUnpackEnv::fork_known`]
+    /// copy): while the buffer holds items, the current item goes to one of its `widths[0]`
+    /// best placements (scored against the buffer's top, which comes next) and the rest is
+    /// planned on with `widths[1..]`; the last item goes to one of the `leaves` placements that
+    /// waste least, scored as a direct placement is (room, value, waste). `-inf` if none.
+    fn plan_score(&mut self, env: &PackUnpackEnv, widths: &[usize], leaves: usize) -> f32 {
+        let dims = env.config().dims;
+        if env.current().is_none() {
             return f32::NEG_INFINITY;
         }
-        let Some(top) = child.buffer().last().map(|t| t.item) else {
+        let mut best = f32::NEG_INFINITY;
+        let Some(top) = env.buffer().last().map(|t| t.item) else {
+            let s = env.config().min_item_side;
+            let mut last: Vec<(f32, usize)> = Vec::new();
+            for b in env.pack_mask().iter() {
+                if let Some(p) = self.probe_after(env, b) {
+                    last.push((-(wasted_ratio(p, s) as f32), b));
+                }
+            }
+            last.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            for &(_, b) in last.iter().take(leaves) {
+                if let Some(v) = self.score(env, b, Next::Prior) {
+                    best = best.max(v + self.probe_value(env));
+                }
+            }
+            return best;
+        };
+        let Some((&width, rest)) = widths.split_first() else {
             return f32::NEG_INFINITY;
         };
         let mut firsts: Vec<(f32, usize)> = Vec::new();
-        for bit in child.pack_mask().iter() {
-            if let Some(v) = self.score(&child, bit, Next::BufferTop((top, 1.0))) {
+        for bit in env.pack_mask().iter() {
+            if let Some(v) = self.score(env, bit, Next::BufferTop((top, 1.0))) {
                 firsts.push((v, bit));
             }
         }
         firsts.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        let mut best = f32::NEG_INFINITY;
-        let mut leaves: Vec<(f32, usize)> = Vec::new();
-        for &(_, bit) in firsts.iter().take(SWAP_BRANCH) {
-            let mut g = child.clone();
-            if g.step(pack_action_of_bit(dims, bit)).is_err() || g.current().is_none() {
+        for &(_, bit) in firsts.iter().take(width) {
+            let mut g = env.clone();
+            if g.step(pack_action_of_bit(dims, bit)).is_err() {
                 continue;
             }
-            let s = g.config().min_item_side;
-            leaves.clear();
-            for b in g.pack_mask().iter() {
-                if let Some(p) = self.probe_after(&g, b) {
-                    leaves.push((-(wasted_ratio(p, s) as f32), b));
-                }
-            }
-            leaves.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-            for &(_, b) in leaves.iter().take(SWAP_LEAVES) {
-                if let Some(v) = self.score(&g, b, Next::Prior) {
-                    best = best.max(v + self.probe_value(&g));
-                }
-            }
+            best = best.max(self.plan_score(&g, rest, leaves));
         }
         best
     }
@@ -712,10 +780,18 @@ pub const CHAIN_BRANCH: usize = 8;
 /// in score units (one voxel of wasted space is 0.02 at [`WASTE_WEIGHT`]); chosen on held-back
 /// generated sequences (models/MODEL_CARD.md).
 pub const SWAP_MARGIN: f32 = 0.1;
+/// How many items a swap may set aside ([`EnvConfig::swap_unpacks`] as `cell eval` plays it).
+pub const SWAP_DEPTH: u8 = 1;
 /// Placements of the current item a swap tries ([`SearchAgent::swap_score`]).
 pub const SWAP_BRANCH: usize = 3;
 /// Placements of the unpacked item a swap scores in full, after each of those.
 pub const SWAP_LEAVES: usize = 4;
+/// Single swaps extended to swaps of two items ([`SearchAgent::best_swap`]).
+pub const PAIR_FIRSTS: usize = 3;
+/// Placements of the current item and of the second unpacked item a swap of two tries.
+pub const PAIR_BRANCH: usize = 2;
+/// Placements of the first unpacked item a swap of two scores in full, after each of those.
+pub const PAIR_LEAVES: usize = 3;
 /// Score offset of a chain plan that packs every known item.
 pub const CHAIN_RESOLVED: f32 = 10.0;
 
@@ -732,6 +808,7 @@ impl Agent for SearchAgent {
     }
 
     fn reset(&mut self, env: &PackUnpackEnv) {
+        self.pending = None;
         self.pun.reset(env);
         for h in &mut self.helpers {
             h.reset(env);
@@ -756,6 +833,12 @@ impl Agent for SearchAgent {
                 let _ = proposals.push(action_index(o, dims.index(x as usize, y as usize)));
             }
         }
+        // The second unpack of a swap of two, if the MDP still offers it for the same item.
+        if let (Some((seq, u2)), Some(cur)) = (self.pending.take(), env.current()) {
+            if cur.seq == seq && env.unpack_mask().get(u2) {
+                return Some(unpack_action_of_bit(dims, u2));
+            }
+        }
         if self.chain_nodes > 0 && (!env.buffer().is_empty() || env.pack_mask().is_empty()) {
             let mut budget = self.chain_nodes;
             let root = env.fork_known();
@@ -777,7 +860,7 @@ impl Agent for SearchAgent {
         // A proactive unpack is offered (the item fits): the branch is the planner's, and PUN's
         // own choice falls back to its packing arg-max.
         let offered =
-            env.config().swap_unpacks && !mask.is_empty() && !env.unpack_mask().is_empty();
+            env.config().swap_unpacks > 0 && !mask.is_empty() && !env.unpack_mask().is_empty();
         // Recording states for a value never swaps: the row recorded is the direct placement's.
         let swaps = self
             .swap_margin
@@ -894,14 +977,10 @@ impl Agent for SearchAgent {
         self.cands = cands;
         if let Some(margin) = swaps {
             let direct = best.map_or(f32::NEG_INFINITY, |b| b.0);
-            let mut swap: Option<(f32, usize)> = None;
-            for u in env.unpack_mask().iter() {
-                let v = self.swap_score(env, u);
-                if v > direct + margin && swap.is_none_or(|s| v > s.0) {
-                    swap = Some((v, u));
+            if let Some((u, second)) = self.best_swap(env, direct + margin) {
+                if let (Some(u2), Some(cur)) = (second, env.current()) {
+                    self.pending = Some((cur.seq, u2));
                 }
-            }
-            if let Some((_, u)) = swap {
                 return Some(unpack_action_of_bit(dims, u));
             }
         }
@@ -1042,23 +1121,26 @@ mod tests {
 
     /// Swaps pay: over the same bins the lookahead with them (each taken only where its plan
     /// beats the best direct placement) packs more than with stuck-only unpacking, and takes
-    /// some; without [`EnvConfig::swap_unpacks`] the agent's setting changes nothing.
+    /// some; without [`EnvConfig::swap_unpacks`] the agent's setting changes nothing. With
+    /// swaps of two allowed it takes some of those too (a second unpack for the same arrival,
+    /// the first still in the buffer) and still packs more than stuck-only.
     #[test]
     fn swaps_pack_more_than_stuck_only_unpacking() {
         let plain = stuck_only(2);
-        let swaps = EnvConfig {
-            swap_unpacks: true,
+        let swaps = |n| EnvConfig {
+            swap_unpacks: n,
             ..plain
         };
         let seqs = generate_many(DatasetKind::Data2, plain.dims, 900, 16);
         let prior = ItemPrior::generated(DatasetKind::Data2, plain.dims, 100, 64);
+        // (Uti, unpacks, swaps taken, second unpacks of swaps of two)
         let play = |cfg: EnvConfig, margin: Option<f32>| {
             let mut agent = room_search(&cfg, &prior).with_waste(WASTE_WEIGHT);
             if let Some(m) = margin {
                 agent = agent.with_swaps(m);
             }
             let mut env = PackUnpackEnv::new(cfg);
-            let (mut uti, mut unpacks, mut taken) = (0.0, 0, 0);
+            let (mut uti, mut unpacks, mut taken, mut seconds) = (0.0, 0, 0, 0);
             for s in &seqs {
                 env.reset(s.clone());
                 agent.reset(&env);
@@ -1066,23 +1148,30 @@ mod tests {
                     let Some(a) = agent.act(&env) else { break };
                     if matches!(a, Action::Unpack { .. }) && !env.pack_mask().is_empty() {
                         taken += 1;
+                        seconds += !env.buffer().is_empty() as usize;
                     }
                     env.step(a).expect("the agent acts within the masks");
                 }
                 uti += env.result().uti;
                 unpacks += env.unpacks();
             }
-            (uti / seqs.len() as f64, unpacks, taken)
+            (uti / seqs.len() as f64, unpacks, taken, seconds)
         };
-        let (uti0, unpacks0, taken0) = play(plain, None);
+        let (uti0, unpacks0, taken0, _) = play(plain, None);
         assert_eq!(taken0, 0);
-        assert_eq!(play(plain, Some(SWAP_MARGIN)), (uti0, unpacks0, 0));
-        let (uti1, unpacks1, taken1) = play(swaps, Some(SWAP_MARGIN));
+        assert_eq!(play(plain, Some(SWAP_MARGIN)), (uti0, unpacks0, 0, 0));
+        let (uti1, unpacks1, taken1, seconds1) = play(swaps(1), Some(SWAP_MARGIN));
+        let (uti2, unpacks2, taken2, seconds2) = play(swaps(2), Some(SWAP_MARGIN));
         println!(
-            "stuck-only: Uti {uti0:.3}, {unpacks0} unpacks; swaps: {uti1:.3}, {unpacks1} ({taken1} swaps)"
+            "stuck-only: Uti {uti0:.3}, {unpacks0} unpacks; swaps: {uti1:.3}, {unpacks1} \
+             ({taken1} swaps); swaps of two: {uti2:.3}, {unpacks2} ({taken2} unpacks for an item \
+             that fits, {seconds2} of them second ones)"
         );
         assert!(uti1 > uti0 + 0.005, "{uti1} vs {uti0}");
         assert!(taken1 > 0);
+        assert_eq!(seconds1, 0, "one item per swap");
+        assert!(uti2 > uti0 + 0.005, "{uti2} vs {uti0}");
+        assert!(seconds2 > 0 && seconds2 < taken2);
     }
 
     fn stuck_only(depth: u8) -> EnvConfig {
