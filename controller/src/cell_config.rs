@@ -69,8 +69,8 @@ pub struct PlannerSection {
     /// For a PUN policy: the model is the int8 export.
     #[serde(default)]
     pub quantized: bool,
-    /// For `pun-search`: proactive swaps (one item of the bin set aside for an arriving item
-    /// when that packs better); `false` unpacks only for an item that fits nowhere.
+    /// For `pun-search`: proactive swaps (one or two items of the bin set aside for an arriving
+    /// item when that packs better); `false` unpacks only for an item that fits nowhere.
     #[serde(default = "default_swaps")]
     pub swaps: bool,
 }

@@ -142,7 +142,8 @@ fn bench_decisions(c: &mut Criterion) {
 /// pun-search as `cell eval` plays it (the DATA-2 model, stuck-only unpacking two deep, at
 /// most 2 unpacks per item, B = 12): every decision of 60 generated DATA-2 bins timed, and
 /// apart those the chain planner takes (an item in the buffer, or the current one stuck); with
-/// the shipped learned value (`models/pun-data2.pval`, the default) and without it, side by side.
+/// the shipped learned value (`models/pun-data2.pval`, the default) and without it, and with
+/// swaps of one and of two items, side by side.
 fn whole_episodes() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     let Ok(bytes) = std::fs::read(dir.join("pun-data2.onnx")) else {
@@ -161,16 +162,30 @@ fn whole_episodes() {
     let value = std::fs::read(dir.join("pun-data2.pval"))
         .ok()
         .and_then(|b| ValueFile::model_from_bytes(&b, cfg.dims.cells()).ok());
-    for (label, value) in [("room only", None), ("with the value", value)] {
+    let variants = [
+        ("room only", None, 0),
+        ("with the value", value.clone(), 0),
+        ("with the value and swaps", value.clone(), 1),
+        ("with the value and swaps of two", value, 2),
+    ];
+    for (label, value, swaps) in variants {
+        let cfg = EnvConfig {
+            swap_unpacks: swaps,
+            ..cfg
+        };
         let mut agent = SearchAgent::new(
             PunAgent::from_onnx(&bytes, cfg.dims, false).expect("DATA-2 model"),
             Scoring::Room,
             ItemPrior::generated(DatasetKind::Data2, cfg.dims, 300, 64),
             32,
             Vec::new(),
-        );
+        )
+        .with_waste(planner::pun::search::WASTE_WEIGHT);
         if let Some(v) = value {
             agent = agent.with_value(v, planner::pun::search::VALUE_WEIGHT);
+        }
+        if swaps > 0 {
+            agent = agent.with_swaps(planner::pun::search::SWAP_MARGIN);
         }
         let mut all = Vec::new();
         let mut chains = Vec::new();

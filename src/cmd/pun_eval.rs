@@ -83,7 +83,8 @@ pub struct PunArgs {
     /// pun-search: no proactive swaps (unpack only when the item is stuck).
     #[arg(long)]
     pub no_swaps: bool,
-    /// pun-search: how many items one swap may set aside for an arriving item (1 or 2).
+    /// pun-search: how many items one swap may set aside for an arriving item (1 or 2; the
+    /// second unpack is planned with the first).
     #[arg(long, default_value_t = planner::pun::search::SWAP_DEPTH)]
     pub swap_depth: u8,
 }

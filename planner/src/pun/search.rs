@@ -780,8 +780,9 @@ pub const CHAIN_BRANCH: usize = 8;
 /// in score units (one voxel of wasted space is 0.02 at [`WASTE_WEIGHT`]); chosen on held-back
 /// generated sequences (models/MODEL_CARD.md).
 pub const SWAP_MARGIN: f32 = 0.1;
-/// How many items a swap may set aside ([`EnvConfig::swap_unpacks`] as `cell eval` plays it).
-pub const SWAP_DEPTH: u8 = 1;
+/// How many items a swap may set aside ([`EnvConfig::swap_unpacks`] as `cell eval` plays it):
+/// two, chosen on held-back generated sequences (models/MODEL_CARD.md).
+pub const SWAP_DEPTH: u8 = 2;
 /// Placements of the current item a swap tries ([`SearchAgent::swap_score`]).
 pub const SWAP_BRANCH: usize = 3;
 /// Placements of the unpacked item a swap scores in full, after each of those.
