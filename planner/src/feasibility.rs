@@ -191,69 +191,160 @@ impl FeasibilityMask {
         oi: usize,
         rule: Rule,
     ) {
-        let (l, w) = (size.l as usize, size.w as usize);
-        let (bl, bw) = (d.l as usize, d.w as usize);
-        if l == 0 || w == 0 || l > bl || w > bw || size.h > d.h {
+        if size.h > d.h {
             return;
         }
-        let cells = hm.as_slice();
-        // Row maxima over windows of width w: rowmax[x][y] = max(h[x][y..y+w]).
-        let ny = bw - w + 1;
-        let nx = bl - l + 1;
-        let mut rowmax = [0u8; crate::geometry::MAX_CELLS];
-        for x in 0..bl {
-            let row = &cells[x * bw..x * bw + bw];
-            for y in 0..ny {
-                let mut m = 0;
-                for &v in &row[y..y + w] {
-                    m = m.max(v);
-                }
-                rowmax[x * ny + y] = m;
-            }
-        }
-        let hmax = d.h - size.h;
-        let area = (l * w) as u16;
         let base = oi * crate::geometry::MAX_CELLS;
-        for x in 0..nx {
-            for y in 0..ny {
-                let mut z0 = 0;
-                for xi in x..x + l {
-                    z0 = z0.max(rowmax[xi * ny + y]);
-                }
-                if z0 > hmax {
-                    continue;
-                }
-                let mut at = 0u16;
-                for xi in x..x + l {
-                    for &v in &cells[xi * bw + y..xi * bw + y + w] {
-                        at += (v == z0) as u16;
-                    }
-                }
-                let c = [
-                    cells[x * bw + y],
-                    cells[(x + l - 1) * bw + y],
-                    cells[x * bw + y + w - 1],
-                    cells[(x + l - 1) * bw + y + w - 1],
-                ];
-                let cm = c[0].max(c[1]).max(c[2]).max(c[3]);
-                let s = Support {
-                    z0,
-                    at_z0: at,
-                    area,
-                    corner_max: cm,
-                    corners_at_max: c.iter().filter(|&&v| v == cm).count() as u8,
-                    corners_at_z0: c.iter().filter(|&&v| v == z0).count() as u8,
-                };
-                if rule.stable(&s) {
-                    let i = base + x * bw + y;
-                    self.mask.set(i);
-                    self.z0[i] = z0;
-                }
-            }
-        }
+        let (mask, z0s) = (&mut self.mask, &mut self.z0);
+        scan_stable(hm, size.l, size.w, d.h - size.h, rule, |cell, z0| {
+            mask.set(base + cell);
+            z0s[base + cell] = z0;
+        });
     }
 
     pub fn is_empty(&self) -> bool {
         self.mask.is_empty()
+    }
+}
+
+/// Calls `f(x·W + y, z0)` for every corner (x, y) where an `l × w` footprint lies inside the
+/// heightmap, lands at `z0 ≤ hmax` and is stable under `rule`, in increasing cell order.
+fn scan_stable(hm: &Heightmap, l: u8, w: u8, hmax: u8, rule: Rule, mut f: impl FnMut(usize, u8)) {
+    let d = hm.dims();
+    let (l, w) = (l as usize, w as usize);
+    let (bl, bw) = (d.l as usize, d.w as usize);
+    if l == 0 || w == 0 || l > bl || w > bw {
+        return;
+    }
+    let cells = hm.as_slice();
+    // Row maxima over windows of width w: rowmax[x][y] = max(h[x][y..y+w]).
+    let ny = bw - w + 1;
+    let nx = bl - l + 1;
+    let mut rowmax = [0u8; crate::geometry::MAX_CELLS];
+    for x in 0..bl {
+        let row = &cells[x * bw..x * bw + bw];
+        for y in 0..ny {
+            let mut m = 0;
+            for &v in &row[y..y + w] {
+                m = m.max(v);
+            }
+            rowmax[x * ny + y] = m;
+        }
+    }
+    let area = (l * w) as u16;
+    for x in 0..nx {
+        for y in 0..ny {
+            let c = [
+                cells[x * bw + y],
+                cells[(x + l - 1) * bw + y],
+                cells[x * bw + y + w - 1],
+                cells[(x + l - 1) * bw + y + w - 1],
+            ];
+            let cm = c[0].max(c[1]).max(c[2]).max(c[3]);
+            let corners_at_max = c.iter().filter(|&&v| v == cm).count() as u8;
+            // The code rule rejects on the corners alone; skip the footprint scan.
+            if matches!(rule, Rule::Code) && corners_at_max < 3 {
+                continue;
+            }
+            let mut z0 = 0;
+            for xi in x..x + l {
+                z0 = z0.max(rowmax[xi * ny + y]);
+            }
+            if z0 > hmax {
+                continue;
+            }
+            let mut at = 0u16;
+            for xi in x..x + l {
+                for &v in &cells[xi * bw + y..xi * bw + y + w] {
+                    at += (v == z0) as u16;
+                }
+            }
+            let s = Support {
+                z0,
+                at_z0: at,
+                area,
+                corner_max: cm,
+                corners_at_max,
+                corners_at_z0: c.iter().filter(|&&v| v == z0).count() as u8,
+            };
+            if rule.stable(&s) {
+                f(x * bw + y, z0);
+            }
+        }
+    }
+}
+
+/// Counts of feasible placements ([`FeasibilityMask::compute`]'s `mask.count()`) for many items
+/// on one heightmap, sharing the work between items of the same footprint: the stable corners
+/// of a footprint do not depend on the item's height, only the landing-height limit does. The
+/// search asks this for every item of its prior on every bin it probes.
+///
+/// The cache holds one heightmap; asking about another one starts it afresh. Its storage is
+/// reserved at construction and never grows.
+#[derive(Clone)]
+pub struct FitCounter {
+    cells: [u8; crate::geometry::MAX_CELLS],
+    dims: Option<BinDims>,
+    rule: Rule,
+    /// Footprints (l, w) counted on the held heightmap, and per footprint the number of stable
+    /// corners with landing height ≤ z, for z = 0..=H.
+    keys: Vec<(u8, u8)>,
+    below: Vec<[u16; 256]>,
+}
+
+/// Footprints one [`FitCounter`] keeps per heightmap; more are counted without the cache.
+pub const FIT_FOOTPRINTS: usize = 32;
+
+impl Default for FitCounter {
+    fn default() -> Self {
+        FitCounter {
+            cells: [0; crate::geometry::MAX_CELLS],
+            dims: None,
+            rule: Rule::Code,
+            keys: Vec::with_capacity(FIT_FOOTPRINTS),
+            below: Vec::with_capacity(FIT_FOOTPRINTS),
+        }
+    }
+}
+
+impl FitCounter {
+    /// The number of feasible placements of `item` on `hm` under `rule` over the orientations
+    /// allowed: equal to `mask.count()` after [`FeasibilityMask::compute`] with the same
+    /// arguments.
+    pub fn count(&mut self, hm: &Heightmap, item: Item, rule: Rule, rotation: bool) -> usize {
+        let d = hm.dims();
+        if self.dims != Some(d) || self.rule != rule || self.cells[..d.cells()] != *hm.as_slice() {
+            self.cells[..d.cells()].copy_from_slice(hm.as_slice());
+            self.dims = Some(d);
+            self.rule = rule;
+            self.keys.clear();
+            self.below.clear();
+        }
+        let mut n = 0;
+        for size in item.orientations(rotation).into_iter().flatten() {
+            if size.h > d.h {
+                continue;
+            }
+            n += self.below_for(hm, size.l, size.w, d.h - size.h);
+        }
+        n
+    }
+
+    /// Stable corners of an `l × w` footprint on the held heightmap `hm` landing at ≤ `z`.
+    fn below_for(&mut self, hm: &Heightmap, l: u8, w: u8, z: u8) -> usize {
+        if let Some(i) = self.keys.iter().position(|&k| k == (l, w)) {
+            return self.below[i][z as usize] as usize;
+        }
+        let mut hist = [0u16; 256];
+        scan_stable(hm, l, w, u8::MAX, self.rule, |_, z0| hist[z0 as usize] += 1);
+        for i in 1..hist.len() {
+            hist[i] += hist[i - 1];
+        }
+        let n = hist[z as usize] as usize;
+        if self.keys.len() < FIT_FOOTPRINTS {
+            self.keys.push((l, w));
+            self.below.push(hist);
+        }
+        n
     }
 }

@@ -4,8 +4,9 @@
 
 use planner::dataset::{generate, DatasetKind};
 use planner::episode::{run_pack_only, PackSettings};
+use planner::feasibility::FitCounter;
 use planner::heuristics::{self, EmptyMaximalSpaces, Space};
-use planner::{Bin, BinDims, FeasibilityMask, Item, PackContext, Policy, Rule};
+use planner::{Bin, BinDims, FeasibilityMask, Heightmap, Item, PackContext, Policy, Rule};
 use proptest::prelude::*;
 
 fn rules() -> impl Strategy<Value = Rule> {
@@ -128,4 +129,67 @@ fn item_larger_than_the_bin_has_no_placement() {
     assert!(m.is_empty());
     m.compute(bin.heightmap(), Item::new(2, 2, 11), Rule::Code, true);
     assert!(m.is_empty());
+}
+
+/// A random heightmap of a 10 × 10 × 10 bin made of flat blocks, as packed bins are (random
+/// single cells would almost never be stable under any rule).
+fn blocky_heightmap() -> impl Strategy<Value = Heightmap> {
+    proptest::collection::vec(
+        (0usize..10, 0usize..10, 1usize..6, 1usize..6, 0u8..11),
+        0..12,
+    )
+    .prop_map(|blocks| {
+        let mut hm = Heightmap::new(BinDims::STANDARD);
+        for (x, y, l, w, h) in blocks {
+            let (l, w) = (l.min(10 - x), w.min(10 - y));
+            hm.fill(x, y, l, w, h);
+        }
+        hm
+    })
+}
+
+fn sizes() -> impl Strategy<Value = Item> {
+    (1u8..12, 1u8..12, 1u8..12).prop_map(|(l, w, h)| Item::new(l, w, h))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(128))]
+
+    #[test]
+    fn the_mask_agrees_with_single_checks_everywhere(hm in blocky_heightmap(), item in sizes(), rule in rules(), rotation: bool) {
+        let mut m = FeasibilityMask::default();
+        m.compute(&hm, item, rule, rotation);
+        let mut want = 0;
+        for (oi, size) in item.orientations(rotation).iter().enumerate() {
+            let Some(size) = *size else { continue };
+            for x in 0..10 {
+                for y in 0..10 {
+                    let bit = oi * planner::geometry::MAX_CELLS + x * 10 + y;
+                    let z = rule.check(&hm, size, x, y);
+                    prop_assert_eq!(m.mask.get(bit), z.is_some(), "{} {} o{} ({},{})", rule, item, oi, x, y);
+                    if let Some(z) = z {
+                        prop_assert_eq!(m.z0[bit], z);
+                        want += 1;
+                    }
+                }
+            }
+        }
+        prop_assert_eq!(m.mask.count(), want);
+    }
+
+    /// The shared counter gives the mask's count for every item, whatever heightmaps and items
+    /// it was asked about before (its cache must follow the heightmap and the rule).
+    #[test]
+    fn the_fit_counter_counts_what_the_mask_holds(
+        hms in proptest::collection::vec(blocky_heightmap(), 1..4),
+        asks in proptest::collection::vec((0usize..4, sizes(), rules(), any::<bool>()), 1..80),
+    ) {
+        let mut counter = FitCounter::default();
+        let mut m = FeasibilityMask::default();
+        for (hi, item, rule, rotation) in asks {
+            let hm = &hms[hi % hms.len()];
+            m.compute(hm, item, rule, rotation);
+            prop_assert_eq!(counter.count(hm, item, rule, rotation), m.mask.count(), "{} {} {}", item, rule, rotation);
+        }
+    }
 }

@@ -40,7 +40,7 @@ use std::collections::HashMap;
 
 use crate::bin::Bin;
 use crate::dataset::{generate_many, DatasetKind, Sequence};
-use crate::feasibility::{action_index, FeasibilityMask};
+use crate::feasibility::{action_index, FitCounter};
 use crate::geometry::{BinDims, Item};
 use crate::mdp::wasted::wasted_ratio;
 use crate::mdp::EnvConfig;
@@ -283,7 +283,8 @@ pub struct SearchAgent {
     k: usize,
     helpers: Vec<HeuristicAgent>,
     probe: Option<Bin>,
-    feasible: FeasibilityMask,
+    /// Feasible-placement counts of the prior's items on the bin probed last.
+    fit: FitCounter,
     obs: Vec<f32>,
     cands: Vec<(f32, usize)>,
     chain_nodes: usize,
@@ -335,7 +336,7 @@ impl SearchAgent {
             k: k.max(1),
             helpers,
             probe: None,
-            feasible: FeasibilityMask::default(),
+            fit: FitCounter::default(),
             obs: Vec::new(),
             cands: Vec::new(),
             chain_nodes: CHAIN_NODES,
@@ -504,9 +505,9 @@ impl SearchAgent {
         let mut total = 0.0;
         let weights = self.prior.weights_for(env);
         for (i, &(item, _)) in self.prior.items().iter().enumerate() {
-            self.feasible.compute(hm, item, cfg.rule, cfg.rotation);
-            if !self.feasible.is_empty() {
-                total += room_term(weights.get(i), self.feasible.mask.count());
+            let places = self.fit.count(hm, item, cfg.rule, cfg.rotation);
+            if places > 0 {
+                total += room_term(weights.get(i), places);
             }
         }
         total
@@ -541,9 +542,10 @@ impl SearchAgent {
             .take(value::PRIOR_SLOTS)
             .enumerate()
         {
-            self.feasible
-                .compute(probe.heightmap(), item, cfg.rule, cfg.rotation);
-            self.fits[i] = self.feasible.mask.count() as f32 / cells;
+            let places = self
+                .fit
+                .count(probe.heightmap(), item, cfg.rule, cfg.rotation);
+            self.fits[i] = places as f32 / cells;
         }
     }
 
@@ -581,12 +583,12 @@ impl SearchAgent {
         let cells = cfg.dims.cells() as f32;
         for (i, &(item, w)) in items.iter().enumerate() {
             let w = if prior { weights.get(i) } else { w };
-            self.feasible
-                .compute(probe.heightmap(), item, cfg.rule, cfg.rotation);
-            if self.feasible.is_empty() {
+            let places = self
+                .fit
+                .count(probe.heightmap(), item, cfg.rule, cfg.rotation);
+            if places == 0 {
                 continue;
             }
-            let places = self.feasible.mask.count();
             if prior && i < value::PRIOR_SLOTS {
                 self.fits[i] = places as f32 / cells;
             }
