@@ -279,17 +279,54 @@ fn scan_stable(hm: &Heightmap, l: u8, w: u8, hmax: u8, rule: Rule, mut f: impl F
 /// of a footprint do not depend on the item's height, only the landing-height limit does. The
 /// search asks this for every item of its prior on every bin it probes.
 ///
+/// A footprint is measured from prefix sums of "cells at least this high", one table per
+/// height present in the bin: the landing height is the largest level with a cell under the
+/// footprint, and the supported cells are those at or above it, each a four-read sum.
+///
 /// The cache holds one heightmap; asking about another one starts it afresh. Its storage is
-/// reserved at construction and never grows.
+/// reserved at construction and grows only for a taller or wider bin than any before.
 #[derive(Clone)]
 pub struct FitCounter {
-    cells: [u8; crate::geometry::MAX_CELLS],
+    /// The held heightmap (`dims` is `None` before the first).
+    held: Heightmap,
     dims: Option<BinDims>,
     rule: Rule,
     /// Footprints (l, w) counted on the held heightmap, and per footprint the number of stable
-    /// corners with landing height ≤ z, for z = 0..=H.
+    /// corners with landing height ≤ z, for z = 0..=255.
     keys: Vec<(u8, u8)>,
     below: Vec<[u16; 256]>,
+    /// The distinct heights of the held heightmap, ascending; `level_of[v]` is the index of
+    /// height `v` among them, `above[v]` that of the lowest height above `v` (or their count).
+    levels: Vec<u8>,
+    level_of: [u8; 256],
+    above: [u8; 256],
+    /// Per level, the (L+1)·(W+1) prefix sums of cells at least that high; built on the
+    /// second footprint asked about (one footprint is cheaper to scan directly).
+    sums: Vec<u16>,
+    summed: bool,
+    /// `slot[(l−1)·MAX_SIDE + (w−1)]` is the footprint's index in `keys` + 1 while
+    /// `slot_gen` of it equals `gen`, the count of heightmaps held so far.
+    slot: Vec<(u32, u8)>,
+    gen: u32,
+}
+
+/// A [`FitCounter`] holding one heightmap ([`FitCounter::on`]).
+pub struct HeldFits<'a> {
+    counter: &'a mut FitCounter,
+}
+
+impl HeldFits<'_> {
+    /// [`FitCounter::count`] on the held heightmap and rule.
+    pub fn count(&mut self, item: Item, rotation: bool) -> usize {
+        let Some(d) = self.counter.dims else { return 0 };
+        let mut n = 0;
+        for size in item.orientations(rotation).into_iter().flatten() {
+            if size.h <= d.h {
+                n += self.counter.below_for(size.l, size.w, d.h - size.h);
+            }
+        }
+        n
+    }
 }
 
 /// Footprints one [`FitCounter`] keeps per heightmap; more are counted without the cache.
@@ -297,12 +334,20 @@ pub const FIT_FOOTPRINTS: usize = 32;
 
 impl Default for FitCounter {
     fn default() -> Self {
+        let side = BinDims::STANDARD.l as usize + 1;
         FitCounter {
-            cells: [0; crate::geometry::MAX_CELLS],
+            held: Heightmap::new(BinDims::STANDARD),
             dims: None,
             rule: Rule::Code,
             keys: Vec::with_capacity(FIT_FOOTPRINTS),
             below: Vec::with_capacity(FIT_FOOTPRINTS),
+            levels: Vec::with_capacity(256),
+            level_of: [0; 256],
+            above: [0; 256],
+            sums: Vec::with_capacity((BinDims::STANDARD.h as usize + 1) * side * side),
+            summed: false,
+            slot: vec![(0, 0); crate::geometry::MAX_CELLS],
+            gen: 0,
         }
     }
 }
@@ -312,39 +357,174 @@ impl FitCounter {
     /// allowed: equal to `mask.count()` after [`FeasibilityMask::compute`] with the same
     /// arguments.
     pub fn count(&mut self, hm: &Heightmap, item: Item, rule: Rule, rotation: bool) -> usize {
-        let d = hm.dims();
-        if self.dims != Some(d) || self.rule != rule || self.cells[..d.cells()] != *hm.as_slice() {
-            self.cells[..d.cells()].copy_from_slice(hm.as_slice());
-            self.dims = Some(d);
-            self.rule = rule;
-            self.keys.clear();
-            self.below.clear();
-        }
-        let mut n = 0;
-        for size in item.orientations(rotation).into_iter().flatten() {
-            if size.h > d.h {
-                continue;
-            }
-            n += self.below_for(hm, size.l, size.w, d.h - size.h);
-        }
-        n
+        self.on(hm, rule).count(item, rotation)
     }
 
-    /// Stable corners of an `l × w` footprint on the held heightmap `hm` landing at ≤ `z`.
-    fn below_for(&mut self, hm: &Heightmap, l: u8, w: u8, z: u8) -> usize {
-        if let Some(i) = self.keys.iter().position(|&k| k == (l, w)) {
-            return self.below[i][z as usize] as usize;
+    /// The counter holding `hm` under `rule`, for asking about many items on it without
+    /// comparing the heightmap each time.
+    pub fn on(&mut self, hm: &Heightmap, rule: Rule) -> HeldFits<'_> {
+        if self.dims != Some(hm.dims())
+            || self.rule != rule
+            || self.held.as_slice() != hm.as_slice()
+        {
+            self.hold(hm, rule);
         }
-        let mut hist = [0u16; 256];
-        scan_stable(hm, l, w, u8::MAX, self.rule, |_, z0| hist[z0 as usize] += 1);
-        for i in 1..hist.len() {
-            hist[i] += hist[i - 1];
+        HeldFits { counter: self }
+    }
+
+    /// Takes `hm` as the held heightmap: forgets the footprints, builds the level sums.
+    fn hold(&mut self, hm: &Heightmap, rule: Rule) {
+        self.held.clone_from(hm);
+        self.dims = Some(hm.dims());
+        self.rule = rule;
+        self.keys.clear();
+        self.below.clear();
+        self.summed = false;
+        self.gen = self.gen.wrapping_add(1);
+        if self.gen == 0 {
+            // Wrapped: no slot may look current.
+            self.slot.iter_mut().for_each(|s| *s = (0, 0));
+            self.gen = 1;
         }
+    }
+
+    /// Builds the level sums of the held heightmap.
+    fn sum_levels(&mut self) {
+        self.summed = true;
+        let Some(d) = self.dims else { return };
+        let cells = self.held.as_slice();
+        let mut present = [false; 256];
+        for &v in cells {
+            present[v as usize] = true;
+        }
+        self.levels.clear();
+        for (v, _) in present.iter().enumerate().filter(|(_, &p)| p) {
+            self.level_of[v] = self.levels.len() as u8;
+            self.levels.push(v as u8);
+        }
+        let mut next = self.levels.len() as u8;
+        for v in (0..256usize).rev() {
+            self.above[v] = next;
+            if present[v] {
+                next = self.level_of[v];
+            }
+        }
+        let (bl, bw) = (d.l as usize, d.w as usize);
+        let stride = (bl + 1) * (bw + 1);
+        self.sums.clear();
+        self.sums.resize(self.levels.len() * stride, 0);
+        for (j, &t) in self.levels.iter().enumerate() {
+            let s = &mut self.sums[j * stride..(j + 1) * stride];
+            for x in 0..bl {
+                for y in 0..bw {
+                    let inside = (cells[x * bw + y] >= t) as u16;
+                    s[(x + 1) * (bw + 1) + y + 1] =
+                        s[x * (bw + 1) + y + 1] + s[(x + 1) * (bw + 1) + y] - s[x * (bw + 1) + y]
+                            + inside;
+                }
+            }
+        }
+    }
+
+    /// Cells of the `l × w` footprint at (x, y) at least as high as level `j`.
+    #[inline]
+    fn at_least(&self, j: usize, x: usize, y: usize, l: usize, w: usize) -> u16 {
+        let Some(d) = self.dims else { return 0 };
+        let cw = d.w as usize + 1;
+        let s = &self.sums[j * (d.l as usize + 1) * cw..];
+        s[(x + l) * cw + y + w] + s[x * cw + y] - s[x * cw + y + w] - s[(x + l) * cw + y]
+    }
+
+    /// Stable corners of an `l × w` footprint on the held heightmap landing at ≤ `z`.
+    fn below_for(&mut self, l: u8, w: u8, z: u8) -> usize {
+        let Some(d) = self.dims else { return 0 };
+        if l == 0 || w == 0 || l > d.l || w > d.w {
+            return 0;
+        }
+        let key = (l as usize - 1) * crate::geometry::MAX_SIDE + (w as usize - 1);
+        let (g, i) = self.slot[key];
+        if g == self.gen && i > 0 {
+            return self.below[i as usize - 1][z as usize] as usize;
+        }
+        let hist = if self.keys.is_empty() {
+            self.scan(l, w)
+        } else {
+            if !self.summed {
+                self.sum_levels();
+            }
+            self.measure(l as usize, w as usize)
+        };
         let n = hist[z as usize] as usize;
         if self.keys.len() < FIT_FOOTPRINTS {
             self.keys.push((l, w));
             self.below.push(hist);
+            self.slot[key] = (self.gen, self.keys.len() as u8);
         }
         n
+    }
+
+    /// As [`Self::measure`], by scanning every footprint cell.
+    fn scan(&self, l: u8, w: u8) -> [u16; 256] {
+        let mut hist = [0u16; 256];
+        let Some(d) = self.dims else { return hist };
+        scan_stable(&self.held, l, w, u8::MAX, self.rule, |_, z0| {
+            hist[z0 as usize] += 1
+        });
+        for i in 1..=d.h as usize {
+            hist[i] += hist[i - 1];
+        }
+        hist
+    }
+
+    /// Per landing height z, the stable corners of an `l × w` footprint landing at ≤ z.
+    fn measure(&self, l: usize, w: usize) -> [u16; 256] {
+        let mut hist = [0u16; 256];
+        let Some(d) = self.dims else { return hist };
+        let (bl, bw) = (d.l as usize, d.w as usize);
+        if l == 0 || w == 0 || l > bl || w > bw {
+            return hist;
+        }
+        let cells = self.held.as_slice();
+        let area = (l * w) as u16;
+        let top = self.levels.len();
+        for x in 0..=bl - l {
+            for y in 0..=bw - w {
+                let c = [
+                    cells[x * bw + y],
+                    cells[(x + l - 1) * bw + y],
+                    cells[x * bw + y + w - 1],
+                    cells[(x + l - 1) * bw + y + w - 1],
+                ];
+                let cm = c[0].max(c[1]).max(c[2]).max(c[3]);
+                let corners_at_max = c.iter().filter(|&&v| v == cm).count() as u8;
+                if matches!(self.rule, Rule::Code) && corners_at_max < 3 {
+                    continue;
+                }
+                // The landing height is the highest level with a cell under the footprint:
+                // the corners' max unless some cell stands above it.
+                let mut j = self.level_of[cm as usize] as usize;
+                let mut up = self.above[cm as usize] as usize;
+                while up < top && self.at_least(up, x, y, l, w) > 0 {
+                    j = up;
+                    up += 1;
+                }
+                let z0 = self.levels[j];
+                let s = Support {
+                    z0,
+                    at_z0: self.at_least(j, x, y, l, w),
+                    area,
+                    corner_max: cm,
+                    corners_at_max,
+                    corners_at_z0: c.iter().filter(|&&v| v == z0).count() as u8,
+                };
+                if self.rule.stable(&s) {
+                    hist[z0 as usize] += 1;
+                }
+            }
+        }
+        for i in 1..=d.h as usize {
+            hist[i] += hist[i - 1];
+        }
+        hist
     }
 }

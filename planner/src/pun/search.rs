@@ -504,8 +504,9 @@ impl SearchAgent {
         let (hm, cfg) = (env.bin().heightmap(), env.config());
         let mut total = 0.0;
         let weights = self.prior.weights_for(env);
+        let mut fits = self.fit.on(hm, cfg.rule);
         for (i, &(item, _)) in self.prior.items().iter().enumerate() {
-            let places = self.fit.count(hm, item, cfg.rule, cfg.rotation);
+            let places = fits.count(item, cfg.rotation);
             if places > 0 {
                 total += room_term(weights.get(i), places);
             }
@@ -535,6 +536,7 @@ impl SearchAgent {
             return;
         };
         let cells = cfg.dims.cells() as f32;
+        let mut fits = self.fit.on(probe.heightmap(), cfg.rule);
         for (i, &(item, _)) in self
             .prior
             .items()
@@ -542,9 +544,7 @@ impl SearchAgent {
             .take(value::PRIOR_SLOTS)
             .enumerate()
         {
-            let places = self
-                .fit
-                .count(probe.heightmap(), item, cfg.rule, cfg.rotation);
+            let places = fits.count(item, cfg.rotation);
             self.fits[i] = places as f32 / cells;
         }
     }
@@ -581,11 +581,10 @@ impl SearchAgent {
             self.fits.resize(value::PRIOR_SLOTS, 0.0);
         }
         let cells = cfg.dims.cells() as f32;
+        let mut fits = self.fit.on(probe.heightmap(), cfg.rule);
         for (i, &(item, w)) in items.iter().enumerate() {
             let w = if prior { weights.get(i) } else { w };
-            let places = self
-                .fit
-                .count(probe.heightmap(), item, cfg.rule, cfg.rotation);
+            let places = fits.count(item, cfg.rotation);
             if places == 0 {
                 continue;
             }
