@@ -185,7 +185,9 @@ fn whole_episodes() {
             agent = agent.with_value(v, planner::pun::search::VALUE_WEIGHT);
         }
         if swaps > 0 {
-            agent = agent.with_swaps(planner::pun::search::SWAP_MARGIN);
+            agent = agent.with_swaps(planner::pun::search::default_swap_margin(
+                DatasetKind::Data2,
+            ));
         }
         let mut all = Vec::new();
         let mut chains = Vec::new();

@@ -16,7 +16,7 @@ use planner::dataset::{DatasetKind, Sequence};
 use planner::geometry::BinDims;
 use planner::mdp::{run_episode, Agent as _, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
 use planner::metrics::EpisodeResult;
-use planner::pun::search::default_waste;
+use planner::pun::search::{default_swap_margin, default_waste};
 use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use rayon::prelude::*;
@@ -77,9 +77,10 @@ pub struct PunArgs {
     /// pun-search: the margin of a proactive swap. While the current item still fits, one item
     /// of the bin may be unpacked for it once (`EnvConfig::swap_unpacks`): when the best plan
     /// after the unpack (the item placed, then the unpacked one) scores this much more than the
-    /// best direct placement.
-    #[arg(long, default_value_t = planner::pun::search::SWAP_MARGIN)]
-    pub swap_margin: f32,
+    /// best direct placement. Default: the dataset's
+    /// (`planner::pun::search::default_swap_margin`: 0.1 on DATA-1, 0.3 on DATA-2 and DATA-3).
+    #[arg(long)]
+    pub swap_margin: Option<f32>,
     /// pun-search: no proactive swaps (unpack only when the item is stuck).
     #[arg(long)]
     pub no_swaps: bool,
@@ -106,7 +107,7 @@ impl Default for PunArgs {
             no_value: false,
             prior_cond: 0,
             waste_weight: None,
-            swap_margin: planner::pun::search::SWAP_MARGIN,
+            swap_margin: None,
             no_swaps: false,
             swap_depth: planner::pun::search::SWAP_DEPTH,
         }
@@ -137,7 +138,8 @@ pub fn search_spec(
         },
         value: value_model(args, kind, dims)?,
         waste: args.waste_weight.unwrap_or(default_waste(kind)),
-        swap_margin: (!args.no_swaps).then_some(args.swap_margin),
+        swap_margin: (!args.no_swaps)
+            .then_some(args.swap_margin.unwrap_or(default_swap_margin(kind))),
     })
 }
 

@@ -778,9 +778,20 @@ pub const CHAIN_DEPTH: usize = 24;
 /// Children tried per node of the chain planner.
 pub const CHAIN_BRANCH: usize = 8;
 /// Margin of a proactive swap over the best direct placement ([`SearchAgent::with_swaps`]),
-/// in score units (one voxel of wasted space is 0.02 at [`WASTE_WEIGHT`]); chosen on held-back
-/// generated sequences (models/MODEL_CARD.md).
+/// in score units (one voxel of wasted space is 0.02 at [`WASTE_WEIGHT`]), by dataset; chosen
+/// on held-back generated sequences (models/MODEL_CARD.md). With swaps of two the cut sets
+/// gain from a higher bar (fewer, surer swaps); DATA-1 loses from it.
+pub fn default_swap_margin(kind: DatasetKind) -> f32 {
+    match kind {
+        DatasetKind::Data1 => SWAP_MARGIN,
+        DatasetKind::Data2 | DatasetKind::Data3 | DatasetKind::Rs => SWAP_MARGIN_CUT,
+    }
+}
+
+/// [`default_swap_margin`] on DATA-1 (and the cell, which packs DATA-1-like items).
 pub const SWAP_MARGIN: f32 = 0.1;
+/// [`default_swap_margin`] on the cut sets (2 ≤ sides ≤ 5) and RS.
+pub const SWAP_MARGIN_CUT: f32 = 0.3;
 /// How many items a swap may set aside ([`EnvConfig::swap_unpacks`] as `cell eval` plays it):
 /// two, chosen on held-back generated sequences (models/MODEL_CARD.md).
 pub const SWAP_DEPTH: u8 = 2;
