@@ -207,6 +207,30 @@ impl FeasibilityMask {
     }
 }
 
+/// The four corner cells of the `l × w` footprint at (x, y) of a row-major heightmap `W` wide,
+/// their max and how many equal it; `None` where `rule` rejects on the corners alone (the code
+/// rule with fewer than three at the max), so the footprint need not be scanned.
+#[inline]
+fn corners(
+    cells: &[u8],
+    bw: usize,
+    x: usize,
+    y: usize,
+    l: usize,
+    w: usize,
+    rule: Rule,
+) -> Option<([u8; 4], u8, u8)> {
+    let c = [
+        cells[x * bw + y],
+        cells[(x + l - 1) * bw + y],
+        cells[x * bw + y + w - 1],
+        cells[(x + l - 1) * bw + y + w - 1],
+    ];
+    let cm = c[0].max(c[1]).max(c[2]).max(c[3]);
+    let at_max = c.iter().filter(|&&v| v == cm).count() as u8;
+    (!(matches!(rule, Rule::Code) && at_max < 3)).then_some((c, cm, at_max))
+}
+
 /// Calls `f(x·W + y, z0)` for every corner (x, y) where an `l × w` footprint lies inside the
 /// heightmap, lands at `z0 ≤ hmax` and is stable under `rule`, in increasing cell order.
 fn scan_stable(hm: &Heightmap, l: u8, w: u8, hmax: u8, rule: Rule, mut f: impl FnMut(usize, u8)) {
@@ -234,18 +258,9 @@ fn scan_stable(hm: &Heightmap, l: u8, w: u8, hmax: u8, rule: Rule, mut f: impl F
     let area = (l * w) as u16;
     for x in 0..nx {
         for y in 0..ny {
-            let c = [
-                cells[x * bw + y],
-                cells[(x + l - 1) * bw + y],
-                cells[x * bw + y + w - 1],
-                cells[(x + l - 1) * bw + y + w - 1],
-            ];
-            let cm = c[0].max(c[1]).max(c[2]).max(c[3]);
-            let corners_at_max = c.iter().filter(|&&v| v == cm).count() as u8;
-            // The code rule rejects on the corners alone; skip the footprint scan.
-            if matches!(rule, Rule::Code) && corners_at_max < 3 {
+            let Some((c, cm, corners_at_max)) = corners(cells, bw, x, y, l, w, rule) else {
                 continue;
-            }
+            };
             let mut z0 = 0;
             for xi in x..x + l {
                 z0 = z0.max(rowmax[xi * ny + y]);
@@ -489,17 +504,10 @@ impl FitCounter {
         let top = self.levels.len();
         for x in 0..=bl - l {
             for y in 0..=bw - w {
-                let c = [
-                    cells[x * bw + y],
-                    cells[(x + l - 1) * bw + y],
-                    cells[x * bw + y + w - 1],
-                    cells[(x + l - 1) * bw + y + w - 1],
-                ];
-                let cm = c[0].max(c[1]).max(c[2]).max(c[3]);
-                let corners_at_max = c.iter().filter(|&&v| v == cm).count() as u8;
-                if matches!(self.rule, Rule::Code) && corners_at_max < 3 {
+                let Some((c, cm, corners_at_max)) = corners(cells, bw, x, y, l, w, self.rule)
+                else {
                     continue;
-                }
+                };
                 // The landing height is the highest level with a cell under the footprint:
                 // the corners' max unless some cell stands above it.
                 let mut j = self.level_of[cm as usize] as usize;
