@@ -306,9 +306,8 @@ pub struct FitCounter {
     held: Heightmap,
     dims: Option<BinDims>,
     rule: Rule,
-    /// Footprints (l, w) counted on the held heightmap, and per footprint the number of stable
-    /// corners with landing height ≤ z, for z = 0..=255.
-    keys: Vec<(u8, u8)>,
+    /// Per footprint counted on the held heightmap, the number of stable corners with landing
+    /// height ≤ z, for z = 0..=H.
     below: Vec<[u16; 256]>,
     /// The distinct heights of the held heightmap, ascending; `level_of[v]` is the index of
     /// height `v` among them, `above[v]` that of the lowest height above `v` (or their count).
@@ -319,8 +318,8 @@ pub struct FitCounter {
     /// second footprint asked about (one footprint is cheaper to scan directly).
     sums: Vec<u16>,
     summed: bool,
-    /// `slot[(l−1)·MAX_SIDE + (w−1)]` is the footprint's index in `keys` + 1 while
-    /// `slot_gen` of it equals `gen`, the count of heightmaps held so far.
+    /// `slot[(l−1)·MAX_SIDE + (w−1)]` is (`gen` then, the footprint's index in `below` + 1);
+    /// it counts while its `gen` is the current one, the count of heightmaps held so far.
     slot: Vec<(u32, u8)>,
     gen: u32,
 }
@@ -354,7 +353,6 @@ impl Default for FitCounter {
             held: Heightmap::new(BinDims::STANDARD),
             dims: None,
             rule: Rule::Code,
-            keys: Vec::with_capacity(FIT_FOOTPRINTS),
             below: Vec::with_capacity(FIT_FOOTPRINTS),
             levels: Vec::with_capacity(256),
             level_of: [0; 256],
@@ -392,7 +390,6 @@ impl FitCounter {
         self.held.clone_from(hm);
         self.dims = Some(hm.dims());
         self.rule = rule;
-        self.keys.clear();
         self.below.clear();
         self.summed = false;
         self.gen = self.gen.wrapping_add(1);
@@ -461,7 +458,7 @@ impl FitCounter {
         if g == self.gen && i > 0 {
             return self.below[i as usize - 1][z as usize] as usize;
         }
-        let hist = if self.keys.is_empty() {
+        let hist = if self.below.is_empty() {
             self.scan(l, w)
         } else {
             if !self.summed {
@@ -470,10 +467,9 @@ impl FitCounter {
             self.measure(l as usize, w as usize)
         };
         let n = hist[z as usize] as usize;
-        if self.keys.len() < FIT_FOOTPRINTS {
-            self.keys.push((l, w));
+        if self.below.len() < FIT_FOOTPRINTS {
             self.below.push(hist);
-            self.slot[key] = (self.gen, self.keys.len() as u8);
+            self.slot[key] = (self.gen, self.below.len() as u8);
         }
         n
     }
