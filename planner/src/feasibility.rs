@@ -315,9 +315,9 @@ pub struct FitCounter {
     level_of: [u8; 256],
     above: [u8; 256],
     /// Per level, the (L+1)·(W+1) prefix sums of cells at least that high; built on the
-    /// second footprint asked about (one footprint is cheaper to scan directly).
+    /// second footprint asked about (one footprint is cheaper to scan directly); `levels` is
+    /// empty until then.
     sums: Vec<u16>,
-    summed: bool,
     /// `slot[(l−1)·MAX_SIDE + (w−1)]` is (`gen` then, the footprint's index in `below` + 1);
     /// it counts while its `gen` is the current one, the count of heightmaps held so far.
     slot: Vec<(u32, u8)>,
@@ -358,7 +358,6 @@ impl Default for FitCounter {
             level_of: [0; 256],
             above: [0; 256],
             sums: Vec::with_capacity((BinDims::STANDARD.h as usize + 1) * side * side),
-            summed: false,
             slot: vec![(0, 0); crate::geometry::MAX_CELLS],
             gen: 0,
         }
@@ -391,7 +390,7 @@ impl FitCounter {
         self.dims = Some(hm.dims());
         self.rule = rule;
         self.below.clear();
-        self.summed = false;
+        self.levels.clear();
         self.gen = self.gen.wrapping_add(1);
         if self.gen == 0 {
             // Wrapped: no slot may look current.
@@ -402,7 +401,6 @@ impl FitCounter {
 
     /// Builds the level sums of the held heightmap.
     fn sum_levels(&mut self) {
-        self.summed = true;
         let Some(d) = self.dims else { return };
         let cells = self.held.as_slice();
         let mut present = [false; 256];
@@ -461,7 +459,7 @@ impl FitCounter {
         let hist = if self.below.is_empty() {
             self.scan(l, w)
         } else {
-            if !self.summed {
+            if self.levels.is_empty() {
                 self.sum_levels();
             }
             self.measure(l as usize, w as usize)
