@@ -10,7 +10,7 @@ use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Select, Sender, Try
 use planner::geometry::{Item, Orientation, Placement};
 use planner::heuristics;
 use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, UnpackRule};
-use planner::pun::search::Scoring;
+use planner::pun::search::{Chain, Scoring};
 use planner::pun::value::ValueModel;
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use std::sync::Arc;
@@ -45,6 +45,8 @@ pub struct SearchSpec {
     pub waste: f32,
     /// Proactive swaps and their margin (`None`: off).
     pub swap_margin: Option<f32>,
+    /// The chain planner's budget and search.
+    pub chain: Chain,
 }
 
 /// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
@@ -82,7 +84,8 @@ impl PlannerSpec {
                     .as_ref()
                     .ok_or_else(|| PlannerError::NoSearch(self.policy.clone()))?;
                 let mut a = SearchAgent::new(agent, s.scoring, s.prior.clone(), s.k, Vec::new())
-                    .with_waste(s.waste);
+                    .with_waste(s.waste)
+                    .with_chain(s.chain);
                 if let Some(m) = s.swap_margin {
                     a = a.with_swaps(m);
                 }

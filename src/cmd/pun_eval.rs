@@ -16,7 +16,7 @@ use planner::dataset::{DatasetKind, Sequence};
 use planner::geometry::BinDims;
 use planner::mdp::{run_episode, Agent as _, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
 use planner::metrics::EpisodeResult;
-use planner::pun::search::{default_swap_margin, default_waste};
+use planner::pun::search::{default_chain, default_swap_margin, default_waste, Chain, ChainSearch};
 use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use rayon::prelude::*;
@@ -84,10 +84,20 @@ pub struct PunArgs {
     /// pun-search: no proactive swaps (unpack only when the item is stuck).
     #[arg(long)]
     pub no_swaps: bool,
-    /// pun-search: how many items one swap may set aside for an arriving item (1 or 2; the
-    /// second unpack is planned with the first).
+    /// pun-search: how many items one swap may set aside for an arriving item (1 to 3; the
+    /// further unpacks are planned with the first).
     #[arg(long, default_value_t = planner::pun::search::SWAP_DEPTH)]
     pub swap_depth: u8,
+    /// pun-search: node budget of the chain planner per decision (0: PUN decides chains).
+    /// Default: the dataset's (`planner::pun::search::default_chain`: 100 on DATA-1, 400 on
+    /// DATA-2, DATA-3 and RS).
+    #[arg(long)]
+    pub chain_nodes: Option<usize>,
+    /// pun-search: how the chain planner spends its budget: dfs (one depth-first pass) or lds
+    /// (limited-discrepancy passes). Default: the dataset's (dfs on DATA-1, lds on DATA-2,
+    /// DATA-3 and RS).
+    #[arg(long)]
+    pub chain_search: Option<ChainSearch>,
 }
 
 impl Default for PunArgs {
@@ -110,6 +120,8 @@ impl Default for PunArgs {
             swap_margin: None,
             no_swaps: false,
             swap_depth: planner::pun::search::SWAP_DEPTH,
+            chain_nodes: None,
+            chain_search: None,
         }
     }
 }
@@ -140,6 +152,13 @@ pub fn search_spec(
         waste: args.waste_weight.unwrap_or(default_waste(kind)),
         swap_margin: (!args.no_swaps)
             .then_some(args.swap_margin.unwrap_or(default_swap_margin(kind))),
+        chain: {
+            let d = default_chain(kind);
+            Chain {
+                nodes: args.chain_nodes.unwrap_or(d.nodes),
+                search: args.chain_search.unwrap_or(d.search),
+            }
+        },
     })
 }
 
@@ -206,8 +225,9 @@ pub fn search_agent(
             .ok_or_else(|| anyhow!("--search-with {h}: not a heuristic"))?;
         helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
     }
-    let mut agent =
-        SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers).with_waste(spec.waste);
+    let mut agent = SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers)
+        .with_waste(spec.waste)
+        .with_chain(spec.chain);
     if let Some(m) = spec.swap_margin {
         agent = agent.with_swaps(m);
     }
@@ -302,7 +322,8 @@ pub fn search_env(args: &PunArgs, env: EnvConfig) -> EnvConfig {
         swap_unpacks: if args.no_swaps || !env.unpack_when_stuck {
             0
         } else {
-            args.swap_depth.clamp(1, 2)
+            args.swap_depth
+                .clamp(1, planner::pun::search::MAX_SWAP as u8)
         },
         ..env
     }

@@ -23,7 +23,11 @@
 //! own masks on [`PackUnpackEnv::fork_known`] (which holds no conveyor item after them), and the
 //! first action of the best plan is taken: one that packs them all, leaving the most room, else
 //! the dead end with the most in the bin. When every plan ends stuck with less in the bin than
-//! now, the agent closes the bin (`None`) instead. Otherwise the branch is PUN's.
+//! now, the agent closes the bin (`None`) instead. Otherwise the branch is PUN's. The planner
+//! has a node budget per decision ([`Chain`]); on the cut sets it is spent by limited
+//! discrepancy ([`ChainSearch::Lds`]: the plan that follows every node's best-ranked child,
+//! then those that leave it once, twice, ...) rather than in one depth-first pass, which spends
+//! a budget smaller than the tree below the first child.
 //!
 //! Swaps ([`SearchAgent::with_swaps`], under [`EnvConfig::swap_unpacks`]): when an item arrives
 //! and still fits, each uncovered item of the bin is tried as a swap: unpack it, place the new
@@ -34,7 +38,8 @@
 //! one move per item. Where the MDP allows two ([`EnvConfig::swap_unpacks`] = 2), the
 //! [`PAIR_FIRSTS`] best single swaps are each extended by a second unpack: the new item, then
 //! the second unpacked, then the first, each at one of a few best places; the agent then takes
-//! the second unpack on the next step, and the chain planner places all three.
+//! the second unpack on the next step, and the chain planner places all three. With three
+//! allowed, the [`TRIPLE_FIRSTS`] best pairs are extended once more in the same way.
 
 use std::collections::HashMap;
 
@@ -288,6 +293,8 @@ pub struct SearchAgent {
     obs: Vec<f32>,
     cands: Vec<(f32, usize)>,
     chain_nodes: usize,
+    /// How the chain planner spends its budget ([`SearchAgent::with_chain`]).
+    chain_search: ChainSearch,
     /// A learned value of the state after a placement, and its weight next to the room score.
     value: Option<(ValueModel, f32)>,
     /// Features of the state after each placement the room lookahead chose (training data).
@@ -308,9 +315,9 @@ pub struct SearchAgent {
     /// Proactive swaps ([`EnvConfig::swap_unpacks`]): an unpack is taken when the best plan
     /// after it beats the best direct placement by this much (`None`: never).
     swap_margin: Option<f32>,
-    /// The second unpack of a swap of two, taken next: (the current item's sequence number,
-    /// unpack-mask bit).
-    pending: Option<(u32, usize)>,
+    /// The further unpacks of a swap of two or three, still to take for the current item: (its
+    /// sequence number, unpack-mask bits, the next one last).
+    pending: Option<(u32, Swap)>,
     name: String,
 }
 
@@ -340,6 +347,7 @@ impl SearchAgent {
             obs: Vec::new(),
             cands: Vec::new(),
             chain_nodes: CHAIN_NODES,
+            chain_search: ChainSearch::Dfs,
             value: None,
             record: None,
             vx: Vec::new(),
@@ -424,6 +432,13 @@ impl SearchAgent {
         true
     }
 
+    /// Sets the chain planner's node budget and how it spends it.
+    pub fn with_chain(mut self, chain: Chain) -> Self {
+        self.chain_nodes = chain.nodes;
+        self.chain_search = chain.search;
+        self
+    }
+
     /// Sets the node budget of the chain planner (0: off, PUN decides chains).
     pub fn with_chain_nodes(mut self, nodes: usize) -> Self {
         self.chain_nodes = nodes;
@@ -440,6 +455,33 @@ impl SearchAgent {
         env: &PackUnpackEnv,
         budget: &mut usize,
         depth: usize,
+    ) -> (f32, Option<Action>) {
+        if self.chain_search == ChainSearch::Dfs {
+            return self.chain_from(env, budget, depth, None, &mut false);
+        }
+        let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
+        for k in 0..=depth {
+            let mut limited = false;
+            let r = self.chain_from(env, budget, depth, Some(k), &mut limited);
+            if r.0 > best.0 {
+                best = r;
+            }
+            if !limited || *budget == 0 {
+                break;
+            }
+        }
+        best
+    }
+
+    /// One pass of [`Self::chain`]: depth first, children best first; with `disc`, only plans
+    /// that leave the best child at most that many times (`limited` set where one was cut).
+    fn chain_from(
+        &mut self,
+        env: &PackUnpackEnv,
+        budget: &mut usize,
+        depth: usize,
+        disc: Option<usize>,
+        limited: &mut bool,
     ) -> (f32, Option<Action>) {
         let uti = env.bin().utilization() as f32;
         if env.current().is_none() {
@@ -486,12 +528,21 @@ impl SearchAgent {
             }
         }
         let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
-        for &a in &children {
+        for (i, &a) in children.iter().enumerate() {
+            let d = match disc {
+                None => None,
+                Some(k) if i == 0 => Some(k),
+                Some(0) => {
+                    *limited = true;
+                    break;
+                }
+                Some(k) => Some(k - 1),
+            };
             let mut child = env.clone();
             if child.step(a).is_err() {
                 continue;
             }
-            let (v, _) = self.chain(&child, budget, depth - 1);
+            let (v, _) = self.chain_from(&child, budget, depth - 1, d, limited);
             if v > best.0 {
                 best = (v, Some(a));
             }
@@ -637,39 +688,59 @@ impl SearchAgent {
         (v, Some(child))
     }
 
-    /// The best swap of `env` that scores above `bar`: its first unpack-mask bit and, for a
-    /// swap of two items ([`EnvConfig::swap_unpacks`] ≥ 2), the second one's on the state
-    /// after the first. Every single swap is scored; the [`PAIR_FIRSTS`] best of them are each
-    /// extended by every second unpack the MDP then offers.
-    fn best_swap(&mut self, env: &PackUnpackEnv, bar: f32) -> Option<(usize, Option<usize>)> {
+    /// The best swap of `env` that scores above `bar`: its unpack-mask bits in the order they
+    /// are taken (each on the state after the ones before). Every single swap is scored; where
+    /// the MDP allows more ([`EnvConfig::swap_unpacks`] ≥ 2), the [`PAIR_FIRSTS`] best of them
+    /// are each extended by every second unpack the MDP then offers, and (≥ 3) the
+    /// [`TRIPLE_FIRSTS`] best of those by every third.
+    fn best_swap(&mut self, env: &PackUnpackEnv, bar: f32) -> Option<Swap> {
         let root = env.fork_known();
         let dims = env.config().dims;
-        let pairs = env.config().swap_unpacks >= 2;
-        let mut best: Option<(f32, usize, Option<usize>)> = None;
-        let mut singles: Vec<(f32, usize, PackUnpackEnv)> = Vec::new();
+        let depth = (env.config().swap_unpacks as usize).min(MAX_SWAP);
+        let mut best: Option<(f32, Swap)> = None;
+        let mut frontier: Vec<(f32, Swap, PackUnpackEnv)> = Vec::new();
         for u in root.unpack_mask().iter() {
             let (v, child) = self.swap_score(&root, u, &[SWAP_BRANCH], SWAP_LEAVES);
-            if v > bar && best.is_none_or(|b| v > b.0) {
-                best = Some((v, u, None));
+            let mut path = Swap::new();
+            let _ = path.push(u);
+            if v > bar && best.as_ref().is_none_or(|b| v > b.0) {
+                best = Some((v, path.clone()));
             }
-            if let Some(c) = child.filter(|c| pairs && !c.unpack_mask().is_empty()) {
-                singles.push((v, u, c));
-            }
-        }
-        singles.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        for (_, u, child) in singles.iter().take(PAIR_FIRSTS) {
-            for u2 in child.unpack_mask().iter() {
-                let mut g = child.clone();
-                if g.step(unpack_action_of_bit(dims, u2)).is_err() {
-                    continue;
-                }
-                let v = self.plan_score(&g, &[PAIR_BRANCH, PAIR_BRANCH], PAIR_LEAVES);
-                if v > bar && best.is_none_or(|b| v > b.0) {
-                    best = Some((v, *u, Some(u2)));
-                }
+            if let Some(c) = child.filter(|c| depth >= 2 && !c.unpack_mask().is_empty()) {
+                frontier.push((v, path, c));
             }
         }
-        best.map(|(_, u, u2)| (u, u2))
+        for level in 2..=depth {
+            frontier.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            frontier.truncate(if level == 2 {
+                PAIR_FIRSTS
+            } else {
+                TRIPLE_FIRSTS
+            });
+            let mut next: Vec<(f32, Swap, PackUnpackEnv)> = Vec::new();
+            for (_, path, child) in &frontier {
+                for u in child.unpack_mask().iter() {
+                    let mut g = child.clone();
+                    if g.step(unpack_action_of_bit(dims, u)).is_err() {
+                        continue;
+                    }
+                    let widths = [PAIR_BRANCH; MAX_SWAP];
+                    let v = self.plan_score(&g, &widths[..level], PAIR_LEAVES);
+                    let mut longer = path.clone();
+                    if longer.push(u).is_err() {
+                        continue;
+                    }
+                    if v > bar && best.as_ref().is_none_or(|b| v > b.0) {
+                        best = Some((v, longer.clone()));
+                    }
+                    if level < depth && !g.unpack_mask().is_empty() {
+                        next.push((v, longer, g));
+                    }
+                }
+            }
+            frontier = next;
+        }
+        best.map(|(_, path)| path)
     }
 
     /// The best plan that packs every known item of `env` (a [`PackUnpackEnv::fork_known`]
@@ -771,8 +842,57 @@ pub const WASTE_WEIGHT_DATA1: f32 = 0.0;
 /// generated sequences (models/MODEL_CARD.md).
 pub const VALUE_WEIGHT: f32 = 3.0;
 
-/// Node budget of the chain planner per decision.
+/// The chain planner's settings ([`SearchAgent::with_chain`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Chain {
+    /// Node budget per decision (0: off, PUN decides chains).
+    pub nodes: usize,
+    pub search: ChainSearch,
+}
+
+/// How the chain planner spends its node budget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChainSearch {
+    /// One depth-first pass, each node's children best first: with a tight budget the first
+    /// child's subtree takes it all.
+    Dfs,
+    /// Limited-discrepancy passes: plans that leave each node's best child at most 0, 1, 2, ...
+    /// times, until the budget is spent or a pass cuts nothing.
+    Lds,
+}
+
+impl std::str::FromStr for ChainSearch {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "dfs" => Ok(ChainSearch::Dfs),
+            "lds" => Ok(ChainSearch::Lds),
+            _ => Err(format!("unknown chain search {s:?} (dfs | lds)")),
+        }
+    }
+}
+
+/// The chain planner's budget and search by dataset, chosen on held-back generated sequences
+/// (models/MODEL_CARD.md): on the cut sets a larger budget spent by limited discrepancy
+/// resolves more of the plans after a swap and of the stuck items near the end of a bin. DATA-1
+/// (and the cell) keep the depth-first 100 nodes they were measured with.
+pub fn default_chain(kind: DatasetKind) -> Chain {
+    match kind {
+        DatasetKind::Data1 => Chain {
+            nodes: CHAIN_NODES,
+            search: ChainSearch::Dfs,
+        },
+        DatasetKind::Data2 | DatasetKind::Data3 | DatasetKind::Rs => Chain {
+            nodes: CHAIN_NODES_CUT,
+            search: ChainSearch::Lds,
+        },
+    }
+}
+
+/// Node budget of the chain planner per decision on DATA-1 ([`default_chain`]).
 pub const CHAIN_NODES: usize = 100;
+/// Node budget of the chain planner per decision on the cut sets and RS ([`default_chain`]).
+pub const CHAIN_NODES_CUT: usize = 400;
 /// Depth limit of the chain planner (actions).
 pub const CHAIN_DEPTH: usize = 24;
 /// Children tried per node of the chain planner.
@@ -805,6 +925,12 @@ pub const PAIR_FIRSTS: usize = 3;
 pub const PAIR_BRANCH: usize = 2;
 /// Placements of the first unpacked item a swap of two scores in full, after each of those.
 pub const PAIR_LEAVES: usize = 3;
+/// Swaps of two extended to swaps of three ([`SearchAgent::best_swap`]).
+pub const TRIPLE_FIRSTS: usize = 3;
+/// The most items one swap sets aside.
+pub const MAX_SWAP: usize = 3;
+/// The unpack-mask bits of one swap, in the order they are taken.
+type Swap = heapless::Vec<usize, MAX_SWAP>;
 /// Score offset of a chain plan that packs every known item.
 pub const CHAIN_RESOLVED: f32 = 10.0;
 
@@ -846,10 +972,17 @@ impl Agent for SearchAgent {
                 let _ = proposals.push(action_index(o, dims.index(x as usize, y as usize)));
             }
         }
-        // The second unpack of a swap of two, if the MDP still offers it for the same item.
-        if let (Some((seq, u2)), Some(cur)) = (self.pending.take(), env.current()) {
-            if cur.seq == seq && env.unpack_mask().get(u2) {
-                return Some(unpack_action_of_bit(dims, u2));
+        // The next unpack of a swap of two or three, if the MDP still offers it for the same
+        // item.
+        if let (Some((seq, mut rest)), Some(cur)) = (self.pending.take(), env.current()) {
+            if let Some(u) = rest
+                .pop()
+                .filter(|&u| cur.seq == seq && env.unpack_mask().get(u))
+            {
+                if !rest.is_empty() {
+                    self.pending = Some((seq, rest));
+                }
+                return Some(unpack_action_of_bit(dims, u));
             }
         }
         if self.chain_nodes > 0 && (!env.buffer().is_empty() || env.pack_mask().is_empty()) {
@@ -990,11 +1123,14 @@ impl Agent for SearchAgent {
         self.cands = cands;
         if let Some(margin) = swaps {
             let direct = best.map_or(f32::NEG_INFINITY, |b| b.0);
-            if let Some((u, second)) = self.best_swap(env, direct + margin) {
-                if let (Some(u2), Some(cur)) = (second, env.current()) {
-                    self.pending = Some((cur.seq, u2));
+            if let Some(mut path) = self.best_swap(env, direct + margin) {
+                path.reverse();
+                if let Some(u) = path.pop() {
+                    if let (false, Some(cur)) = (path.is_empty(), env.current()) {
+                        self.pending = Some((cur.seq, path));
+                    }
+                    return Some(unpack_action_of_bit(dims, u));
                 }
-                return Some(unpack_action_of_bit(dims, u));
             }
         }
         Some(chosen.map_or(d_action, |bit| pack_action_of_bit(dims, bit)))
@@ -1136,7 +1272,8 @@ mod tests {
     /// beats the best direct placement) packs more than with stuck-only unpacking, and takes
     /// some; without [`EnvConfig::swap_unpacks`] the agent's setting changes nothing. With
     /// swaps of two allowed it takes some of those too (a second unpack for the same arrival,
-    /// the first still in the buffer) and still packs more than stuck-only.
+    /// the first still in the buffer) and still packs more than stuck-only; with three, some
+    /// third unpacks too.
     #[test]
     fn swaps_pack_more_than_stuck_only_unpacking() {
         let plain = stuck_only(2);
@@ -1146,14 +1283,14 @@ mod tests {
         };
         let seqs = generate_many(DatasetKind::Data2, plain.dims, 900, 16);
         let prior = ItemPrior::generated(DatasetKind::Data2, plain.dims, 100, 64);
-        // (Uti, unpacks, swaps taken, second unpacks of swaps of two)
+        // (Uti, unpacks, swaps taken, second unpacks of swaps of two, third ones)
         let play = |cfg: EnvConfig, margin: Option<f32>| {
             let mut agent = room_search(&cfg, &prior).with_waste(WASTE_WEIGHT);
             if let Some(m) = margin {
                 agent = agent.with_swaps(m);
             }
             let mut env = PackUnpackEnv::new(cfg);
-            let (mut uti, mut unpacks, mut taken, mut seconds) = (0.0, 0, 0, 0);
+            let (mut uti, mut unpacks, mut taken, mut seconds, mut thirds) = (0.0, 0, 0, 0, 0);
             for s in &seqs {
                 env.reset(s.clone());
                 agent.reset(&env);
@@ -1162,29 +1299,35 @@ mod tests {
                     if matches!(a, Action::Unpack { .. }) && !env.pack_mask().is_empty() {
                         taken += 1;
                         seconds += !env.buffer().is_empty() as usize;
+                        thirds += (env.buffer().len() >= 2) as usize;
                     }
                     env.step(a).expect("the agent acts within the masks");
                 }
                 uti += env.result().uti;
                 unpacks += env.unpacks();
             }
-            (uti / seqs.len() as f64, unpacks, taken, seconds)
+            (uti / seqs.len() as f64, unpacks, taken, seconds, thirds)
         };
-        let (uti0, unpacks0, taken0, _) = play(plain, None);
+        let (uti0, unpacks0, taken0, _, _) = play(plain, None);
         assert_eq!(taken0, 0);
-        assert_eq!(play(plain, Some(SWAP_MARGIN)), (uti0, unpacks0, 0, 0));
-        let (uti1, unpacks1, taken1, seconds1) = play(swaps(1), Some(SWAP_MARGIN));
-        let (uti2, unpacks2, taken2, seconds2) = play(swaps(2), Some(SWAP_MARGIN));
+        assert_eq!(play(plain, Some(SWAP_MARGIN)), (uti0, unpacks0, 0, 0, 0));
+        let (uti1, unpacks1, taken1, seconds1, _) = play(swaps(1), Some(SWAP_MARGIN));
+        let (uti2, unpacks2, taken2, seconds2, thirds2) = play(swaps(2), Some(SWAP_MARGIN));
+        let (uti3, _, taken3, seconds3, thirds3) = play(swaps(3), Some(SWAP_MARGIN));
         println!(
             "stuck-only: Uti {uti0:.3}, {unpacks0} unpacks; swaps: {uti1:.3}, {unpacks1} \
              ({taken1} swaps); swaps of two: {uti2:.3}, {unpacks2} ({taken2} unpacks for an item \
-             that fits, {seconds2} of them second ones)"
+             that fits, {seconds2} of them second ones); swaps of three: {uti3:.3} ({taken3}, \
+             {seconds3} second, {thirds3} third)"
         );
         assert!(uti1 > uti0 + 0.005, "{uti1} vs {uti0}");
         assert!(taken1 > 0);
         assert_eq!(seconds1, 0, "one item per swap");
         assert!(uti2 > uti0 + 0.005, "{uti2} vs {uti0}");
         assert!(seconds2 > 0 && seconds2 < taken2);
+        assert_eq!(thirds2, 0, "never a third of two");
+        assert!(uti3 > uti0 + 0.005, "{uti3} vs {uti0}");
+        assert!(thirds3 > 0 && thirds3 < seconds3, "{thirds3} of {seconds3}");
     }
 
     fn stuck_only(depth: u8) -> EnvConfig {
@@ -1199,6 +1342,87 @@ mod tests {
             min_item_side: 2,
             ..EnvConfig::default()
         }
+    }
+
+    /// States where the chain planner decides (an item in the buffer, or one stuck), met by
+    /// the lookahead with swaps of two on generated DATA-3 bins, as the planner sees them.
+    fn chain_states(cfg: EnvConfig, prior: &ItemPrior, bins: usize) -> Vec<PackUnpackEnv> {
+        let seqs = generate_many(DatasetKind::Data3, cfg.dims, 950, bins);
+        let mut agent = room_search(&cfg, prior)
+            .with_waste(WASTE_WEIGHT)
+            .with_swaps(SWAP_MARGIN_CUT);
+        let mut env = PackUnpackEnv::new(cfg);
+        let mut out = Vec::new();
+        for s in &seqs {
+            env.reset(s.clone());
+            agent.reset(&env);
+            while !env.is_done() {
+                if !env.buffer().is_empty() || env.pack_mask().is_empty() {
+                    out.push(env.fork_known());
+                }
+                let Some(a) = agent.act(&env) else { break };
+                env.step(a).expect("the agent acts within the masks");
+            }
+        }
+        out
+    }
+
+    /// The limited-discrepancy chain planner searches the same plans as the depth-first one:
+    /// where the whole tree fits the budget both find the same best score. Where it does not,
+    /// on the same budget it resolves (packs every known item) more of the states and finds
+    /// the better plan more often than the worse: the depth-first pass spends the budget below
+    /// the first child.
+    #[test]
+    fn the_discrepancy_search_resolves_more_where_the_tree_is_larger_than_the_budget() {
+        let cfg = EnvConfig {
+            swap_unpacks: 2,
+            ..stuck_only(2)
+        };
+        let prior = ItemPrior::generated(DatasetKind::Data3, cfg.dims, 100, 64);
+        let states = chain_states(cfg, &prior, 8);
+        let agent = |search| {
+            room_search(&cfg, &prior)
+                .with_waste(WASTE_WEIGHT)
+                .with_chain(Chain { nodes: 0, search })
+        };
+        let (mut dfs, mut lds) = (agent(ChainSearch::Dfs), agent(ChainSearch::Lds));
+        const BUDGET: usize = 400;
+        let (mut complete, mut large) = (0, 0);
+        let (mut resolved_dfs, mut resolved_lds) = (0, 0);
+        let (mut better, mut worse) = (0, 0);
+        for root in &states {
+            let mut b = BUDGET;
+            let (v_dfs, _) = dfs.chain(root, &mut b, CHAIN_DEPTH);
+            let mut b2 = if b > 0 {
+                BUDGET * (CHAIN_DEPTH + 1)
+            } else {
+                BUDGET
+            };
+            let (v_lds, _) = lds.chain(root, &mut b2, CHAIN_DEPTH);
+            if b > 0 {
+                complete += 1;
+                assert_eq!(v_lds, v_dfs, "the same best plan on a complete search");
+            } else {
+                large += 1;
+                resolved_dfs += (v_dfs >= CHAIN_RESOLVED) as usize;
+                resolved_lds += (v_lds >= CHAIN_RESOLVED) as usize;
+                better += (v_lds > v_dfs) as usize;
+                worse += (v_lds < v_dfs) as usize;
+            }
+        }
+        println!(
+            "{} chain states, {complete} searched whole in {BUDGET} nodes; of the {large} \
+             others, resolved depth first {resolved_dfs}, by discrepancy {resolved_lds}; a \
+             better plan by discrepancy in {better}, worse in {worse}",
+            states.len()
+        );
+        assert!(complete >= 20, "{complete}");
+        assert!(large >= 10, "{large}");
+        assert!(
+            resolved_lds > resolved_dfs,
+            "{resolved_lds} vs {resolved_dfs}"
+        );
+        assert!(better > worse, "{better} vs {worse}");
     }
 
     fn pack00() -> Action {
