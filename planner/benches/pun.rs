@@ -12,7 +12,7 @@ use planner::mdp::{Agent, EnvConfig, PackUnpackEnv};
 use planner::pun::agent::PunAgent;
 use planner::pun::net::{Net, NetConfig};
 use planner::pun::onnx::{export_f32, export_int8, Calibration};
-use planner::pun::search::{ItemPrior, Scoring, SearchAgent};
+use planner::pun::search::{Chain, ChainSearch, ItemPrior, Scoring, SearchAgent};
 use planner::pun::train::{TrainConfig, Trainer};
 use planner::pun::value::ValueFile;
 use std::hint::black_box;
@@ -142,8 +142,8 @@ fn bench_decisions(c: &mut Criterion) {
 /// pun-search as `cell eval` plays it (the DATA-2 model, stuck-only unpacking two deep, at
 /// most 2 unpacks per item, B = 12): every decision of 60 generated DATA-2 bins timed, and
 /// apart those the chain planner takes (an item in the buffer, or the current one stuck); with
-/// the shipped learned value (`models/pun-data2.pval`, the default) and without it, and with
-/// swaps of one and of two items, side by side.
+/// the shipped learned value (`models/pun-data2.pval`, the default) and without it, with
+/// swaps of one and of two items, and with the cut sets' chain budget, side by side.
 fn whole_episodes() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     let Ok(bytes) = std::fs::read(dir.join("pun-data2.onnx")) else {
@@ -162,13 +162,23 @@ fn whole_episodes() {
     let value = std::fs::read(dir.join("pun-data2.pval"))
         .ok()
         .and_then(|b| ValueFile::model_from_bytes(&b, cfg.dims.cells()).ok());
+    let dfs100 = Chain {
+        nodes: planner::pun::search::CHAIN_NODES,
+        search: ChainSearch::Dfs,
+    };
     let variants = [
-        ("room only", None, 0),
-        ("with the value", value.clone(), 0),
-        ("with the value and swaps", value.clone(), 1),
-        ("with the value and swaps of two", value, 2),
+        ("room only", None, 0, dfs100),
+        ("with the value", value.clone(), 0, dfs100),
+        ("with the value and swaps", value.clone(), 1, dfs100),
+        ("with the value and swaps of two", value.clone(), 2, dfs100),
+        (
+            "the DATA-2 defaults: swaps of two, chain 400 by discrepancy",
+            value,
+            2,
+            planner::pun::search::default_chain(DatasetKind::Data2),
+        ),
     ];
-    for (label, value, swaps) in variants {
+    for (label, value, swaps, chain) in variants {
         let cfg = EnvConfig {
             swap_unpacks: swaps,
             ..cfg
@@ -180,7 +190,8 @@ fn whole_episodes() {
             32,
             Vec::new(),
         )
-        .with_waste(planner::pun::search::WASTE_WEIGHT);
+        .with_waste(planner::pun::search::WASTE_WEIGHT)
+        .with_chain(chain);
         if let Some(v) = value {
             agent = agent.with_value(v, planner::pun::search::VALUE_WEIGHT);
         }
