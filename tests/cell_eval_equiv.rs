@@ -76,10 +76,12 @@ fn cell_run_sim_with_pun_matches_cell_eval() {
 #[test]
 fn cell_run_sim_with_pun_search_matches_cell_eval() {
     let unpacks = sim_matches_eval("data3", "pun-search", "2", 2, &[]);
-    // The same with stuck-only unpacking: the default run's extra unpacks are its swaps.
+    // The same with stuck-only unpacking. Both unpack, and differently: the swap setting reaches
+    // the cell's planner. (With the cut sets' chain budget the stuck-only run rescues more
+    // stuck items by unpacking, so it may unpack more than the run that swaps.)
     let stuck_only = sim_matches_eval("data3", "pun-search", "2", 2, &["--no-swaps"]);
     assert!(
-        stuck_only > 0.0 && unpacks > stuck_only,
+        unpacks > 0.0 && stuck_only > 0.0 && unpacks != stuck_only,
         "the run swaps: {unpacks} unpacks, {stuck_only} without swaps"
     );
 }
