@@ -292,9 +292,8 @@ pub struct SearchAgent {
     fit: FitCounter,
     obs: Vec<f32>,
     cands: Vec<(f32, usize)>,
-    chain_nodes: usize,
-    /// How the chain planner spends its budget ([`SearchAgent::with_chain`]).
-    chain_search: ChainSearch,
+    /// The chain planner's budget and search ([`SearchAgent::with_chain`]).
+    chain: Chain,
     /// A learned value of the state after a placement, and its weight next to the room score.
     value: Option<(ValueModel, f32)>,
     /// Features of the state after each placement the room lookahead chose (training data).
@@ -346,8 +345,10 @@ impl SearchAgent {
             fit: FitCounter::default(),
             obs: Vec::new(),
             cands: Vec::new(),
-            chain_nodes: CHAIN_NODES,
-            chain_search: ChainSearch::Dfs,
+            chain: Chain {
+                nodes: CHAIN_NODES,
+                search: ChainSearch::Dfs,
+            },
             value: None,
             record: None,
             vx: Vec::new(),
@@ -434,14 +435,13 @@ impl SearchAgent {
 
     /// Sets the chain planner's node budget and how it spends it.
     pub fn with_chain(mut self, chain: Chain) -> Self {
-        self.chain_nodes = chain.nodes;
-        self.chain_search = chain.search;
+        self.chain = chain;
         self
     }
 
     /// Sets the node budget of the chain planner (0: off, PUN decides chains).
     pub fn with_chain_nodes(mut self, nodes: usize) -> Self {
-        self.chain_nodes = nodes;
+        self.chain.nodes = nodes;
         self
     }
 
@@ -456,7 +456,7 @@ impl SearchAgent {
         budget: &mut usize,
         depth: usize,
     ) -> (f32, Option<Action>) {
-        if self.chain_search == ChainSearch::Dfs {
+        if self.chain.search == ChainSearch::Dfs {
             return self.chain_from(env, budget, depth, None, &mut false);
         }
         let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
@@ -985,8 +985,8 @@ impl Agent for SearchAgent {
                 return Some(unpack_action_of_bit(dims, u));
             }
         }
-        if self.chain_nodes > 0 && (!env.buffer().is_empty() || env.pack_mask().is_empty()) {
-            let mut budget = self.chain_nodes;
+        if self.chain.nodes > 0 && (!env.buffer().is_empty() || env.pack_mask().is_empty()) {
+            let mut budget = self.chain.nodes;
             let root = env.fork_known();
             match self.chain(&root, &mut budget, CHAIN_DEPTH) {
                 // Every plan ends with the bin stuck and less in it than now: close it now
