@@ -49,6 +49,23 @@ pub struct SearchSpec {
     pub chain: Chain,
 }
 
+impl SearchSpec {
+    /// `pun` with this lookahead, also trying the placements of `helpers` (heuristic agents
+    /// without an unpacking rule).
+    pub fn agent(&self, pun: PunAgent, helpers: Vec<HeuristicAgent>) -> SearchAgent {
+        let mut a = SearchAgent::new(pun, self.scoring, self.prior.clone(), self.k, helpers)
+            .with_waste(self.waste)
+            .with_chain(self.chain);
+        if let Some(m) = self.swap_margin {
+            a = a.with_swaps(m);
+        }
+        match &self.value {
+            Some((m, w)) => a.with_value(m.clone(), *w),
+            None => a,
+        }
+    }
+}
+
 /// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
 #[derive(Clone)]
 pub struct ModelBytes(pub Arc<[u8]>);
@@ -83,16 +100,7 @@ impl PlannerSpec {
                     .search
                     .as_ref()
                     .ok_or_else(|| PlannerError::NoSearch(self.policy.clone()))?;
-                let mut a = SearchAgent::new(agent, s.scoring, s.prior.clone(), s.k, Vec::new())
-                    .with_waste(s.waste)
-                    .with_chain(s.chain);
-                if let Some(m) = s.swap_margin {
-                    a = a.with_swaps(m);
-                }
-                return Ok(Box::new(match &s.value {
-                    Some((m, w)) => a.with_value(m.clone(), *w),
-                    None => a,
-                }));
+                return Ok(Box::new(s.agent(agent, Vec::new())));
             }
             return Ok(Box::new(agent));
         }

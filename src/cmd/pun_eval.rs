@@ -225,16 +225,7 @@ pub fn search_agent(
             .ok_or_else(|| anyhow!("--search-with {h}: not a heuristic"))?;
         helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
     }
-    let mut agent = SearchAgent::new(pun, spec.scoring, spec.prior, spec.k, helpers)
-        .with_waste(spec.waste)
-        .with_chain(spec.chain);
-    if let Some(m) = spec.swap_margin {
-        agent = agent.with_swaps(m);
-    }
-    Ok(match spec.value {
-        Some((m, w)) => agent.with_value(m, w),
-        None => agent,
-    })
+    Ok(spec.agent(pun, helpers))
 }
 
 /// The models `build.rs` embedded: (file stem, bytes).
