@@ -30,6 +30,8 @@ enum Command {
     Heightmap(cmd::heightmap::HeightmapArgs),
     /// Train PUN (A2C) and export it to ONNX.
     Train(cmd::train::TrainArgs),
+    /// Expert iteration: train PUN's network on what pun-search decides (rounds, --resume).
+    Distill(cmd::distill::DistillArgs),
     /// Make the int8 model of an f32 PUN export again (calibrated like `cell train`'s).
     Quantize(cmd::quantize::QuantizeArgs),
     /// Learn a state value for pun-search from its own episodes.
@@ -51,6 +53,7 @@ fn main() -> anyhow::Result<()> {
         Command::Calibrate(args) => cmd::calibrate::run(args),
         Command::Heightmap(args) => cmd::heightmap::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Distill(args) => cmd::distill::run(args),
         Command::Quantize(args) => cmd::quantize::run(args),
         Command::Value(args) => cmd::value::run(args),
         Command::SimUr5(args) => cmd::sim_ur5::run(args),

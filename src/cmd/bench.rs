@@ -1,8 +1,15 @@
 //! `cell bench`: the control step's compute time (p50 / p99 / p99.9 / max, replayed from a
 //! recorded simulated run) and simulated items per wall-clock second.
 
-use anyhow::Context;
+use std::time::Instant;
+
+use anyhow::{anyhow, Context};
 use clap::Args;
+use planner::dataset::DatasetKind;
+use planner::geometry::BinDims;
+use planner::mdp::{EnvConfig, PackUnpackEnv};
+use planner::pun::agent::PunAgent;
+use planner::pun::infer::TractNet;
 use sim_hw::cell::session::SimSession;
 
 #[derive(Args, Debug)]
@@ -18,9 +25,25 @@ pub struct BenchArgs {
     /// The planner's policy (pun, or a heuristic with greedy unpacking).
     #[arg(long, default_value = "pun")]
     pub policy: String,
+    /// Instead of the simulated cell: the embedded f32 and int8 networks alone, side by side
+    /// (p50 / p99 per decision, the ratio, the matrix kernel tract picked, arg-max agreement).
+    #[arg(long)]
+    pub net: bool,
+    /// With `--net`: also print each node's median time in one data set's plans.
+    #[arg(long)]
+    pub profile: bool,
+    /// With `--net`: the data sets whose models are timed.
+    #[arg(long, default_value = "data1,data2,data3")]
+    pub datasets: String,
+    /// With `--net`: timed runs per model.
+    #[arg(long, default_value_t = 4000)]
+    pub runs: usize,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    if args.net {
+        return net_bench(&args);
+    }
     let run_args = super::run::RunArgs {
         sim: true,
         config: None,
@@ -70,4 +93,199 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         q(1.0)
     );
     Ok(())
+}
+
+/// Observations of mid-episode states: the f32 network plays held-back generated sequences of
+/// `kind` (seeds from 7 000 000), every state it decides on is kept, up to `n`.
+fn observations(
+    kind: DatasetKind,
+    f32_bytes: &[u8],
+    n: usize,
+) -> anyhow::Result<(Vec<Vec<f32>>, Vec<PackUnpackEnv>)> {
+    let env_cfg = EnvConfig {
+        dims: BinDims::STANDARD,
+        buffer: 12,
+        min_item_side: kind.min_side(),
+        ..EnvConfig::default()
+    };
+    let env_cfg = super::pun_eval::env_for_model(f32_bytes, &Default::default(), env_cfg);
+    let mut agent = PunAgent::from_onnx(f32_bytes, env_cfg.dims, false)
+        .map_err(|e| anyhow!("f32 model: {e}"))?;
+    let mut obs = Vec::with_capacity(n);
+    let mut envs = Vec::new();
+    let mut seed = 7_000_000u64;
+    while obs.len() < n && seed < 7_000_000 + 10 * n as u64 {
+        let mut env = PackUnpackEnv::new(env_cfg);
+        env.reset(planner::dataset::generate(kind, env_cfg.dims, seed));
+        seed += 1;
+        while !env.is_done() && obs.len() < n {
+            let Some(d) = agent.decide(&env).map_err(|e| anyhow!("{e}"))? else {
+                break;
+            };
+            obs.push(agent.last_observation().to_vec());
+            if envs.len() < n / 4 {
+                envs.push(env.clone());
+            }
+            if env.step(d.action).is_err() {
+                break;
+            }
+        }
+    }
+    Ok((obs, envs))
+}
+
+fn embedded(name: &str) -> anyhow::Result<&'static [u8]> {
+    super::pun_eval::embedded_models()
+        .iter()
+        .find(|(s, _)| *s == name)
+        .map(|(_, b)| *b)
+        .ok_or_else(|| anyhow!("model {name} is not embedded in this build"))
+}
+
+/// The kernel names in the ops' descriptions of a plan (tract names the matrix kernel it picked).
+fn kernels(net: &TractNet) -> String {
+    let mut ks: Vec<String> = Vec::new();
+    for n in net.model().nodes() {
+        if let Some(info) = n
+            .op()
+            .info()
+            .ok()
+            .filter(|_| n.op().name().contains("MatMul"))
+        {
+            for line in info {
+                for word in line.split(|c: char| !(c.is_alphanumeric() || c == '_')) {
+                    if word.contains("mmm") && !ks.iter().any(|k| k == word) {
+                        ks.push(word.to_string());
+                    }
+                }
+            }
+        }
+    }
+    if ks.is_empty() {
+        "(none named)".into()
+    } else {
+        ks.join(",")
+    }
+}
+
+fn percentile(t: &mut [u64], q: f64) -> f64 {
+    t.sort_unstable();
+    t[((t.len() - 1) as f64 * q) as usize] as f64 / 1000.0
+}
+
+/// `cell bench --net`.
+fn net_bench(args: &BenchArgs) -> anyhow::Result<()> {
+    println!("cpu: {}", cpu_name());
+    for ds in args.datasets.split(',').filter(|d| !d.is_empty()) {
+        let kind = DatasetKind::parse(ds).ok_or_else(|| anyhow!("--datasets: {ds}?"))?;
+        let f32_bytes = embedded(&format!("pun-{}", kind.name()))?;
+        let int8_bytes = embedded(&format!("pun-{}-int8", kind.name()))?;
+        let mut f = TractNet::from_bytes(f32_bytes).map_err(|e| anyhow!("{e}"))?;
+        let mut q = TractNet::from_bytes(int8_bytes).map_err(|e| anyhow!("{e}"))?;
+        let (obs, envs) = observations(kind, f32_bytes, 400)?;
+        anyhow::ensure!(!obs.is_empty(), "no states to time");
+        // Warm both, then alternate so that the machine's noise falls on both alike.
+        for o in obs.iter().take(50) {
+            f.run(o).map_err(|e| anyhow!("{e}"))?;
+            q.run(o).map_err(|e| anyhow!("{e}"))?;
+        }
+        let (mut tf, mut tq) = (Vec::with_capacity(args.runs), Vec::with_capacity(args.runs));
+        for i in 0..args.runs {
+            let o = &obs[i % obs.len()];
+            let s = Instant::now();
+            std::hint::black_box(f.run(o).map_err(|e| anyhow!("{e}"))?);
+            tf.push(s.elapsed().as_nanos() as u64);
+            let s = Instant::now();
+            std::hint::black_box(q.run(o).map_err(|e| anyhow!("{e}"))?);
+            tq.push(s.elapsed().as_nanos() as u64);
+        }
+        let (f50, f99) = (percentile(&mut tf, 0.5), percentile(&mut tf, 0.99));
+        let (q50, q99) = (percentile(&mut tq, 0.5), percentile(&mut tq, 0.99));
+        // Arg-max agreement of the whole agents (masks, branch choice) on the same states.
+        let env_cfg = envs.first().map(|e| *e.config());
+        let mut same = 0usize;
+        if let Some(cfg) = env_cfg {
+            let mut af =
+                PunAgent::from_onnx(f32_bytes, cfg.dims, false).map_err(|e| anyhow!("{e}"))?;
+            let mut aq =
+                PunAgent::from_onnx(int8_bytes, cfg.dims, false).map_err(|e| anyhow!("{e}"))?;
+            for env in &envs {
+                let a = af
+                    .decide(env)
+                    .map_err(|e| anyhow!("{e}"))?
+                    .map(|d| d.action);
+                let b = aq
+                    .decide(env)
+                    .map_err(|e| anyhow!("{e}"))?
+                    .map(|d| d.action);
+                same += usize::from(a == b);
+            }
+        }
+        println!(
+            "{}: f32 p50 {f50:.1} µs p99 {f99:.1} µs [{}] | int8 p50 {q50:.1} µs p99 {q99:.1} µs [{}] | int8/f32 p50 {:.2} | file int8/f32 {:.2} | same action {}/{} | {} runs each, alternated",
+            kind.name(),
+            kernels(&f),
+            kernels(&q),
+            q50 / f50,
+            int8_bytes.len() as f64 / f32_bytes.len() as f64,
+            same,
+            envs.len(),
+            args.runs,
+        );
+        if args.profile {
+            for (label, net) in [("f32", &mut f), ("int8", &mut q)] {
+                let prof = net.profile(&obs[0], 500).map_err(|e| anyhow!("{e}"))?;
+                let total: u64 = prof.iter().map(|p| p.median_ns).sum();
+                println!(
+                    "  {label} plan of {}: {} nodes, sum of medians {:.1} µs",
+                    kind.name(),
+                    prof.len(),
+                    total as f64 / 1000.0
+                );
+                println!("  | node | op | median µs | tract's description |");
+                for p in prof {
+                    println!(
+                        "  | {} | {} | {:.2} | {} |",
+                        p.name,
+                        p.op,
+                        p.median_ns as f64 / 1000.0,
+                        p.info.replace('|', "/")
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The CPU's model name (from /proc/cpuinfo) and whether it has AVX-512 / VNNI.
+pub fn cpu_name() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let name = info
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("model name")
+                .and_then(|r| r.split(':').nth(1))
+        })
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let flags = info
+        .lines()
+        .find_map(|l| l.strip_prefix("flags").and_then(|r| r.split(':').nth(1)))
+        .unwrap_or("");
+    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
+    let mut ext = Vec::new();
+    for f in [
+        "avx2",
+        "fma",
+        "avx512f",
+        "avx512_vnni",
+        "avx_vnni",
+        "amx_int8",
+    ] {
+        if has(f) {
+            ext.push(f);
+        }
+    }
+    format!("{name} ({})", ext.join(" "))
 }

@@ -1,6 +1,7 @@
 //! One module per `cell` subcommand.
 pub mod bench;
 pub mod calibrate;
+pub mod distill;
 pub mod eval;
 pub mod heightmap;
 pub mod plot;

@@ -293,6 +293,12 @@ pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig
         unpack_when_stuck: args.unpack_when_stuck || trained.is_some_and(|t| t.unpack_when_stuck),
         max_unpacks_per_item: args.max_unpacks_per_item,
         unpack_depth: args.unpack_depth,
+        // A network distilled from a planner that swaps judges the swaps itself.
+        swap_unpacks: if args.no_swaps {
+            0
+        } else {
+            trained.map_or(base.swap_unpacks, |t| t.swap_unpacks.max(base.swap_unpacks))
+        },
         ..base
     };
 

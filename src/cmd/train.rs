@@ -195,6 +195,7 @@ fn export(t: &Trainer, kind: DatasetKind, out: &Path) -> anyhow::Result<()> {
     let env = onnx::ModelEnv {
         heuristic_masks: t.cfg.env.heuristic_masks,
         unpack_when_stuck: t.cfg.env.unpack_when_stuck,
+        swap_unpacks: t.cfg.env.swap_unpacks,
     };
     let tag = |bytes: Vec<u8>| {
         onnx::with_env(&bytes, env).ok_or_else(|| anyhow::anyhow!("exported model does not decode"))

@@ -140,10 +140,63 @@ impl TractNet {
         Ok(&self.out)
     }
 
+    /// Times every node of the plan: `reps` runs of `obs`, each node's median wall time per run,
+    /// in plan order (tract's own evaluation, one node after another). For the model card's
+    /// profile of f32 against int8; not for the control loop.
+    pub fn profile(&mut self, obs: &[f32], reps: usize) -> Result<Vec<NodeTime>, ModelError> {
+        if obs.len() != self.cfg.obs_len {
+            return Err(ModelError::ObsLen {
+                got: obs.len(),
+                want: self.cfg.obs_len,
+            });
+        }
+        let n = self.plan.model().nodes().len();
+        let mut samples: Vec<Vec<u64>> = vec![Vec::with_capacity(reps); n];
+        let input = Tensor::from_shape(&[1, obs.len()], obs).map_err(tract_err)?;
+        for _ in 0..reps.max(1) {
+            let mut run_ns = vec![0u64; n];
+            self.state
+                .run_plan_with_eval(tvec![input.clone().into()], |ctx, st, node, inputs| {
+                    let t = std::time::Instant::now();
+                    let r = tract_onnx::tract_core::plan::eval(ctx, st, node, inputs);
+                    run_ns[node.id] += t.elapsed().as_nanos() as u64;
+                    r
+                })
+                .map_err(tract_err)?;
+            for (k, ns) in run_ns.into_iter().enumerate() {
+                samples[k].push(ns);
+            }
+        }
+        let model = self.plan.model();
+        let mut out = Vec::new();
+        for &id in self.plan.order_without_consts() {
+            let node = &model.nodes()[id];
+            let s = &mut samples[id];
+            s.sort_unstable();
+            out.push(NodeTime {
+                name: node.name.clone(),
+                op: node.op().name().to_string(),
+                info: node.op().info().map(|v| v.join("; ")).unwrap_or_default(),
+                median_ns: s.get(s.len() / 2).copied().unwrap_or(0),
+            });
+        }
+        Ok(out)
+    }
+
     /// The plan's model (for inspection in tests and benches).
     pub fn model(&self) -> &TypedModel {
         self.plan.model()
     }
+}
+
+/// One node of a [`TractNet::profile`].
+#[derive(Clone, Debug)]
+pub struct NodeTime {
+    pub name: String,
+    pub op: String,
+    /// What tract says of the op (for a matrix product: the kernel it picked).
+    pub info: String,
+    pub median_ns: u64,
 }
 
 /// The optimized typed model of ONNX bytes.

@@ -8,10 +8,12 @@
 //! * [`infer`]: tract inference with one optimized plan and one reusable state.
 //! * [`agent`]: the decision rule, usable by `cell eval` and the controller's planner thread.
 //! * [`search`]: PUN with a one-step lookahead through its critic.
+//! * [`distill`]: expert iteration, the network trained on what the search decides.
 
 pub mod agent;
 pub mod checkpoint;
 pub mod curve;
+pub mod distill;
 pub mod infer;
 pub mod loss;
 pub mod net;

@@ -502,6 +502,10 @@ pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
 pub struct ModelEnv {
     pub heuristic_masks: bool,
     pub unpack_when_stuck: bool,
+    /// Proactive swaps the network learned to judge ([`crate::mdp::EnvConfig::swap_unpacks`];
+    /// a distilled network plays with those its teacher had, 0 for older models).
+    #[serde(default)]
+    pub swap_unpacks: u8,
 }
 
 /// `bytes` (an exported model) with `env` recorded in its metadata; `None` if `bytes` is not a
@@ -655,6 +659,7 @@ mod tests {
         let env = ModelEnv {
             heuristic_masks: false,
             unpack_when_stuck: true,
+            swap_unpacks: 2,
         };
         let tagged = with_env(&plain, env).expect("a model");
         assert_eq!(env_of(&tagged), Some(env));

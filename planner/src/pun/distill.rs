@@ -1,0 +1,802 @@
+//! Expert iteration: PUN learns from a teacher that searches (`pun-search`).
+//!
+//! A round plays episodes in which the student network and the teacher share the steps
+//! (DAgger: each step is the teacher's with chance `teacher_share`, the student's otherwise, so
+//! the labelled states are the ones the student reaches), labels every state with the teacher's
+//! action, and, once the episode ends, with its final utilization as the critics' target. The
+//! student is then trained on every label gathered so far (actor cross-entropy on the teacher's
+//! action, critic regression; where the teacher packed although unpacking was offered, or
+//! unpacked although packing was, the other branch's critic is pulled [`BRANCH_MARGIN`] below
+//! the target, so that PUN's arg-max branch rule follows the teacher).
+//!
+//! Labels are kept in a compact binary file ([`LabelFile`]): a 32-byte header with a version,
+//! then fixed-size records of the raw state (heights, item and buffer sizes as bytes, the two
+//! masks as bits), the teacher's branch and action, and the target. The observation is
+//! rebuilt from the record exactly as [`PackUnpackEnv::observe`] makes it.
+
+use std::io::{Read, Write};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::geometry::BinDims;
+use crate::heightmap::CellMask;
+use crate::mdp::{Action, Agent, EnvConfig, PackUnpackEnv};
+
+use super::agent::PunAgent;
+use super::loss::{a2c_loss, masked_argmax, ActionSpace, Branch, LossCoefs, LossStats, Sample};
+use super::net::{backward, forward, Net, Workspace};
+use super::optim::Adam;
+
+/// How far below the target the critic of the branch the teacher did not take is pulled.
+pub const BRANCH_MARGIN: f32 = 0.05;
+
+/// First bytes of a label file.
+pub const MAGIC: &[u8; 8] = b"PUNLABEL";
+/// Version of the record layout.
+pub const VERSION: u16 = 1;
+/// Bytes of the header.
+pub const HEADER_LEN: usize = 32;
+
+/// One labelled state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Label {
+    /// Heights, `x·W + y`.
+    pub heights: Vec<u8>,
+    /// The current item (l, w, h).
+    pub item: [u8; 3],
+    /// The buffer, bottom first.
+    pub buffer: Vec<[u8; 3]>,
+    pub pack_mask: CellMask,
+    pub unpack_mask: CellMask,
+    /// The teacher's branch and its mask bit.
+    pub branch: Branch,
+    pub bit: u16,
+    /// The episode's final utilization.
+    pub target: f32,
+    /// Which episode (of the whole run) the state is from.
+    pub episode: u32,
+}
+
+/// The layout of a label file's records.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LabelLayout {
+    pub dims: BinDims,
+    pub buffer: usize,
+    pub orientations: usize,
+}
+
+impl LabelLayout {
+    pub fn of(cfg: &EnvConfig) -> LabelLayout {
+        LabelLayout {
+            dims: cfg.dims,
+            buffer: cfg.buffer,
+            orientations: if cfg.rotation { 2 } else { 1 },
+        }
+    }
+
+    fn pack_bits(&self) -> usize {
+        self.orientations * self.dims.cells()
+    }
+
+    fn mask_bytes(bits: usize) -> usize {
+        bits.div_ceil(8)
+    }
+
+    /// Bytes of one record.
+    pub fn record_len(&self) -> usize {
+        let n = self.dims.cells();
+        n + 3
+            + 1
+            + 3 * self.buffer
+            + Self::mask_bytes(self.pack_bits())
+            + Self::mask_bytes(n)
+            + 1
+            + 2
+            + 4
+            + 4
+    }
+
+    /// The observation of a label, as [`PackUnpackEnv::observe`] makes it.
+    pub fn observe(&self, l: &Label, out: &mut [f32]) {
+        let d = self.dims;
+        let n = d.cells();
+        let (lf, wf, hf) = (d.l as f32, d.w as f32, d.h as f32);
+        for (o, &v) in out[..n].iter_mut().zip(&l.heights) {
+            *o = v as f32 / hf;
+        }
+        out[n..2 * n].fill(l.item[0] as f32 / lf);
+        out[2 * n..3 * n].fill(l.item[1] as f32 / wf);
+        out[3 * n..4 * n].fill(l.item[2] as f32 / hf);
+        let b = &mut out[4 * n..4 * n + 3 * self.buffer];
+        b.fill(0.0);
+        for (slot, it) in b.chunks_mut(3).zip(&l.buffer) {
+            slot[0] = it[0] as f32 / lf;
+            slot[1] = it[1] as f32 / wf;
+            slot[2] = it[2] as f32 / hf;
+        }
+        out[4 * n + 3 * self.buffer] = if self.buffer == 0 {
+            0.0
+        } else {
+            l.buffer.len() as f32 / self.buffer as f32
+        };
+    }
+
+    pub fn obs_len(&self) -> usize {
+        crate::mdp::obs_len(self.dims, self.buffer)
+    }
+
+    fn write_mask(m: &CellMask, bits: usize, out: &mut Vec<u8>) {
+        let start = out.len();
+        out.resize(start + Self::mask_bytes(bits), 0);
+        for i in m.iter().filter(|&i| i < bits) {
+            out[start + i / 8] |= 1 << (i % 8);
+        }
+    }
+
+    fn read_mask(bytes: &[u8], bits: usize) -> CellMask {
+        let mut m = CellMask::new();
+        for i in 0..bits {
+            if bytes[i / 8] & (1 << (i % 8)) != 0 {
+                m.set(i);
+            }
+        }
+        m
+    }
+
+    /// Appends one record.
+    pub fn encode(&self, l: &Label, out: &mut Vec<u8>) {
+        let n = self.dims.cells();
+        let start = out.len();
+        out.extend(
+            l.heights
+                .iter()
+                .copied()
+                .chain(std::iter::repeat(0))
+                .take(n),
+        );
+        out.extend_from_slice(&l.item);
+        out.push(l.buffer.len().min(self.buffer) as u8);
+        for k in 0..self.buffer {
+            out.extend_from_slice(&l.buffer.get(k).copied().unwrap_or([0; 3]));
+        }
+        Self::write_mask(&l.pack_mask, self.pack_bits(), out);
+        Self::write_mask(&l.unpack_mask, n, out);
+        out.push(match l.branch {
+            Branch::Pack => 0,
+            Branch::Unpack => 1,
+        });
+        out.extend_from_slice(&l.bit.to_le_bytes());
+        out.extend_from_slice(&l.target.to_le_bytes());
+        out.extend_from_slice(&l.episode.to_le_bytes());
+        debug_assert_eq!(out.len() - start, self.record_len());
+    }
+
+    /// Reads one record; `None` where it is not a valid one.
+    pub fn decode(&self, r: &[u8]) -> Option<Label> {
+        if r.len() != self.record_len() {
+            return None;
+        }
+        let n = self.dims.cells();
+        let mut at = 0usize;
+        let mut take = |k: usize| {
+            let s = &r[at..at + k];
+            at += k;
+            s
+        };
+        let heights = take(n).to_vec();
+        if heights.iter().any(|&h| h > self.dims.h) {
+            return None;
+        }
+        let it = take(3);
+        let item = [it[0], it[1], it[2]];
+        let used = take(1)[0] as usize;
+        if used > self.buffer {
+            return None;
+        }
+        let mut buffer = Vec::with_capacity(used);
+        for k in 0..self.buffer {
+            let s = take(3);
+            if k < used {
+                buffer.push([s[0], s[1], s[2]]);
+            }
+        }
+        let pack_mask = Self::read_mask(take(Self::mask_bytes(self.pack_bits())), self.pack_bits());
+        let unpack_mask = Self::read_mask(take(Self::mask_bytes(n)), n);
+        let branch = match take(1)[0] {
+            0 => Branch::Pack,
+            1 => Branch::Unpack,
+            _ => return None,
+        };
+        let b = take(2);
+        let bit = u16::from_le_bytes([b[0], b[1]]);
+        let t = take(4);
+        let target = f32::from_le_bytes([t[0], t[1], t[2], t[3]]);
+        let e = take(4);
+        let episode = u32::from_le_bytes([e[0], e[1], e[2], e[3]]);
+        let mask = match branch {
+            Branch::Pack => &pack_mask,
+            Branch::Unpack => &unpack_mask,
+        };
+        if !target.is_finite() || !mask.get(bit as usize) {
+            return None;
+        }
+        Some(Label {
+            heights,
+            item,
+            buffer,
+            pack_mask,
+            unpack_mask,
+            branch,
+            bit,
+            target,
+            episode,
+        })
+    }
+}
+
+/// Errors of reading or writing a label file.
+#[derive(Debug, thiserror::Error)]
+pub enum LabelError {
+    #[error("label file {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{0} is not a PUN label file")]
+    Magic(String),
+    #[error("label file {path} has version {got}, this build reads {VERSION}")]
+    Version { path: String, got: u16 },
+    #[error("label file {path} is for a {got:?} layout, the run uses {want:?}")]
+    Layout {
+        path: String,
+        got: LabelLayout,
+        want: LabelLayout,
+    },
+    #[error("label file {path}: record {index} is invalid or truncated")]
+    Record { path: String, index: usize },
+}
+
+/// A label file: header then records.
+pub struct LabelFile;
+
+impl LabelFile {
+    fn header(layout: &LabelLayout) -> [u8; HEADER_LEN] {
+        let mut h = [0u8; HEADER_LEN];
+        h[..8].copy_from_slice(MAGIC);
+        h[8..10].copy_from_slice(&VERSION.to_le_bytes());
+        h[10] = layout.dims.l;
+        h[11] = layout.dims.w;
+        h[12] = layout.dims.h;
+        h[13] = layout.buffer as u8;
+        h[14] = layout.orientations as u8;
+        h[16..20].copy_from_slice(&(layout.record_len() as u32).to_le_bytes());
+        h
+    }
+
+    /// Writes a new file of `labels`.
+    pub fn write(
+        path: &std::path::Path,
+        layout: &LabelLayout,
+        labels: &[Label],
+    ) -> Result<(), LabelError> {
+        let io = |source| LabelError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let mut buf = Vec::with_capacity(HEADER_LEN + labels.len() * layout.record_len());
+        buf.extend_from_slice(&Self::header(layout));
+        for l in labels {
+            layout.encode(l, &mut buf);
+        }
+        let tmp = path.with_extension("tmp");
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(&buf).map_err(io)?;
+        f.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    /// Reads a file written for `layout`.
+    pub fn read(path: &std::path::Path, layout: &LabelLayout) -> Result<Vec<Label>, LabelError> {
+        let p = path.display().to_string();
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(|source| LabelError::Io {
+                path: p.clone(),
+                source,
+            })?;
+        Self::parse(&bytes, layout, &p)
+    }
+
+    /// Parses the bytes of a label file.
+    pub fn parse(bytes: &[u8], layout: &LabelLayout, name: &str) -> Result<Vec<Label>, LabelError> {
+        if bytes.len() < HEADER_LEN || &bytes[..8] != MAGIC {
+            return Err(LabelError::Magic(name.into()));
+        }
+        let version = u16::from_le_bytes([bytes[8], bytes[9]]);
+        if version != VERSION {
+            return Err(LabelError::Version {
+                path: name.into(),
+                got: version,
+            });
+        }
+        let got = LabelLayout {
+            dims: BinDims {
+                l: bytes[10],
+                w: bytes[11],
+                h: bytes[12],
+            },
+            buffer: bytes[13] as usize,
+            orientations: bytes[14] as usize,
+        };
+        let rec = u32::from_le_bytes([bytes[16], bytes[17], bytes[18], bytes[19]]) as usize;
+        if got != *layout || rec != layout.record_len() {
+            return Err(LabelError::Layout {
+                path: name.into(),
+                got,
+                want: *layout,
+            });
+        }
+        let body = &bytes[HEADER_LEN..];
+        if !body.len().is_multiple_of(rec) {
+            return Err(LabelError::Record {
+                path: name.into(),
+                index: body.len() / rec,
+            });
+        }
+        body.chunks(rec)
+            .enumerate()
+            .map(|(index, r)| {
+                layout.decode(r).ok_or(LabelError::Record {
+                    path: name.into(),
+                    index,
+                })
+            })
+            .collect()
+    }
+}
+
+/// The label of a state of `env` with the teacher's action `a` (the target is filled in when
+/// the episode ends).
+pub fn label_of(env: &PackUnpackEnv, a: Action, episode: u32) -> Label {
+    let d = env.config().dims;
+    let (branch, bit) = match a {
+        Action::Pack { x, y, o } => (
+            Branch::Pack,
+            crate::feasibility::action_index(o, d.index(x as usize, y as usize)),
+        ),
+        Action::Unpack { x, y } => (Branch::Unpack, d.index(x as usize, y as usize)),
+    };
+    let item = env.current().map(|c| c.item);
+    Label {
+        heights: env.bin().heightmap().as_slice().to_vec(),
+        item: item.map_or([0; 3], |i| [i.l, i.w, i.h]),
+        buffer: env
+            .buffer()
+            .iter()
+            .map(|s| [s.item.l, s.item.w, s.item.h])
+            .collect(),
+        pack_mask: *env.pack_mask(),
+        unpack_mask: *env.unpack_mask(),
+        branch,
+        bit: bit as u16,
+        target: 0.0,
+        episode,
+    }
+}
+
+/// What one DAgger episode produced.
+#[derive(Clone, Debug, Default)]
+pub struct EpisodeLabels {
+    pub labels: Vec<Label>,
+    pub uti: f64,
+    pub steps: usize,
+    /// Steps the teacher took.
+    pub teacher_steps: usize,
+}
+
+/// Plays one episode on `env` (already reset): at each step the teacher labels the state; the
+/// step taken is the teacher's with chance `teacher_share`, else the student's. The teacher is
+/// told of a step that was not its own (`reset`, so no plan of its stays stale). The episode
+/// ends when the acting side stops, or the MDP does.
+pub fn dagger_episode(
+    env: &mut PackUnpackEnv,
+    teacher: &mut dyn Agent,
+    student: &mut PunAgent,
+    teacher_share: f32,
+    seed: u64,
+    episode: u32,
+) -> EpisodeLabels {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = EpisodeLabels::default();
+    teacher.reset(env);
+    student.reset(env);
+    let limit = 4096;
+    while !env.is_done() && out.steps < limit {
+        let t = teacher.act(env);
+        if let Some(a) = t {
+            out.labels.push(label_of(env, a, episode));
+        }
+        let by_teacher = rng.random::<f32>() < teacher_share;
+        let a = if by_teacher {
+            t
+        } else {
+            match student.decide(env) {
+                Ok(d) => d.map(|d| d.action),
+                Err(e) => {
+                    log::error!("student failed: {e}");
+                    None
+                }
+            }
+        };
+        let Some(a) = a else { break };
+        if Some(a) != t {
+            teacher.reset(env);
+        } else {
+            out.teacher_steps += 1;
+        }
+        if env.step(a).is_err() {
+            break;
+        }
+        out.steps += 1;
+    }
+    out.uti = env.bin().utilization();
+    for l in &mut out.labels {
+        l.target = out.uti as f32;
+    }
+    out
+}
+
+/// Settings of the student's training on a label set.
+#[derive(Clone, Copy, Debug)]
+pub struct FitConfig {
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f32,
+    pub value_coef: f32,
+    pub max_grad_norm: f32,
+    pub seed: u64,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        FitConfig {
+            epochs: 4,
+            batch: 256,
+            lr: 5e-4,
+            value_coef: 0.5,
+            max_grad_norm: 1.0,
+            seed: 0,
+        }
+    }
+}
+
+/// Figures of a label set under a network.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FitStats {
+    /// Mean cross-entropy of the teacher's action.
+    pub imitation: f32,
+    /// Mean squared error of the taken branch's critic.
+    pub value: f32,
+    /// Share of labels where the student's arg-max (branch by critics, then action) is the
+    /// teacher's.
+    pub agreement: f32,
+}
+
+/// The samples of a label: the teacher's action (actor and critic), and a critic-only one for
+/// the other branch where it was valid too.
+fn samples_of(l: &Label, space: &ActionSpace, out: &mut Vec<(Sample, bool)>) {
+    let (mask, other, other_mask) = match l.branch {
+        Branch::Pack => (l.pack_mask, Branch::Unpack, l.unpack_mask),
+        Branch::Unpack => (l.unpack_mask, Branch::Pack, l.pack_mask),
+    };
+    out.push((
+        Sample {
+            branch: l.branch,
+            action: space.logit(l.branch, l.bit as usize),
+            ret: l.target,
+            adv: 1.0,
+            mask,
+        },
+        true,
+    ));
+    if let Some(first) = other_mask.first() {
+        out.push((
+            Sample {
+                branch: other,
+                action: space.logit(other, first),
+                ret: l.target - BRANCH_MARGIN,
+                adv: 0.0,
+                mask: other_mask,
+            },
+            false,
+        ));
+    }
+}
+
+/// Trains `net` on `labels`: `cfg.epochs` passes in a seeded random order, Adam minibatches.
+/// Returns the mean loss of each epoch.
+pub fn fit(
+    net: &mut Net,
+    adam: &mut Adam,
+    layout: &LabelLayout,
+    labels: &[Label],
+    cfg: &FitConfig,
+) -> Vec<LossStats> {
+    let space = ActionSpace {
+        cells: layout.dims.cells(),
+        orientations: layout.orientations,
+    };
+    let ncfg = net.cfg.clone();
+    let head = ncfg.head();
+    let ol = layout.obs_len();
+    let mut ws = Workspace::new();
+    let mut grad = vec![0.0f32; net.params.len()];
+    let mut g_out = Vec::new();
+    let mut probs = Vec::new();
+    let mut x = Vec::new();
+    let mut samples: Vec<Sample> = Vec::new();
+    let mut pairs = Vec::new();
+    let mut order: Vec<usize> = (0..labels.len()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd157_111a);
+    let coefs = LossCoefs {
+        value: cfg.value_coef,
+        entropy: 0.0,
+    };
+    let mut epochs = Vec::with_capacity(cfg.epochs);
+    for _ in 0..cfg.epochs {
+        for i in (1..order.len()).rev() {
+            let j = rng.random_range(0..=i);
+            order.swap(i, j);
+        }
+        let mut sum = LossStats::default();
+        let mut batches = 0usize;
+        for chunk in order.chunks(cfg.batch.max(1)) {
+            x.clear();
+            samples.clear();
+            for &k in chunk {
+                pairs.clear();
+                samples_of(&labels[k], &space, &mut pairs);
+                for (s, _) in pairs.drain(..) {
+                    let at = x.len();
+                    x.resize(at + ol, 0.0);
+                    layout.observe(&labels[k], &mut x[at..]);
+                    samples.push(s);
+                }
+            }
+            let n = samples.len();
+            let out = forward(&ncfg, &net.params, &x, n, &mut ws).to_vec();
+            g_out.resize(out.len(), 0.0);
+            let st = a2c_loss(&head, &space, coefs, &out, &samples, &mut g_out, &mut probs);
+            grad.fill(0.0);
+            backward(&ncfg, &net.params, &mut ws, &g_out, &mut grad);
+            adam.step(&mut net.params, &mut grad, cfg.lr, cfg.max_grad_norm);
+            sum.policy += st.policy;
+            sum.value += st.value;
+            sum.total += st.total;
+            batches += 1;
+        }
+        let b = batches.max(1) as f32;
+        epochs.push(LossStats {
+            policy: sum.policy / b,
+            value: sum.value / b,
+            entropy: 0.0,
+            total: sum.total / b,
+        });
+    }
+    epochs
+}
+
+/// The imitation loss, critic error and agreement of `net` on `labels`.
+pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
+    let space = ActionSpace {
+        cells: layout.dims.cells(),
+        orientations: layout.orientations,
+    };
+    let ncfg = net.cfg.clone();
+    let head = ncfg.head();
+    let ol = layout.obs_len();
+    let mut ws = Workspace::new();
+    let mut probs = Vec::new();
+    let mut st = FitStats::default();
+    let mut x = vec![0.0f32; ol * 256];
+    for chunk in labels.chunks(256) {
+        for (i, l) in chunk.iter().enumerate() {
+            layout.observe(l, &mut x[i * ol..(i + 1) * ol]);
+        }
+        let out = forward(
+            &ncfg,
+            &net.params,
+            &x[..chunk.len() * ol],
+            chunk.len(),
+            &mut ws,
+        );
+        for (i, l) in chunk.iter().enumerate() {
+            let row = &out[i * head.width..(i + 1) * head.width];
+            let (range, vcol, mask) = match l.branch {
+                Branch::Pack => (head.pack.clone(), head.pack_value, &l.pack_mask),
+                Branch::Unpack => (head.unpack.clone(), head.unpack_value, &l.unpack_mask),
+            };
+            let logits = &row[range];
+            probs.resize(logits.len(), 0.0);
+            let a = space.logit(l.branch, l.bit as usize);
+            if let Some(lse) =
+                super::loss::masked_softmax(logits, &space, l.branch, mask, &mut probs)
+            {
+                st.imitation += lse - logits[a];
+            }
+            st.value += (row[vcol] - l.target).powi(2);
+            let branch = super::agent::choose_branch(
+                !l.pack_mask.is_empty(),
+                !l.unpack_mask.is_empty(),
+                row[head.pack_value],
+                row[head.unpack_value],
+            );
+            if branch == Some(l.branch) {
+                let pick = masked_argmax(logits, &space, l.branch, mask);
+                if pick == Some(a) {
+                    st.agreement += 1.0;
+                }
+            }
+        }
+    }
+    let n = labels.len().max(1) as f32;
+    st.imitation /= n;
+    st.value /= n;
+    st.agreement /= n;
+    st
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::{self, DatasetKind};
+    use crate::mdp::{HeuristicAgent, UnpackRule};
+
+    fn cfg() -> EnvConfig {
+        EnvConfig {
+            buffer: 4,
+            unpack_when_stuck: true,
+            max_unpacks_per_item: 2,
+            ..EnvConfig::default()
+        }
+    }
+
+    /// Labels of a few episodes of a heuristic teacher with greedy unpacking.
+    fn some_labels(n_episodes: usize) -> (LabelLayout, Vec<Label>) {
+        let c = cfg();
+        let mut all = Vec::new();
+        for (k, seq) in dataset::generate_many(DatasetKind::Data2, c.dims, 40, n_episodes)
+            .into_iter()
+            .enumerate()
+        {
+            let mut env = PackUnpackEnv::new(c);
+            env.reset(seq);
+            let mut teacher = HeuristicAgent::new(
+                crate::heuristics::by_name("floor", 0, 1).expect("floor"),
+                UnpackRule::Greedy,
+                0,
+            );
+            let mut student = PunAgent::untrained(&c, 32, k as u64);
+            let ep = dagger_episode(
+                &mut env,
+                &mut teacher,
+                &mut student,
+                1.0,
+                k as u64,
+                k as u32,
+            );
+            assert!(ep.uti > 0.0);
+            assert_eq!(ep.teacher_steps, ep.steps);
+            all.extend(ep.labels);
+        }
+        (LabelLayout::of(&c), all)
+    }
+
+    #[test]
+    fn labels_rebuild_the_observation_and_round_trip_through_the_file() {
+        let c = cfg();
+        let layout = LabelLayout::of(&c);
+        let seq = dataset::generate(DatasetKind::Data2, c.dims, 3);
+        let mut env = PackUnpackEnv::new(c);
+        env.reset(seq);
+        let mut teacher = HeuristicAgent::new(
+            crate::heuristics::by_name("floor", 0, 1).expect("floor"),
+            UnpackRule::Greedy,
+            0,
+        );
+        let mut want = vec![0.0; env.obs_len()];
+        let mut got = vec![0.0; env.obs_len()];
+        let mut labels = Vec::new();
+        while let Some(a) = teacher.act(&env) {
+            let l = label_of(&env, a, 7);
+            env.observe(&mut want);
+            layout.observe(&l, &mut got);
+            assert_eq!(want, got, "the record holds the whole observation");
+            labels.push(l);
+            if env.step(a).is_err() || env.is_done() {
+                break;
+            }
+        }
+        assert!(labels.len() > 5);
+        assert!(labels.iter().any(|l| !l.buffer.is_empty()) || labels.len() > 10);
+        let dir = std::env::temp_dir().join(format!("pun-labels-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp dir");
+        let path = dir.join("labels.bin");
+        LabelFile::write(&path, &layout, &labels).expect("write");
+        let bytes = std::fs::read(&path).expect("read back");
+        assert_eq!(bytes.len(), HEADER_LEN + labels.len() * layout.record_len());
+        assert_eq!(LabelFile::read(&path, &layout).expect("parse"), labels);
+        // A different layout, a truncated record and a bad branch are refused, not misread.
+        let other = LabelLayout {
+            buffer: 12,
+            ..layout
+        };
+        assert!(matches!(
+            LabelFile::read(&path, &other),
+            Err(LabelError::Layout { .. })
+        ));
+        assert!(matches!(
+            LabelFile::parse(&bytes[..bytes.len() - 1], &layout, "t"),
+            Err(LabelError::Record { .. })
+        ));
+        let mut bad = bytes.clone();
+        let branch_at = HEADER_LEN + layout.record_len() - 11;
+        bad[branch_at] = 9;
+        assert!(matches!(
+            LabelFile::parse(&bad, &layout, "t"),
+            Err(LabelError::Record { index: 0, .. })
+        ));
+        let mut old = bytes;
+        old[8] = 0;
+        assert!(matches!(
+            LabelFile::parse(&old, &layout, "t"),
+            Err(LabelError::Version { .. })
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_short_round_of_distillation_lowers_the_loss_and_raises_agreement() {
+        let (layout, labels) = some_labels(12);
+        assert!(labels.len() > 100, "{} labels", labels.len());
+        let c = cfg();
+        let student = PunAgent::untrained(&c, 64, 5);
+        let mut net = match student.backend() {
+            super::super::agent::Backend::Native { net, .. } => (**net).clone(),
+            _ => unreachable!("untrained agents are native"),
+        };
+        let before = stats(&net, &layout, &labels);
+        let mut adam = Adam::new(net.params.len());
+        let fc = FitConfig {
+            epochs: 30,
+            batch: 64,
+            lr: 2e-3,
+            ..FitConfig::default()
+        };
+        let losses = fit(&mut net, &mut adam, &layout, &labels, &fc);
+        let after = stats(&net, &layout, &labels);
+        assert!(
+            after.imitation < 0.7 * before.imitation,
+            "imitation loss {} -> {}",
+            before.imitation,
+            after.imitation
+        );
+        assert!(
+            after.agreement > before.agreement + 0.2,
+            "agreement {} -> {}",
+            before.agreement,
+            after.agreement
+        );
+        assert!(losses.last().map(|l| l.total) < losses.first().map(|l| l.total));
+        // The same seed gives the same network.
+        let mut again = match PunAgent::untrained(&c, 64, 5).backend() {
+            super::super::agent::Backend::Native { net, .. } => (**net).clone(),
+            _ => unreachable!(),
+        };
+        let mut adam2 = Adam::new(again.params.len());
+        fit(&mut again, &mut adam2, &layout, &labels, &fc);
+        assert_eq!(again.params, net.params);
+    }
+}

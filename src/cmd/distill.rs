@@ -1,0 +1,404 @@
+//! `cell distill`: expert iteration. PUN's network learns from `pun-search`
+//! ([`planner::pun::distill`]): rounds of DAgger episodes labelled by the search, training on
+//! every label so far, evaluation of the network alone on held-back generated sequences, the
+//! best round kept. Every round checkpoints into `--out`; `--resume` continues a run there.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context};
+use clap::Args;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use planner::dataset::{self, DatasetKind};
+use planner::geometry::BinDims;
+use planner::mdp::{run_episode, EnvConfig, PackUnpackEnv};
+use planner::metrics::Summary;
+use planner::pun::distill::{self, FitConfig, Label, LabelFile, LabelLayout};
+use planner::pun::optim::Adam;
+use planner::pun::{onnx, Net, PunAgent};
+
+use super::pun_eval::{self, PunArgs};
+
+/// First seed of the distillation episodes (disjoint from the test set's `0..`, the trainer's
+/// `1 << 40 ..` and the held-back `1 000 000 ..`).
+pub const DISTILL_SEED: u64 = 3 << 40;
+/// First seed of the held-back sequences a round is judged on.
+pub const DISTILL_HELD_OUT: u64 = 6_000_000;
+
+#[derive(Args, Debug)]
+pub struct DistillArgs {
+    /// data1, data2 or data3 (generated sequences).
+    #[arg(long, default_value = "data2")]
+    pub dataset: String,
+    #[arg(long, default_value_t = 12)]
+    pub buffer: usize,
+    /// Rounds to reach (with --resume: in all, counting those done).
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    /// Episodes labelled per round.
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    /// The teacher's share of the steps, per round (comma-separated; the last repeats).
+    #[arg(long, default_value = "1.0,0.5,0.3")]
+    pub teacher_share: String,
+    /// Passes over the aggregated labels per round.
+    #[arg(long, default_value_t = 4)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 5e-4)]
+    pub lr: f32,
+    /// Held-back generated sequences the network alone is evaluated on after each round.
+    #[arg(long, default_value_t = 100)]
+    pub held_back: usize,
+    /// The student's start: "shipped" (the embedded model of the dataset) or "fresh".
+    #[arg(long, default_value = "shipped")]
+    pub init: String,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The run's folder: labels.bin, net.ckpt, state.json, round-N.onnx, best.onnx, curve.csv/png.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out.
+    #[arg(long)]
+    pub resume: bool,
+    /// The teacher's settings (pun-search's flags; defaults are the dataset's).
+    #[command(flatten)]
+    pub pun: PunArgs,
+}
+
+/// One round's figures.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RoundRecord {
+    pub round: usize,
+    pub teacher_share: f32,
+    pub episodes: usize,
+    /// Labels added this round and in all.
+    pub new_labels: usize,
+    pub labels: usize,
+    /// Utilization of the DAgger episodes (mixed behaviour).
+    pub behaviour_uti: f64,
+    pub imitation: f32,
+    pub agreement: f32,
+    /// The network alone on the held-back sequences.
+    pub held_uti: f64,
+    pub held_num: f64,
+    pub held_unpacks: f64,
+    pub label_s: f64,
+    pub fit_s: f64,
+}
+
+/// What `--resume` reads back.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunState {
+    pub dataset: String,
+    pub buffer: usize,
+    pub seed: u64,
+    pub rounds_done: usize,
+    pub best_round: Option<usize>,
+    pub best_uti: f64,
+    /// The network alone before the first round.
+    pub start_uti: f64,
+    pub history: Vec<RoundRecord>,
+}
+
+fn shares(s: &str) -> anyhow::Result<Vec<f32>> {
+    let v: Vec<f32> = s
+        .split(',')
+        .filter(|x| !x.trim().is_empty())
+        .map(|x| x.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow!("--teacher-share: {e}"))?;
+    if v.is_empty() || v.iter().any(|x| !(0.0..=1.0).contains(x)) {
+        bail!("--teacher-share: shares between 0 and 1, comma-separated");
+    }
+    Ok(v)
+}
+
+/// The MDP both teacher and student play: the dataset's, with the shipped model's masks and
+/// pun-search's swaps.
+pub fn distill_env(kind: DatasetKind, buffer: usize, args: &PunArgs) -> anyhow::Result<EnvConfig> {
+    let base = EnvConfig {
+        dims: BinDims::STANDARD,
+        buffer,
+        min_item_side: kind.min_side(),
+        ..EnvConfig::default()
+    };
+    let bytes = pun_eval::model_bytes(args, Some(kind))?;
+    let env = pun_eval::env_for_model(&bytes, args, base);
+    Ok(pun_eval::search_env(args, env))
+}
+
+fn held_back(kind: DatasetKind, env: &EnvConfig, n: usize) -> Vec<dataset::Sequence> {
+    dataset::generate_many(kind, env.dims, DISTILL_HELD_OUT, n)
+}
+
+/// The network alone (arg-max) on `seqs`, on all cores.
+pub fn evaluate_alone(net: &Net, env: EnvConfig, seqs: &[dataset::Sequence]) -> Summary {
+    let results: Vec<_> = seqs
+        .par_iter()
+        .map_init(
+            || PunAgent::native(net.clone(), env.dims, env.rotation).ok(),
+            |agent, seq| {
+                let a = agent.as_mut()?;
+                let mut e = PackUnpackEnv::new(env);
+                e.reset(seq.clone());
+                Some(run_episode(&mut e, a))
+            },
+        )
+        .collect();
+    Summary::of(&results.into_iter().flatten().collect::<Vec<_>>())
+}
+
+fn write_json<T: Serialize>(path: &Path, v: &T) -> anyhow::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, serde_json::to_vec_pretty(v)?)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn export(net: &Net, env: &EnvConfig) -> anyhow::Result<Vec<u8>> {
+    let menv = onnx::ModelEnv {
+        heuristic_masks: env.heuristic_masks,
+        unpack_when_stuck: env.unpack_when_stuck,
+        swap_unpacks: env.swap_unpacks,
+    };
+    onnx::with_env(&onnx::export_f32(net), menv).ok_or_else(|| anyhow!("export does not decode"))
+}
+
+fn save_net(path: &Path, net: &Net, adam: &Adam, rounds: usize) -> anyhow::Result<()> {
+    let ck = planner::pun::checkpoint::Checkpoint {
+        header: planner::pun::checkpoint::Header {
+            net: net.cfg.clone(),
+            progress: planner::pun::train::Progress {
+                updates: rounds as u64,
+                ..Default::default()
+            },
+            adam_t: adam.t,
+            run: serde_json::json!({"distill_rounds": rounds}),
+        },
+        net: net.clone(),
+        adam: adam.clone(),
+    };
+    ck.save(path).map_err(|e| anyhow!("{e}"))
+}
+
+fn curve_png(history: &[RoundRecord], start: f64, teacher: Option<f64>) -> Vec<u8> {
+    use planner::pun::curve::{plot_xy, PALETTE};
+    let mut alone = vec![(0.0, start)];
+    alone.extend(history.iter().map(|r| (r.round as f64, r.held_uti)));
+    let agree: Vec<(f64, f64)> = history
+        .iter()
+        .map(|r| (r.round as f64, r.agreement as f64))
+        .collect();
+    let mut series = vec![(alone, PALETTE[0]), (agree, PALETTE[1])];
+    if let Some(t) = teacher {
+        series.push((vec![(0.0, t), (history.len().max(1) as f64, t)], PALETTE[6]));
+    }
+    let ticks: Vec<f64> = (0..=history.len()).map(|r| r as f64).collect();
+    plot_xy(&series, &ticks, (0.4, 1.0))
+}
+
+pub fn run(args: DistillArgs) -> anyhow::Result<()> {
+    let kind = DatasetKind::parse(&args.dataset)
+        .ok_or_else(|| anyhow!("--dataset must be data1, data2 or data3"))?;
+    if args.buffer == 0 || args.buffer > planner::mdp::MAX_BUFFER {
+        bail!("--buffer between 1 and {}", planner::mdp::MAX_BUFFER);
+    }
+    if args.episodes == 0 || args.held_back == 0 {
+        bail!("--episodes and --held-back must be positive");
+    }
+    let shares = shares(&args.teacher_share)?;
+    let env = distill_env(kind, args.buffer, &args.pun)?;
+    let layout = LabelLayout::of(&env);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let labels_path = args.out.join("labels.bin");
+    let state_path = args.out.join("state.json");
+    let ckpt_path = args.out.join("net.ckpt");
+    let held = held_back(kind, &env, args.held_back);
+
+    let (mut net, mut adam, mut labels, mut state) = if args.resume {
+        let st: RunState = serde_json::from_slice(
+            &std::fs::read(&state_path)
+                .with_context(|| format!("--resume: reading {}", state_path.display()))?,
+        )
+        .with_context(|| format!("--resume: {}", state_path.display()))?;
+        if st.dataset != kind.name() || st.buffer != args.buffer || st.seed != args.seed {
+            bail!(
+                "--resume: {} is a run of {} B={} seed {}, not this one",
+                args.out.display(),
+                st.dataset,
+                st.buffer,
+                st.seed
+            );
+        }
+        let ck = planner::pun::checkpoint::Checkpoint::load(&ckpt_path)
+            .map_err(|e| anyhow!("--resume: {e}"))?;
+        let labels = LabelFile::read(&labels_path, &layout).map_err(|e| anyhow!("{e}"))?;
+        log::info!(
+            "resuming after round {} with {} labels",
+            st.rounds_done,
+            labels.len()
+        );
+        (ck.net, ck.adam, labels, st)
+    } else {
+        let net = match args.init.as_str() {
+            "shipped" => {
+                let bytes = pun_eval::model_bytes(&args.pun, Some(kind))?;
+                onnx::import_f32(&bytes).map_err(|e| anyhow!("the shipped model: {e}"))?
+            }
+            "fresh" => Net::new(
+                planner::pun::NetConfig {
+                    obs_len: layout.obs_len(),
+                    hidden: planner::pun::NetConfig::DEFAULT_HIDDEN,
+                    pack_actions: layout.orientations * env.dims.cells(),
+                    unpack_actions: env.dims.cells(),
+                },
+                args.seed,
+            ),
+            other => bail!("--init {other}: shipped or fresh"),
+        };
+        if net.cfg.obs_len != layout.obs_len() {
+            bail!(
+                "the student takes {} inputs, B={} gives {}",
+                net.cfg.obs_len,
+                args.buffer,
+                layout.obs_len()
+            );
+        }
+        let start = evaluate_alone(&net, env, &held);
+        println!(
+            "start: network alone on {} held-back sequences: {:.4} / {:.2} / {:.2}",
+            held.len(),
+            start.uti,
+            start.num,
+            start.unpacks
+        );
+        let adam = Adam::new(net.params.len());
+        let st = RunState {
+            dataset: kind.name().into(),
+            buffer: args.buffer,
+            seed: args.seed,
+            rounds_done: 0,
+            best_round: None,
+            best_uti: start.uti,
+            start_uti: start.uti,
+            history: Vec::new(),
+        };
+        (net, adam, Vec::new(), st)
+    };
+    // Fail early on a teacher that does not load.
+    pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)?;
+
+    while state.rounds_done < args.rounds {
+        let round = state.rounds_done + 1;
+        let share = shares[(round - 1).min(shares.len() - 1)];
+        let t0 = Instant::now();
+        let first = (state.rounds_done * args.episodes) as u64;
+        let student_net = net.clone();
+        let eps: Vec<distill::EpisodeLabels> = (0..args.episodes as u64)
+            .into_par_iter()
+            .map_init(
+                || {
+                    let teacher = pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed);
+                    let student = PunAgent::native(student_net.clone(), env.dims, env.rotation);
+                    (teacher, student)
+                },
+                |(teacher, student), k| {
+                    let (Ok(teacher), Ok(student)) = (teacher.as_mut(), student.as_mut()) else {
+                        return Err(anyhow!("cannot build the teacher or the student"));
+                    };
+                    let e = first + k;
+                    let seed = DISTILL_SEED
+                        .wrapping_add(args.seed.wrapping_shl(32))
+                        .wrapping_add(e);
+                    let mut pe = PackUnpackEnv::new(env);
+                    pe.reset(dataset::generate(kind, env.dims, seed));
+                    Ok(distill::dagger_episode(
+                        &mut pe, teacher, student, share, seed, e as u32,
+                    ))
+                },
+            )
+            .collect::<anyhow::Result<_>>()?;
+        let label_s = t0.elapsed().as_secs_f64();
+        let new: Vec<Label> = eps.iter().flat_map(|e| e.labels.iter().cloned()).collect();
+        let behaviour_uti = eps.iter().map(|e| e.uti).sum::<f64>() / eps.len().max(1) as f64;
+        let new_labels = new.len();
+        labels.extend(new);
+        LabelFile::write(&labels_path, &layout, &labels).map_err(|e| anyhow!("{e}"))?;
+        println!(
+            "round {round}: {} episodes, teacher share {share}, behaviour uti {behaviour_uti:.4}, {new_labels} new labels ({} in all, {} bytes each), {label_s:.0} s",
+            eps.len(),
+            labels.len(),
+            layout.record_len()
+        );
+        let t1 = Instant::now();
+        let fc = FitConfig {
+            epochs: args.epochs,
+            batch: args.batch,
+            lr: args.lr,
+            seed: args.seed.wrapping_add(round as u64),
+            ..FitConfig::default()
+        };
+        let losses = distill::fit(&mut net, &mut adam, &layout, &labels, &fc);
+        let st = distill::stats(&net, &layout, &labels);
+        let fit_s = t1.elapsed().as_secs_f64();
+        let alone = evaluate_alone(&net, env, &held);
+        println!(
+            "round {round}: fit {fit_s:.0} s, losses {:?}, imitation {:.3}, agreement {:.3}; network alone held-back {:.4} / {:.2} / {:.2}",
+            losses.iter().map(|l| (l.total * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+            st.imitation,
+            st.agreement,
+            alone.uti,
+            alone.num,
+            alone.unpacks
+        );
+        let bytes = export(&net, &env)?;
+        std::fs::write(args.out.join(format!("round-{round}.onnx")), &bytes)?;
+        if alone.uti > state.best_uti || state.best_round.is_none() && alone.uti >= state.best_uti {
+            state.best_uti = alone.uti;
+            state.best_round = Some(round);
+            std::fs::write(args.out.join("best.onnx"), &bytes)?;
+        }
+        state.history.push(RoundRecord {
+            round,
+            teacher_share: share,
+            episodes: eps.len(),
+            new_labels,
+            labels: labels.len(),
+            behaviour_uti,
+            imitation: st.imitation,
+            agreement: st.agreement,
+            held_uti: alone.uti,
+            held_num: alone.num,
+            held_unpacks: alone.unpacks,
+            label_s,
+            fit_s,
+        });
+        state.rounds_done = round;
+        save_net(&ckpt_path, &net, &adam, round)?;
+        write_json(&state_path, &state)?;
+        let mut csv = String::from("round,network_alone,agreement\n");
+        csv.push_str(&format!("0,{:.4},\n", state.start_uti));
+        for r in &state.history {
+            csv.push_str(&format!(
+                "{},{:.4},{:.4}\n",
+                r.round, r.held_uti, r.agreement
+            ));
+        }
+        std::fs::write(args.out.join("curve.csv"), csv)?;
+        std::fs::write(
+            args.out.join("curve.png"),
+            curve_png(&state.history, state.start_uti, None),
+        )?;
+    }
+    println!(
+        "best: round {:?}, network alone held-back {:.4} (start {:.4})",
+        state.best_round, state.best_uti, state.start_uti
+    );
+    Ok(())
+}
