@@ -56,6 +56,7 @@ fn states(n: usize) -> Vec<PackUnpackEnv> {
                         hidden: [8; 5],
                         pack_actions: 100,
                         unpack_actions: 100,
+                        conv: None,
                     },
                     k as u64,
                 ),

@@ -13,6 +13,7 @@ fn cfg() -> NetConfig {
         hidden: [6, 5, 6, 4, 5],
         pack_actions: 4,
         unpack_actions: 2,
+        conv: None,
     }
 }
 
@@ -205,4 +206,139 @@ fn a_sample_never_moves_the_other_branch_head() {
     assert_eq!(g_out[2], 0.0);
     assert_eq!(g_out[3], 0.0);
     assert!(g_out[0] != 0.0 && g_out[h.pack_value] != 0.0);
+}
+
+/// Direct (not im2col) f64 convolution of the cell path, added to the dense row as the network
+/// does: three zero-padded 3×3 layers with ReLU, then a 1×1 to one value per orientation and
+/// cell (pack) and one per cell (unpack).
+fn forward64_conv(cfg: &NetConfig, p: &[f64], x: &[f64]) -> Vec<f64> {
+    use planner::pun::net::{CONV_IN, CONV_LAYERS};
+    let mut row = forward64(cfg, p, x);
+    let conv = cfg.conv.expect("a conv config");
+    let layers = cfg.conv_layers().expect("conv layers");
+    let (l, w) = (conv.l as isize, conv.w as isize);
+    let cells = conv.cells();
+    // planes[c][cell]
+    let mut planes: Vec<Vec<f64>> = (0..CONV_IN)
+        .map(|c| x[c * cells..(c + 1) * cells].to_vec())
+        .collect();
+    for (k, d) in layers.iter().enumerate() {
+        let c_out = d.outputs;
+        let mut next = vec![vec![0.0; cells]; c_out];
+        for (co, plane) in next.iter_mut().enumerate() {
+            for xx in 0..l {
+                for yy in 0..w {
+                    let mut s = p[d.b + co];
+                    if k < CONV_LAYERS {
+                        for (ci, src) in planes.iter().enumerate() {
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let (a, b) = (xx + ky - 1, yy + kx - 1);
+                                    if a < 0 || b < 0 || a >= l || b >= w {
+                                        continue;
+                                    }
+                                    let r = ci * 9 + (ky * 3 + kx) as usize;
+                                    s += p[d.w + r * c_out + co] * src[(a * w + b) as usize];
+                                }
+                            }
+                        }
+                        s = s.max(0.0);
+                    } else {
+                        for (ci, src) in planes.iter().enumerate() {
+                            s += p[d.w + ci * c_out + co] * src[(xx * w + yy) as usize];
+                        }
+                    }
+                    plane[(xx * w + yy) as usize] = s;
+                }
+            }
+        }
+        planes = next;
+    }
+    let head = cfg.head();
+    let no = cfg.n_orient();
+    for c in 0..cells {
+        for (o, plane) in planes.iter().enumerate().take(no) {
+            row[head.pack.start + o * cells + c] += plane[c];
+        }
+        row[head.unpack.start + c] += planes[no][c];
+    }
+    row
+}
+
+#[test]
+fn cell_conv_forward_and_backward_match_a_direct_f64_convolution() {
+    let cells = 6;
+    let cfg = NetConfig {
+        obs_len: 4 * cells + 1,
+        hidden: [5, 4, 5, 4, 3],
+        pack_actions: 2 * cells,
+        unpack_actions: cells,
+        conv: Some(planner::pun::net::CellConv {
+            channels: 3,
+            l: 3,
+            w: 2,
+        }),
+    };
+    let mut net = Net::new(cfg.clone(), 5);
+    // The 1×1 layer starts at zero; give it weights so every path carries gradient.
+    let cl = cfg.conv_layers().expect("conv");
+    let last = cl[planner::pun::net::CONV_LAYERS];
+    for (i, v) in net.params[last.w..last.b + last.outputs]
+        .iter_mut()
+        .enumerate()
+    {
+        *v = ((i as f32) * 0.37).sin();
+    }
+    let xs: Vec<Vec<f64>> = (0..3)
+        .map(|r| {
+            (0..cfg.obs_len)
+                .map(|i| ((r * 31 + i) as f64 * 0.53).sin().abs())
+                .collect()
+        })
+        .collect();
+    let flat: Vec<f32> = xs.iter().flatten().map(|&v| v as f32).collect();
+    let mut ws = Workspace::new();
+    let out = forward(&cfg, &net.params, &flat, xs.len(), &mut ws).to_vec();
+    let p64: Vec<f64> = net.params.iter().map(|&v| v as f64).collect();
+    let width = cfg.head().width;
+    for (r, x) in xs.iter().enumerate() {
+        let want = forward64_conv(&cfg, &p64, x);
+        for (j, &w) in want.iter().enumerate() {
+            let got = out[r * width + j] as f64;
+            assert!((got - w).abs() < 1e-4, "row {r} output {j}: {got} vs {w}");
+        }
+    }
+    // A linear functional of the outputs: its gradient is the weights r.
+    let rv: Vec<f32> = (0..out.len()).map(|i| ((i as f32) * 0.91).cos()).collect();
+    let mut grad = vec![0.0f32; net.params.len()];
+    backward(&cfg, &net.params, &mut ws, &rv, &mut grad);
+    let f = |p: &[f64]| -> f64 {
+        xs.iter()
+            .enumerate()
+            .map(|(r, x)| {
+                forward64_conv(&cfg, p, x)
+                    .iter()
+                    .enumerate()
+                    .map(|(j, v)| v * rv[r * width + j] as f64)
+                    .sum::<f64>()
+            })
+            .sum()
+    };
+    let eps = 1e-6;
+    let mut checked = 0;
+    for k in cfg.dense_params()..net.params.len() {
+        let mut pp = p64.clone();
+        pp[k] += eps;
+        let up = f(&pp);
+        pp[k] -= 2.0 * eps;
+        let down = f(&pp);
+        let num = (up - down) / (2.0 * eps);
+        let ana = grad[k] as f64;
+        assert!(
+            (num - ana).abs() <= 1e-3 * (1.0 + num.abs()),
+            "conv parameter {k}: analytic {ana} vs numeric {num}"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, net.params.len() - cfg.dense_params());
 }

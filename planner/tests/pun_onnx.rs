@@ -125,9 +125,54 @@ fn models_of_another_bin_are_refused() {
         hidden: [8; N_TRUNK],
         pack_actions: 100,
         unpack_actions: 100,
+        conv: None,
     };
     let net = Net::new(cfg, 1);
     let small = BinDims::new(5, 5, 5).expect("dims");
     assert!(PunAgent::native(net.clone(), small, false).is_err());
     assert!(PunAgent::native(net, BinDims::STANDARD, false).is_ok());
+}
+
+#[test]
+fn tract_runs_the_cell_conv_export_like_the_native_forward() {
+    let cfg = env_cfg();
+    let mut ncfg = TrainConfig::new(DatasetKind::Data2, cfg, 0, 1).net_config();
+    ncfg.conv = Some(planner::pun::net::CellConv {
+        channels: 4,
+        l: cfg.dims.l as usize,
+        w: cfg.dims.w as usize,
+    });
+    let mut net = Net::new(ncfg.clone(), 3);
+    let last = ncfg.conv_layers().expect("conv")[planner::pun::net::CONV_LAYERS];
+    for (i, v) in net.params[last.w..last.b + last.outputs]
+        .iter_mut()
+        .enumerate()
+    {
+        *v = ((i as f32) * 0.29).sin();
+    }
+    let states = recorded_states(&net, 2);
+    let ol = ncfg.obs_len;
+    let mut ws = Workspace::new();
+    for (bytes, tol) in [
+        (export_f32(&net), 1e-4f32),
+        (
+            export_int8(&net, &Calibration::from_states(&net, &states)),
+            0.5,
+        ),
+    ] {
+        let mut tract = TractNet::from_bytes(&bytes).expect("tract loads the conv export");
+        let head = ncfg.head();
+        let mut worst = 0.0f32;
+        for obs in states.chunks(ol).take(20) {
+            let want = net.forward(obs, 1, &mut ws).to_vec();
+            let t = tract.run(obs).expect("tract runs");
+            for (k, &v) in t.pack_logits.iter().enumerate() {
+                worst = worst.max((v - want[head.pack.start + k]).abs());
+            }
+            for (k, &v) in t.unpack_logits.iter().enumerate() {
+                worst = worst.max((v - want[head.unpack.start + k]).abs());
+            }
+        }
+        assert!(worst < tol, "largest |tract − native| = {worst}");
+    }
 }

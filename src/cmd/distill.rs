@@ -61,9 +61,27 @@ pub struct DistillArgs {
     /// The run's folder: labels.bin, net.ckpt, state.json, round-N.onnx, best.onnx, curve.csv/png.
     #[arg(long)]
     pub out: PathBuf,
+    /// A new run starts with the labels of this file (another run's `labels.bin`, same layout).
+    #[arg(long)]
+    pub seed_labels: Option<PathBuf>,
     /// Continue the run in --out.
     #[arg(long)]
     pub resume: bool,
+    /// No labelling: train a student from --init on the labels in --out for --epochs passes,
+    /// judging it on the held-back sequences every --eval-every passes (for choosing the
+    /// training settings; writes `fit-only.onnx`, the best of those judged).
+    #[arg(long)]
+    pub fit_only: bool,
+    #[arg(long, default_value_t = 5)]
+    pub eval_every: usize,
+    /// Channels of a cell convolution beside the dense trunk (`planner::pun::net::CellConv`;
+    /// 0: the MLP alone). With `--init shipped` the conv is added to the shipped MLP, starting
+    /// at zero so the student starts as the shipped network.
+    #[arg(long, default_value_t = 0)]
+    pub conv: usize,
+    /// Trunk widths of a fresh student (comma-separated, five).
+    #[arg(long)]
+    pub hidden: Option<String>,
     /// The teacher's settings (pun-search's flags; defaults are the dataset's).
     #[command(flatten)]
     pub pun: PunArgs,
@@ -202,6 +220,118 @@ fn curve_png(history: &[RoundRecord], start: f64, teacher: Option<f64>) -> Vec<u
     plot_xy(&series, &ticks, (0.4, 1.0))
 }
 
+/// The student before the first round.
+fn initial_net(
+    args: &DistillArgs,
+    kind: DatasetKind,
+    layout: &LabelLayout,
+    env: &EnvConfig,
+) -> anyhow::Result<Net> {
+    let hidden = match &args.hidden {
+        None => planner::pun::NetConfig::DEFAULT_HIDDEN,
+        Some(h) => {
+            let v: Vec<usize> = h
+                .split(',')
+                .map(|x| x.trim().parse::<usize>())
+                .collect::<Result<_, _>>()
+                .map_err(|e| anyhow!("--hidden: {e}"))?;
+            <[usize; planner::pun::net::N_TRUNK]>::try_from(v.as_slice())
+                .ok()
+                .filter(|w| w.iter().all(|&x| (1..=4096).contains(&x)))
+                .ok_or_else(|| anyhow!("--hidden: five widths from 1 to 4096"))?
+        }
+    };
+    let conv = (args.conv > 0).then_some(planner::pun::net::CellConv {
+        channels: args.conv.min(256),
+        l: env.dims.l as usize,
+        w: env.dims.w as usize,
+    });
+    let net = match args.init.as_str() {
+        "shipped" if args.hidden.is_none() => {
+            let bytes = pun_eval::model_bytes(&args.pun, Some(kind))?;
+            let mlp = onnx::import_f32(&bytes).map_err(|e| anyhow!("the shipped model: {e}"))?;
+            if conv.is_some() && mlp.cfg.conv.is_none() {
+                let mut cfg = mlp.cfg.clone();
+                cfg.conv = conv;
+                let mut net = Net::new(cfg, args.seed);
+                net.params[..mlp.params.len()].copy_from_slice(&mlp.params);
+                net
+            } else {
+                mlp
+            }
+        }
+        "shipped" => bail!("--hidden needs --init fresh"),
+        "fresh" => Net::new(
+            planner::pun::NetConfig {
+                obs_len: layout.obs_len(),
+                hidden,
+                pack_actions: layout.orientations * env.dims.cells(),
+                unpack_actions: env.dims.cells(),
+                conv,
+            },
+            args.seed,
+        ),
+        other => bail!("--init {other}: shipped or fresh"),
+    };
+    Ok(net)
+}
+
+/// `--fit-only`.
+fn fit_only(
+    args: &DistillArgs,
+    env: &EnvConfig,
+    layout: &LabelLayout,
+    held: &[dataset::Sequence],
+) -> anyhow::Result<()> {
+    let kind = DatasetKind::parse(&args.dataset).ok_or_else(|| anyhow!("--dataset"))?;
+    let labels =
+        LabelFile::read(&args.out.join("labels.bin"), layout).map_err(|e| anyhow!("{e}"))?;
+    let mut net = initial_net(args, kind, layout, env)?;
+    let mut adam = Adam::new(net.params.len());
+    let start = evaluate_alone(&net, *env, held);
+    println!(
+        "fit-only: {} labels, {} parameters; start {:.4}",
+        labels.len(),
+        net.params.len(),
+        start.uti
+    );
+    let mut best = (start.uti, None);
+    let mut done = 0;
+    while done < args.epochs {
+        let n = args.eval_every.max(1).min(args.epochs - done);
+        let t = Instant::now();
+        let fc = FitConfig {
+            epochs: n,
+            batch: args.batch,
+            lr: args.lr,
+            seed: args.seed.wrapping_add(done as u64),
+            ..FitConfig::default()
+        };
+        let losses = distill::fit(&mut net, &mut adam, layout, &labels, &fc);
+        done += n;
+        let st = distill::stats(&net, layout, &labels);
+        let alone = evaluate_alone(&net, *env, held);
+        println!(
+            "fit-only: {done} passes ({:.0} s): loss {:.3}, imitation {:.3}, agreement {:.3} (branch {:.3}, action {:.3}); network alone {:.4} / {:.2} / {:.2}",
+            t.elapsed().as_secs_f64(),
+            losses.last().map_or(0.0, |l| l.total),
+            st.imitation,
+            st.agreement,
+            st.branch_agreement,
+            st.action_agreement,
+            alone.uti,
+            alone.num,
+            alone.unpacks
+        );
+        if alone.uti > best.0 {
+            best = (alone.uti, Some(done));
+            std::fs::write(args.out.join("fit-only.onnx"), export(&net, env)?)?;
+        }
+    }
+    println!("fit-only: best {:.4} after {:?} passes", best.0, best.1);
+    Ok(())
+}
+
 pub fn run(args: DistillArgs) -> anyhow::Result<()> {
     let kind = DatasetKind::parse(&args.dataset)
         .ok_or_else(|| anyhow!("--dataset must be data1, data2 or data3"))?;
@@ -221,6 +351,9 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
     let ckpt_path = args.out.join("net.ckpt");
     let held = held_back(kind, &env, args.held_back);
 
+    if args.fit_only {
+        return fit_only(&args, &env, &layout, &held);
+    }
     let (mut net, mut adam, mut labels, mut state) = if args.resume {
         let st: RunState = serde_json::from_slice(
             &std::fs::read(&state_path)
@@ -246,22 +379,7 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         );
         (ck.net, ck.adam, labels, st)
     } else {
-        let net = match args.init.as_str() {
-            "shipped" => {
-                let bytes = pun_eval::model_bytes(&args.pun, Some(kind))?;
-                onnx::import_f32(&bytes).map_err(|e| anyhow!("the shipped model: {e}"))?
-            }
-            "fresh" => Net::new(
-                planner::pun::NetConfig {
-                    obs_len: layout.obs_len(),
-                    hidden: planner::pun::NetConfig::DEFAULT_HIDDEN,
-                    pack_actions: layout.orientations * env.dims.cells(),
-                    unpack_actions: env.dims.cells(),
-                },
-                args.seed,
-            ),
-            other => bail!("--init {other}: shipped or fresh"),
-        };
+        let net = initial_net(&args, kind, &layout, &env)?;
         if net.cfg.obs_len != layout.obs_len() {
             bail!(
                 "the student takes {} inputs, B={} gives {}",
@@ -289,7 +407,11 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
             start_uti: start.uti,
             history: Vec::new(),
         };
-        (net, adam, Vec::new(), st)
+        let labels = match &args.seed_labels {
+            Some(p) => LabelFile::read(p, &layout).map_err(|e| anyhow!("--seed-labels: {e}"))?,
+            None => Vec::new(),
+        };
+        (net, adam, labels, st)
     };
     // Fail early on a teacher that does not load.
     pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)?;

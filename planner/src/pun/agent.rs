@@ -222,6 +222,7 @@ impl PunAgent {
                 hidden: [width; super::net::N_TRUNK],
                 pack_actions: space.pack_actions(),
                 unpack_actions: space.unpack_actions(),
+                conv: None,
             },
             seed,
         );

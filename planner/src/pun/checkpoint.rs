@@ -129,6 +129,7 @@ mod tests {
             hidden: [3, 3, 3, 3, 3],
             pack_actions: 2,
             unpack_actions: 2,
+            conv: None,
         };
         let net = Net::new(cfg.clone(), 4);
         let mut adam = Adam::new(net.params.len());

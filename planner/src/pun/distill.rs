@@ -482,38 +482,63 @@ pub struct FitStats {
     /// Share of labels where the student's arg-max (branch by critics, then action) is the
     /// teacher's.
     pub agreement: f32,
+    /// Of the labels where both branches were valid, the share where the student's branch is
+    /// the teacher's.
+    pub branch_agreement: f32,
+    /// Share of labels where the student's arg-max within the teacher's branch is the
+    /// teacher's action.
+    pub action_agreement: f32,
 }
 
-/// The samples of a label: the teacher's action (actor and critic), and a critic-only one for
-/// the other branch where it was valid too.
-fn samples_of(l: &Label, space: &ActionSpace, out: &mut Vec<(Sample, bool)>) {
-    let (mask, other, other_mask) = match l.branch {
-        Branch::Pack => (l.pack_mask, Branch::Unpack, l.unpack_mask),
-        Branch::Unpack => (l.unpack_mask, Branch::Pack, l.pack_mask),
+/// The sample of a label: the teacher's action (actor) and the episode's result (the critic of
+/// the teacher's branch).
+fn sample_of(l: &Label, space: &ActionSpace) -> Sample {
+    let mask = match l.branch {
+        Branch::Pack => l.pack_mask,
+        Branch::Unpack => l.unpack_mask,
     };
-    out.push((
-        Sample {
-            branch: l.branch,
-            action: space.logit(l.branch, l.bit as usize),
-            ret: l.target,
-            adv: 1.0,
-            mask,
-        },
-        true,
-    ));
-    if let Some(first) = other_mask.first() {
-        out.push((
-            Sample {
-                branch: other,
-                action: space.logit(other, first),
-                ret: l.target - BRANCH_MARGIN,
-                adv: 0.0,
-                mask: other_mask,
-            },
-            false,
-        ));
+    Sample {
+        branch: l.branch,
+        action: space.logit(l.branch, l.bit as usize),
+        ret: l.target,
+        adv: 1.0,
+        mask,
     }
 }
+
+/// Where both branches are valid, PUN takes the one whose critic is higher: a logistic loss
+/// on `(V_u − V_p) / BRANCH_TEMPERATURE` towards the teacher's branch, added into `g_out` (row
+/// `row`, divided by `n` like the batch mean). Returns the loss.
+fn branch_term(
+    head: &super::net::HeadLayout,
+    out: &[f32],
+    g_out: &mut [f32],
+    row: usize,
+    unpack: bool,
+    n: f32,
+) -> f32 {
+    let w = head.width;
+    let z =
+        (out[row * w + head.unpack_value] - out[row * w + head.pack_value]) / BRANCH_TEMPERATURE;
+    let s = if unpack { 1.0 } else { -1.0 };
+    // softplus(−s·z), d/dz = −s·σ(−s·z)
+    let m = -s * z;
+    let loss = if m > 0.0 {
+        m + (-m).exp().ln_1p()
+    } else {
+        m.exp().ln_1p()
+    };
+    let sig = 1.0 / (1.0 + (-m).exp());
+    let g = BRANCH_WEIGHT * -s * sig / (BRANCH_TEMPERATURE * n);
+    g_out[row * w + head.unpack_value] += g;
+    g_out[row * w + head.pack_value] -= g;
+    BRANCH_WEIGHT * loss
+}
+
+/// Scale of the critics' difference in the branch loss.
+pub const BRANCH_TEMPERATURE: f32 = 0.05;
+/// Weight of the branch loss next to the imitation and critic terms.
+pub const BRANCH_WEIGHT: f32 = 1.0;
 
 /// Trains `net` on `labels`: `cfg.epochs` passes in a seeded random order, Adam minibatches.
 /// Returns the mean loss of each epoch.
@@ -537,7 +562,7 @@ pub fn fit(
     let mut probs = Vec::new();
     let mut x = Vec::new();
     let mut samples: Vec<Sample> = Vec::new();
-    let mut pairs = Vec::new();
+    let mut branch_rows: Vec<(usize, bool)> = Vec::new();
     let mut order: Vec<usize> = (0..labels.len()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd157_111a);
     let coefs = LossCoefs {
@@ -555,20 +580,26 @@ pub fn fit(
         for chunk in order.chunks(cfg.batch.max(1)) {
             x.clear();
             samples.clear();
+            branch_rows.clear();
             for &k in chunk {
-                pairs.clear();
-                samples_of(&labels[k], &space, &mut pairs);
-                for (s, _) in pairs.drain(..) {
-                    let at = x.len();
-                    x.resize(at + ol, 0.0);
-                    layout.observe(&labels[k], &mut x[at..]);
-                    samples.push(s);
+                let l = &labels[k];
+                let at = x.len();
+                x.resize(at + ol, 0.0);
+                layout.observe(l, &mut x[at..]);
+                if !l.pack_mask.is_empty() && !l.unpack_mask.is_empty() {
+                    branch_rows.push((samples.len(), l.branch == Branch::Unpack));
                 }
+                samples.push(sample_of(l, &space));
             }
             let n = samples.len();
             let out = forward(&ncfg, &net.params, &x, n, &mut ws).to_vec();
             g_out.resize(out.len(), 0.0);
-            let st = a2c_loss(&head, &space, coefs, &out, &samples, &mut g_out, &mut probs);
+            let mut st = a2c_loss(&head, &space, coefs, &out, &samples, &mut g_out, &mut probs);
+            let mut bl = 0.0;
+            for &(row, unpack) in &branch_rows {
+                bl += branch_term(&head, &out, &mut g_out, row, unpack, n as f32);
+            }
+            st.total += bl / n.max(1) as f32;
             grad.fill(0.0);
             backward(&ncfg, &net.params, &mut ws, &g_out, &mut grad);
             adam.step(&mut net.params, &mut grad, cfg.lr, cfg.max_grad_norm);
@@ -600,6 +631,7 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     let mut ws = Workspace::new();
     let mut probs = Vec::new();
     let mut st = FitStats::default();
+    let mut both = 0usize;
     let mut x = vec![0.0f32; ol * 256];
     for chunk in labels.chunks(256) {
         for (i, l) in chunk.iter().enumerate() {
@@ -633,10 +665,17 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
                 row[head.pack_value],
                 row[head.unpack_value],
             );
-            if branch == Some(l.branch) {
-                let pick = masked_argmax(logits, &space, l.branch, mask);
-                if pick == Some(a) {
-                    st.agreement += 1.0;
+            let pick = masked_argmax(logits, &space, l.branch, mask);
+            if pick == Some(a) {
+                st.action_agreement += 1.0;
+            }
+            if branch == Some(l.branch) && pick == Some(a) {
+                st.agreement += 1.0;
+            }
+            if !l.pack_mask.is_empty() && !l.unpack_mask.is_empty() {
+                both += 1;
+                if branch == Some(l.branch) {
+                    st.branch_agreement += 1.0;
                 }
             }
         }
@@ -645,6 +684,8 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     st.imitation /= n;
     st.value /= n;
     st.agreement /= n;
+    st.action_agreement /= n;
+    st.branch_agreement /= both.max(1) as f32;
     st
 }
 

@@ -29,6 +29,61 @@ pub struct NetConfig {
     pub pack_actions: usize,
     /// Unpack logits: `L · W`.
     pub unpack_actions: usize,
+    /// The cell convolution beside the trunk ([`CellConv`]; `None`: the paper's MLP alone).
+    #[serde(default)]
+    pub conv: Option<CellConv>,
+}
+
+/// A fully convolutional path beside the dense trunk: three 3×3 convolutions (zero padding,
+/// ReLU) over the observation's first four planes (the heightmap and the current item's l, w,
+/// h maps, `L × W` each), then a 1×1 convolution to one value per orientation and cell (added
+/// to the pack logits) and one per cell (added to the unpack logits). Weights are shared
+/// across cells, so a placement learned at one cell holds at every other.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CellConv {
+    pub channels: usize,
+    pub l: usize,
+    pub w: usize,
+}
+
+/// Input planes of the cell convolution.
+pub const CONV_IN: usize = 4;
+/// 3×3 layers of the cell convolution.
+pub const CONV_LAYERS: usize = 3;
+
+impl CellConv {
+    pub fn cells(&self) -> usize {
+        self.l * self.w
+    }
+
+    /// The four convolutions as dense maps of im2col rows: three `[9·c_in][c]`, then the 1×1
+    /// `[c][n_orient + 1]`, with their offsets after `base`.
+    pub fn layers(&self, base: usize, n_orient: usize) -> [Dense; CONV_LAYERS + 1] {
+        let mut out = [Dense {
+            inputs: 0,
+            outputs: 0,
+            w: 0,
+            b: 0,
+        }; CONV_LAYERS + 1];
+        let mut off = base;
+        let mut c_in = CONV_IN;
+        for (k, d) in out.iter_mut().enumerate() {
+            let (inputs, outputs) = if k < CONV_LAYERS {
+                (9 * c_in, self.channels)
+            } else {
+                (self.channels, n_orient + 1)
+            };
+            *d = Dense {
+                inputs,
+                outputs,
+                w: off,
+                b: off + inputs * outputs,
+            };
+            off += inputs * outputs + outputs;
+            c_in = self.channels;
+        }
+        out
+    }
 }
 
 /// Where each head's outputs sit in a row of the fused head output.
@@ -100,9 +155,28 @@ impl NetConfig {
         out
     }
 
-    pub fn n_params(&self) -> usize {
+    /// Parameters of the dense part (the conv's follow them).
+    pub fn dense_params(&self) -> usize {
         let l = self.layers()[N_TRUNK];
         l.b + l.outputs
+    }
+
+    pub fn n_params(&self) -> usize {
+        match self.conv_layers() {
+            Some(c) => c[CONV_LAYERS].b + c[CONV_LAYERS].outputs,
+            None => self.dense_params(),
+        }
+    }
+
+    /// Orientations of the pack actions.
+    pub fn n_orient(&self) -> usize {
+        (self.pack_actions / self.unpack_actions.max(1)).max(1)
+    }
+
+    /// The cell convolution's layers, if it has one.
+    pub fn conv_layers(&self) -> Option<[Dense; CONV_LAYERS + 1]> {
+        self.conv
+            .map(|c| c.layers(self.dense_params(), self.n_orient()))
     }
 
     /// Multiply-accumulates of one forward pass for one observation.
@@ -139,6 +213,16 @@ impl Net {
                 }
             }
         }
+        if let Some(conv) = cfg.conv_layers() {
+            for d in &conv[..CONV_LAYERS] {
+                let bound = (6.0 / d.inputs as f32).sqrt();
+                for v in &mut params[d.w..d.w + d.inputs * d.outputs] {
+                    *v = rng.random_range(-bound..bound);
+                }
+            }
+            // The 1×1 layer starts at zero: a fresh conv leaves the dense network's outputs as
+            // they are (so it can be added to a trained MLP).
+        }
         Net { cfg, params }
     }
 
@@ -158,6 +242,12 @@ pub struct Workspace {
     acts: [Vec<f32>; N_TRUNK + 2],
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
+    /// The cell convolution: im2col matrices of the three 3×3 layers (`[n·cells][9·c_in]`),
+    /// their outputs after ReLU (`[n·cells][c]`), and the 1×1 output.
+    cols: [Vec<f32>; CONV_LAYERS],
+    conv_out: [Vec<f32>; CONV_LAYERS + 1],
+    conv_g: Vec<f32>,
+    conv_g2: Vec<f32>,
 }
 
 impl Workspace {
@@ -272,7 +362,229 @@ pub fn forward<'w>(
             }
         }
     }
+    if let (Some(conv), Some(layers)) = (cfg.conv, cfg.conv_layers()) {
+        conv_forward(cfg, &conv, &layers, params, x, n, ws);
+    }
     &ws.acts[N_TRUNK + 1]
+}
+
+/// im2col of a 3×3 zero-padded convolution: `src` is `[n][cells][c_in]` (`plane_major`:
+/// `[n][c_in][cells]` inside rows of `row_len`, the observation), `dst` `[n·cells][9·c_in]`
+/// with column `ci·9 + ky·3 + kx`.
+fn im2col(
+    conv: &CellConv,
+    src: &[f32],
+    n: usize,
+    c_in: usize,
+    plane_major: Option<usize>,
+    dst: &mut Vec<f32>,
+) {
+    let (l, w) = (conv.l as isize, conv.w as isize);
+    let cells = conv.cells();
+    dst.clear();
+    dst.resize(n * cells * 9 * c_in, 0.0);
+    for s in 0..n {
+        for x in 0..l {
+            for y in 0..w {
+                let row = (s * cells + (x * w + y) as usize) * 9 * c_in;
+                for ky in 0..3isize {
+                    for kx in 0..3isize {
+                        let (xx, yy) = (x + ky - 1, y + kx - 1);
+                        if xx < 0 || yy < 0 || xx >= l || yy >= w {
+                            continue;
+                        }
+                        let cell = (xx * w + yy) as usize;
+                        for ci in 0..c_in {
+                            let v = match plane_major {
+                                Some(row_len) => src[s * row_len + ci * cells + cell],
+                                None => src[(s * cells + cell) * c_in + ci],
+                            };
+                            dst[row + ci * 9 + (ky * 3 + kx) as usize] = v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col`] for a cell-major source: adds `cols`' gradient into `dst`
+/// (`[n][cells][c_in]`).
+fn col2im(conv: &CellConv, cols: &[f32], n: usize, c_in: usize, dst: &mut Vec<f32>) {
+    let (l, w) = (conv.l as isize, conv.w as isize);
+    let cells = conv.cells();
+    dst.clear();
+    dst.resize(n * cells * c_in, 0.0);
+    for s in 0..n {
+        for x in 0..l {
+            for y in 0..w {
+                let row = (s * cells + (x * w + y) as usize) * 9 * c_in;
+                for ky in 0..3isize {
+                    for kx in 0..3isize {
+                        let (xx, yy) = (x + ky - 1, y + kx - 1);
+                        if xx < 0 || yy < 0 || xx >= l || yy >= w {
+                            continue;
+                        }
+                        let cell = (xx * w + yy) as usize;
+                        for ci in 0..c_in {
+                            dst[(s * cells + cell) * c_in + ci] +=
+                                cols[row + ci * 9 + (ky * 3 + kx) as usize];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One dense map of rows: `out = input·W + b` (`[rows][outputs]`).
+fn dense_rows(d: &Dense, params: &[f32], input: &[f32], rows: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.resize(rows * d.outputs, 0.0);
+    let bias = &params[d.b..d.b + d.outputs];
+    for row in out.chunks_exact_mut(d.outputs) {
+        row.copy_from_slice(bias);
+    }
+    gemm(
+        (rows, d.inputs, d.outputs),
+        input,
+        (d.inputs, 1),
+        &params[d.w..d.w + d.inputs * d.outputs],
+        (d.outputs, 1),
+        1.0,
+        out,
+        (d.outputs, 1),
+    );
+}
+
+fn conv_forward(
+    cfg: &NetConfig,
+    conv: &CellConv,
+    layers: &[Dense; CONV_LAYERS + 1],
+    params: &[f32],
+    x: &[f32],
+    n: usize,
+    ws: &mut Workspace,
+) {
+    let cells = conv.cells();
+    let rows = n * cells;
+    for k in 0..=CONV_LAYERS {
+        let d = &layers[k];
+        if k < CONV_LAYERS {
+            let c_in = d.inputs / 9;
+            if k == 0 {
+                im2col(conv, x, n, c_in, Some(cfg.obs_len), &mut ws.cols[0]);
+            } else {
+                let (prev, _) = ws.conv_out.split_at(k);
+                im2col(conv, &prev[k - 1], n, c_in, None, &mut ws.cols[k]);
+            }
+            dense_rows(d, params, &ws.cols[k], rows, &mut ws.conv_out[k]);
+            for v in ws.conv_out[k].iter_mut() {
+                *v = v.max(0.0);
+            }
+        } else {
+            let (prev, last) = ws.conv_out.split_at_mut(k);
+            dense_rows(d, params, &prev[k - 1], rows, &mut last[0]);
+        }
+    }
+    // Add the per-cell values into the head output.
+    let head = cfg.head();
+    let no = cfg.n_orient();
+    let out = &mut ws.acts[N_TRUNK + 1];
+    let cv = &ws.conv_out[CONV_LAYERS];
+    for s in 0..n {
+        let row = &mut out[s * head.width..(s + 1) * head.width];
+        for c in 0..cells {
+            let v = &cv[(s * cells + c) * (no + 1)..(s * cells + c + 1) * (no + 1)];
+            for o in 0..no {
+                row[head.pack.start + o * cells + c] += v[o];
+            }
+            row[head.unpack.start + c] += v[no];
+        }
+    }
+}
+
+/// Backward through the cell convolution: adds its parameter gradient into `grad`.
+fn conv_backward(
+    cfg: &NetConfig,
+    conv: &CellConv,
+    layers: &[Dense; CONV_LAYERS + 1],
+    params: &[f32],
+    ws: &mut Workspace,
+    g_out: &[f32],
+    grad: &mut [f32],
+) {
+    let n = ws.n;
+    let cells = conv.cells();
+    let rows = n * cells;
+    let head = cfg.head();
+    let no = cfg.n_orient();
+    // Gradient of the 1×1 output, gathered from the head gradient.
+    ws.conv_g.clear();
+    ws.conv_g.resize(rows * (no + 1), 0.0);
+    for s in 0..n {
+        let row = &g_out[s * head.width..(s + 1) * head.width];
+        for c in 0..cells {
+            let g = &mut ws.conv_g[(s * cells + c) * (no + 1)..(s * cells + c + 1) * (no + 1)];
+            for (o, gv) in g.iter_mut().enumerate().take(no) {
+                *gv = row[head.pack.start + o * cells + c];
+            }
+            g[no] = row[head.unpack.start + c];
+        }
+    }
+    for k in (0..=CONV_LAYERS).rev() {
+        let d = layers[k];
+        let input: &[f32] = if k == CONV_LAYERS {
+            &ws.conv_out[k - 1]
+        } else {
+            &ws.cols[k]
+        };
+        let dz = &ws.conv_g;
+        gemm(
+            (d.inputs, rows, d.outputs),
+            input,
+            (1, d.inputs),
+            dz,
+            (d.outputs, 1),
+            1.0,
+            &mut grad[d.w..d.w + d.inputs * d.outputs],
+            (d.outputs, 1),
+        );
+        let gb = &mut grad[d.b..d.b + d.outputs];
+        for row in dz.chunks_exact(d.outputs) {
+            for (g, v) in gb.iter_mut().zip(row) {
+                *g += v;
+            }
+        }
+        if k == 0 {
+            break;
+        }
+        // Gradient of the layer input (im2col rows, or the previous output for the 1×1).
+        ws.conv_g2.clear();
+        ws.conv_g2.resize(rows * d.inputs, 0.0);
+        gemm(
+            (rows, d.outputs, d.inputs),
+            dz,
+            (d.outputs, 1),
+            &params[d.w..d.w + d.inputs * d.outputs],
+            (1, d.outputs),
+            0.0,
+            &mut ws.conv_g2,
+            (d.inputs, 1),
+        );
+        let prev_out = &ws.conv_out[k - 1];
+        if k == CONV_LAYERS {
+            std::mem::swap(&mut ws.conv_g, &mut ws.conv_g2);
+        } else {
+            let c_in = d.inputs / 9;
+            col2im(conv, &ws.conv_g2, n, c_in, &mut ws.conv_g);
+        }
+        for (g, &a) in ws.conv_g.iter_mut().zip(prev_out.iter()) {
+            if a <= 0.0 {
+                *g = 0.0;
+            }
+        }
+    }
 }
 
 /// Backward pass of the last [`forward`] in `ws`: given the loss gradient with respect to the
@@ -292,6 +604,9 @@ pub fn backward(
         "backward: gradient shape"
     );
     assert_eq!(grad.len(), params.len(), "backward: parameter count");
+    if let (Some(conv), Some(cl)) = (cfg.conv, cfg.conv_layers()) {
+        conv_backward(cfg, &conv, &cl, params, ws, g_out, grad);
+    }
     ws.grad_a.clear();
     ws.grad_a.extend_from_slice(g_out);
     for k in (0..=N_TRUNK).rev() {
@@ -350,6 +665,7 @@ mod tests {
             hidden: [6, 5, 6, 4, 5],
             pack_actions: 4,
             unpack_actions: 3,
+            conv: None,
         }
     }
 

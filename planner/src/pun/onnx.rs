@@ -113,6 +113,126 @@ fn tensor_u8(name: &str, dims: &[usize], data: &[u8]) -> TensorProto {
     }
 }
 
+fn tensor_i64(name: &str, data: &[i64]) -> TensorProto {
+    TensorProto {
+        name: name.into(),
+        dims: vec![data.len() as i64],
+        data_type: DataType::Int64 as i32,
+        raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        ..Default::default()
+    }
+}
+
+fn ints(name: &str, v: &[i64]) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        r#type: AttributeType::Ints as i32,
+        ints: v.to_vec(),
+        ..Default::default()
+    }
+}
+
+/// `Slice` of `input` along axis 1 from `start` to `end`.
+fn slice_1(g: &mut GraphProto, name: &str, input: &str, start: usize, end: usize) {
+    let (s, e, a) = (
+        format!("{name}.starts"),
+        format!("{name}.ends"),
+        format!("{name}.axes"),
+    );
+    g.initializer.push(tensor_i64(&s, &[start as i64]));
+    g.initializer.push(tensor_i64(&e, &[end as i64]));
+    g.initializer.push(tensor_i64(&a, &[1]));
+    g.node.push(node("Slice", name, &[input, &s, &e, &a], name));
+}
+
+fn reshape(g: &mut GraphProto, name: &str, input: &str, shape: &[i64]) {
+    let sn = format!("{name}.shape");
+    g.initializer.push(tensor_i64(&sn, shape));
+    g.node.push(node("Reshape", name, &[input, &sn], name));
+}
+
+/// The cell convolution ([`crate::pun::net::CellConv`]) in f32: nodes from `obs` to two
+/// tensors, the pack term `[1, pack_actions]` and the unpack term `[1, unpack_actions]`, which
+/// are added to the dense heads' logits. A network without the conv is left as it is.
+fn add_cell_conv(net: &Net, g: &mut GraphProto) {
+    let (Some(conv), Some(layers)) = (net.cfg.conv, net.cfg.conv_layers()) else {
+        return;
+    };
+    let cells = conv.cells();
+    let no = net.cfg.n_orient();
+    slice_1(g, "conv.planes", INPUT, 0, crate::pun::net::CONV_IN * cells);
+    reshape(
+        g,
+        "conv.x0",
+        "conv.planes",
+        &[
+            1,
+            crate::pun::net::CONV_IN as i64,
+            conv.l as i64,
+            conv.w as i64,
+        ],
+    );
+    let mut input = "conv.x0".to_string();
+    for (k, d) in layers.iter().enumerate() {
+        let last = k == crate::pun::net::CONV_LAYERS;
+        let (c_in, c_out, ksize) = if last {
+            (d.inputs, d.outputs, 1)
+        } else {
+            (d.inputs / 9, d.outputs, 3)
+        };
+        // Our rows are im2col columns `ci·9 + ky·3 + kx` (or `ci` for the 1×1); ONNX wants
+        // `[c_out][c_in][ky][kx]`.
+        let per = d.inputs;
+        let mut w = vec![0.0f32; c_out * per];
+        for co in 0..c_out {
+            for r in 0..per {
+                w[co * per + r] = net.params[d.w + r * c_out + co];
+            }
+        }
+        let (wn, bn, out) = (
+            format!("conv{k}.w"),
+            format!("conv{k}.b"),
+            format!("conv{k}.y"),
+        );
+        g.initializer
+            .push(tensor_f32(&wn, &[c_out, c_in, ksize, ksize], &w));
+        g.initializer
+            .push(tensor_f32(&bn, &[c_out], &net.params[d.b..d.b + d.outputs]));
+        let mut c = node(
+            "Conv",
+            &out,
+            &[input.as_str(), wn.as_str(), bn.as_str()],
+            &out,
+        );
+        let pad = if last { 0 } else { 1 };
+        c.attribute
+            .push(ints("kernel_shape", &[ksize as i64, ksize as i64]));
+        c.attribute.push(ints("pads", &[pad, pad, pad, pad]));
+        g.node.push(c);
+        input = out;
+        if !last {
+            let r = format!("conv{k}.relu");
+            g.node.push(node("Relu", &r, &[input.as_str()], &r));
+            input = r;
+        }
+    }
+    reshape(g, "conv.flat", &input, &[1, ((no + 1) * cells) as i64]);
+    slice_1(g, "conv.pack", "conv.flat", 0, no * cells);
+    slice_1(g, "conv.unpack", "conv.flat", no * cells, (no + 1) * cells);
+    for (out, term) in [(OUTPUTS[0], "conv.pack"), (OUTPUTS[2], "conv.unpack")] {
+        let dense = format!("{out}.dense");
+        for n in g.node.iter_mut() {
+            for o in n.output.iter_mut() {
+                if o == out {
+                    *o = dense.clone();
+                }
+            }
+        }
+        g.node
+            .push(node("Add", &format!("{out}.sum"), &[&dense, term], out));
+    }
+}
+
 fn value_info(name: &str, dims: &[usize]) -> ValueInfoProto {
     let dim = dims
         .iter()
@@ -286,6 +406,7 @@ pub fn export_f32(net: &Net) -> Vec<u8> {
             ));
         }
     }
+    add_cell_conv(net, &mut g);
     (g.input, g.output) = io(&net.cfg);
     model(&net.cfg, g, "f32").encode_to_vec()
 }
@@ -387,6 +508,8 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
             ));
         }
     }
+    // The cell convolution, where there is one, stays in f32.
+    add_cell_conv(net, &mut g);
     (g.input, g.output) = io(&net.cfg);
     model(&net.cfg, g, "int8").encode_to_vec()
 }
@@ -544,6 +667,7 @@ mod tests {
             hidden: [5, 4, 6, 3, 4],
             pack_actions: 6,
             unpack_actions: 3,
+            conv: None,
         };
         Net::new(cfg, 9)
     }
@@ -651,6 +775,7 @@ mod tests {
                 hidden: [4; crate::pun::net::N_TRUNK],
                 pack_actions: 3,
                 unpack_actions: 3,
+                conv: None,
             },
             1,
         );
@@ -674,6 +799,7 @@ mod tests {
             hidden: [4, 4, 4, 4, 4],
             pack_actions: 3,
             unpack_actions: 3,
+            conv: None,
         };
         let bytes = export_f32(&Net::new(cfg.clone(), 1));
         assert_eq!(config_of(&bytes), Some(cfg));

@@ -91,6 +91,7 @@ impl TrainConfig {
             hidden: self.hidden,
             pack_actions: space.pack_actions(),
             unpack_actions: space.unpack_actions(),
+            conv: None,
         }
     }
 

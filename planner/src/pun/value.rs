@@ -52,6 +52,7 @@ pub fn net_config(cells: usize) -> NetConfig {
         hidden: [128, 128, 128, 64, 64],
         pack_actions: 0,
         unpack_actions: 0,
+        conv: None,
     }
 }
 
