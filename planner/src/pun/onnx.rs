@@ -554,6 +554,20 @@ pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
     {
         return Err(ImportError::Config(format!("{cfg:?}")));
     }
+    if let Some(c) = cfg.conv {
+        let sides = c.l >= 1
+            && c.w >= 1
+            && c.l <= crate::geometry::MAX_SIDE
+            && c.w <= crate::geometry::MAX_SIDE;
+        if !sides
+            || c.channels == 0
+            || c.channels > 1024
+            || c.cells() != cfg.unpack_actions
+            || cfg.obs_len < crate::pun::net::CONV_IN * c.cells()
+        {
+            return Err(ImportError::Config(format!("{cfg:?}")));
+        }
+    }
     if let Some(p) = m.metadata_props.iter().find(|p| p.key == "pun.precision") {
         if p.value != "f32" {
             return Err(ImportError::Precision(p.value.clone()));
@@ -616,6 +630,20 @@ pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
         }
         net.params[d.b + cols.start..d.b + cols.end].copy_from_slice(&b);
     }
+    // The cell convolution: `[c_out][c_in][ky][kx]` back into im2col rows.
+    if let Some(layers) = net.cfg.conv_layers() {
+        for (k, d) in layers.iter().enumerate() {
+            let (per, c_out) = (d.inputs, d.outputs);
+            let w = read(&format!("conv{k}.w"), c_out * per)?;
+            let b = read(&format!("conv{k}.b"), c_out)?;
+            for co in 0..c_out {
+                for r in 0..per {
+                    net.params[d.w + r * c_out + co] = w[co * per + r];
+                }
+            }
+            net.params[d.b..d.b + c_out].copy_from_slice(&b);
+        }
+    }
     Ok(net)
 }
 
@@ -670,6 +698,24 @@ mod tests {
             conv: None,
         };
         Net::new(cfg, 9)
+    }
+
+    #[test]
+    fn a_conv_export_reads_back_into_the_same_net() {
+        let mut cfg = small_net().cfg;
+        cfg.obs_len = 4 * 6 + 1;
+        cfg.pack_actions = 6;
+        cfg.unpack_actions = 6;
+        cfg.conv = Some(crate::pun::net::CellConv {
+            channels: 3,
+            l: 2,
+            w: 3,
+        });
+        let mut net = Net::new(cfg, 4);
+        for (i, v) in net.params.iter_mut().enumerate() {
+            *v = (i as f32 * 0.13).sin();
+        }
+        assert_eq!(import_f32(&export_f32(&net)).expect("imports"), net);
     }
 
     #[test]
