@@ -116,6 +116,7 @@ pub struct RunState {
     pub seed: u64,
     pub rounds_done: usize,
     pub best_round: Option<usize>,
+    /// The best round's figure (before the first round: the start's).
     pub best_uti: f64,
     /// The network alone before the first round.
     pub start_uti: f64,
@@ -481,7 +482,8 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         );
         let bytes = export(&net, &env)?;
         std::fs::write(args.out.join(format!("round-{round}.onnx")), &bytes)?;
-        if alone.uti > state.best_uti || state.best_round.is_none() && alone.uti >= state.best_uti {
+        // The best round so far (the start is not a round: `best.onnx` is always a student).
+        if state.best_round.is_none() || alone.uti > state.best_uti {
             state.best_uti = alone.uti;
             state.best_round = Some(round);
             std::fs::write(args.out.join("best.onnx"), &bytes)?;
