@@ -30,7 +30,8 @@ pub struct NetConfig {
     /// Unpack logits: `L · W`.
     pub unpack_actions: usize,
     /// The cell convolution beside the trunk ([`CellConv`]; `None`: the paper's MLP alone).
-    #[serde(default)]
+    /// (Not written when absent, so older files are made again byte for byte.)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub conv: Option<CellConv>,
 }
 

@@ -654,9 +654,14 @@ pub struct ModelEnv {
     pub heuristic_masks: bool,
     pub unpack_when_stuck: bool,
     /// Proactive swaps the network learned to judge ([`crate::mdp::EnvConfig::swap_unpacks`];
-    /// a distilled network plays with those its teacher had, 0 for older models).
-    #[serde(default)]
+    /// a distilled network plays with those its teacher had, 0 for older models). Not written
+    /// when 0, so the files made before it existed are made again byte for byte.
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub swap_unpacks: u8,
+}
+
+fn is_zero(v: &u8) -> bool {
+    *v == 0
 }
 
 /// `bytes` (an exported model) with `env` recorded in its metadata; `None` if `bytes` is not a
