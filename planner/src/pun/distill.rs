@@ -75,6 +75,14 @@ impl LabelLayout {
         }
     }
 
+    /// The action space of the labels' network.
+    pub fn space(&self) -> ActionSpace {
+        ActionSpace {
+            cells: self.dims.cells(),
+            orientations: self.orientations,
+        }
+    }
+
     fn pack_bits(&self) -> usize {
         self.orientations * self.dims.cells()
     }
@@ -549,10 +557,7 @@ pub fn fit(
     labels: &[Label],
     cfg: &FitConfig,
 ) -> Vec<LossStats> {
-    let space = ActionSpace {
-        cells: layout.dims.cells(),
-        orientations: layout.orientations,
-    };
+    let space = layout.space();
     let ncfg = net.cfg.clone();
     let head = ncfg.head();
     let ol = layout.obs_len();
@@ -621,10 +626,7 @@ pub fn fit(
 
 /// The imitation loss, critic error and agreement of `net` on `labels`.
 pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
-    let space = ActionSpace {
-        cells: layout.dims.cells(),
-        orientations: layout.orientations,
-    };
+    let space = layout.space();
     let ncfg = net.cfg.clone();
     let head = ncfg.head();
     let ol = layout.obs_len();

@@ -342,21 +342,7 @@ pub fn forward<'w>(
         let (before, after) = ws.acts.split_at_mut(k + 1);
         let input = &before[k];
         let out = &mut after[0];
-        out.resize(n * d.outputs, 0.0);
-        let bias = &params[d.b..d.b + d.outputs];
-        for row in out.chunks_exact_mut(d.outputs) {
-            row.copy_from_slice(bias);
-        }
-        gemm(
-            (n, d.inputs, d.outputs),
-            input,
-            (d.inputs, 1),
-            &params[d.w..d.w + d.inputs * d.outputs],
-            (d.outputs, 1),
-            1.0,
-            out,
-            (d.outputs, 1),
-        );
+        dense_rows(d, params, input, n, out);
         if k < N_TRUNK {
             for v in out.iter_mut() {
                 *v = v.max(0.0);
@@ -458,6 +444,49 @@ fn dense_rows(d: &Dense, params: &[f32], input: &[f32], rows: usize, out: &mut V
     );
 }
 
+/// Backward through one dense map of rows (`out = input·W + b`, [`dense_rows`]): adds
+/// `Xᵀ·dZ` and the column sums of `dZ` into `grad`, and, with `dx`, writes `dZ·Wᵀ` there.
+fn dense_backward(
+    d: &Dense,
+    params: &[f32],
+    input: &[f32],
+    dz: &[f32],
+    rows: usize,
+    grad: &mut [f32],
+    dx: Option<&mut Vec<f32>>,
+) {
+    gemm(
+        (d.inputs, rows, d.outputs),
+        input,
+        (1, d.inputs),
+        dz,
+        (d.outputs, 1),
+        1.0,
+        &mut grad[d.w..d.w + d.inputs * d.outputs],
+        (d.outputs, 1),
+    );
+    let gb = &mut grad[d.b..d.b + d.outputs];
+    for row in dz.chunks_exact(d.outputs) {
+        for (g, v) in gb.iter_mut().zip(row) {
+            *g += v;
+        }
+    }
+    if let Some(dx) = dx {
+        dx.clear();
+        dx.resize(rows * d.inputs, 0.0);
+        gemm(
+            (rows, d.outputs, d.inputs),
+            dz,
+            (d.outputs, 1),
+            &params[d.w..d.w + d.inputs * d.outputs],
+            (1, d.outputs),
+            0.0,
+            dx,
+            (d.inputs, 1),
+        );
+    }
+}
+
 fn conv_forward(
     cfg: &NetConfig,
     conv: &CellConv,
@@ -540,39 +569,18 @@ fn conv_backward(
         } else {
             &ws.cols[k]
         };
-        let dz = &ws.conv_g;
-        gemm(
-            (d.inputs, rows, d.outputs),
+        dense_backward(
+            &d,
+            params,
             input,
-            (1, d.inputs),
-            dz,
-            (d.outputs, 1),
-            1.0,
-            &mut grad[d.w..d.w + d.inputs * d.outputs],
-            (d.outputs, 1),
+            &ws.conv_g,
+            rows,
+            grad,
+            (k > 0).then_some(&mut ws.conv_g2),
         );
-        let gb = &mut grad[d.b..d.b + d.outputs];
-        for row in dz.chunks_exact(d.outputs) {
-            for (g, v) in gb.iter_mut().zip(row) {
-                *g += v;
-            }
-        }
         if k == 0 {
             break;
         }
-        // Gradient of the layer input (im2col rows, or the previous output for the 1×1).
-        ws.conv_g2.clear();
-        ws.conv_g2.resize(rows * d.inputs, 0.0);
-        gemm(
-            (rows, d.outputs, d.inputs),
-            dz,
-            (d.outputs, 1),
-            &params[d.w..d.w + d.inputs * d.outputs],
-            (1, d.outputs),
-            0.0,
-            &mut ws.conv_g2,
-            (d.inputs, 1),
-        );
         let prev_out = &ws.conv_out[k - 1];
         if k == CONV_LAYERS {
             std::mem::swap(&mut ws.conv_g, &mut ws.conv_g2);
@@ -613,40 +621,18 @@ pub fn backward(
     for k in (0..=N_TRUNK).rev() {
         let d = layers[k];
         let input = &ws.acts[k];
-        let dz = &ws.grad_a;
-        // dW += Xᵀ·dZ : (in × n)·(n × out)
-        gemm(
-            (d.inputs, n, d.outputs),
+        dense_backward(
+            &d,
+            params,
             input,
-            (1, d.inputs),
-            dz,
-            (d.outputs, 1),
-            1.0,
-            &mut grad[d.w..d.w + d.inputs * d.outputs],
-            (d.outputs, 1),
+            &ws.grad_a,
+            n,
+            grad,
+            (k > 0).then_some(&mut ws.grad_b),
         );
-        let gb = &mut grad[d.b..d.b + d.outputs];
-        for row in dz.chunks_exact(d.outputs) {
-            for (g, v) in gb.iter_mut().zip(row) {
-                *g += v;
-            }
-        }
         if k == 0 {
             break;
         }
-        // dX = dZ·Wᵀ : (n × out)·(out × in), then through the ReLU that produced X.
-        ws.grad_b.clear();
-        ws.grad_b.resize(n * d.inputs, 0.0);
-        gemm(
-            (n, d.outputs, d.inputs),
-            dz,
-            (d.outputs, 1),
-            &params[d.w..d.w + d.inputs * d.outputs],
-            (1, d.outputs),
-            0.0,
-            &mut ws.grad_b,
-            (d.inputs, 1),
-        );
         for (g, &a) in ws.grad_b.iter_mut().zip(input.iter()) {
             if a <= 0.0 {
                 *g = 0.0;
