@@ -37,6 +37,12 @@ pub const MARKER: &str = "# cell register protocol v2";
 /// (rad/s² after a joint move, m/s² after a linear one).
 pub const DEFAULT_STOP_DECEL: f64 = 2.0;
 
+/// Bound of a move's arguments the program accepts: a speed or acceleration must lie in
+/// (0, bound) and every target coordinate in (-bound, bound). NaN and infinities fail the
+/// comparisons, so such a command gets [`error_code::BAD_ARGUMENT`] from the program itself
+/// instead of reaching `movej`/`movel`, where a controller would fault.
+pub const ARG_BOUND: f64 = 1.0e6;
+
 /// Name of the URScript thread that executes one move.
 pub const MOVER_THREAD: &str = "cell_mover";
 
@@ -144,13 +150,25 @@ impl ProgramParams {
              \x20       end\n\
              \x20     end\n\
              \x20     if cmd == {movej} or cmd == {movel}:\n\
-             \x20       mv_kind = cmd\n\
-             \x20       mv_target = [{six}]\n\
-             \x20       mv_v = v\n\
-             \x20       mv_a = a\n\
-             \x20       mv_done = False\n\
-             \x20       mv_thr = run {mover}()\n\
-             \x20       moving = True\n\
+             \x20       mv_ok = v > 0 and v < {big} and a > 0 and a < {big}\n\
+             \x20       i = 0\n\
+             \x20       while i < 6:\n\
+             \x20         x = read_input_float_register({target} + i)\n\
+             \x20         mv_ok = mv_ok and x > -{big} and x < {big}\n\
+             \x20         i = i + 1\n\
+             \x20       end\n\
+             \x20       if mv_ok:\n\
+             \x20         mv_kind = cmd\n\
+             \x20         mv_target = [{six}]\n\
+             \x20         mv_v = v\n\
+             \x20         mv_a = a\n\
+             \x20         mv_done = False\n\
+             \x20         mv_thr = run {mover}()\n\
+             \x20         moving = True\n\
+             \x20       else:\n\
+             \x20         write_output_integer_register({err}, {bad})\n\
+             \x20         state = {error}\n\
+             \x20       end\n\
              \x20     elif cmd == {stop}:\n\
              \x20       state = {done}\n\
              \x20     elif cmd == {suction}:\n\
@@ -167,8 +185,7 @@ impl ProgramParams {
              \x20   sync()\n\
              \x20 end\n\
              \x20 write_output_integer_register({st}, 0)\n\
-             end\n\
-             {name}()\n",
+             end\n",
             name = self.name,
             mover = MOVER_THREAD,
             st = p::OUT_STATE,
@@ -185,6 +202,9 @@ impl ProgramParams {
             stop_a = fmt_float(DEFAULT_STOP_DECEL),
             none = error_code::NONE,
             unknown = error_code::UNKNOWN_COMMAND,
+            bad = error_code::BAD_ARGUMENT,
+            big = fmt_float(ARG_BOUND),
+            target = p::IN_TARGET,
             ready = ScriptState::Ready.code(),
             busy = ScriptState::Busy.code(),
             done = ScriptState::Done.code(),
@@ -286,10 +306,12 @@ mod tests {
         params.validate().unwrap();
         let text = params.render();
         assert!(text.starts_with("def cell_program():\n"));
-        assert!(text.ends_with("end\ncell_program()\n"));
+        // A script ends with the `end` of its `def`: text after it is outside the program.
+        assert!(text.ends_with("\nend\n"));
         assert!(text.contains("rtde_set_watchdog(\"input_int_register_26\", 12.5, \"stop\")"));
         assert!(text.contains("cmd = read_input_integer_register(24)"));
         assert!(text.contains("seq = read_input_integer_register(25)"));
+        assert!(text.contains("mv_ok = v > 0 and v < 1000000.0 and a > 0 and a < 1000000.0"));
         assert!(text.contains("mv_target = [read_input_float_register(24), read_input_float_register(25), read_input_float_register(26), read_input_float_register(27), read_input_float_register(28), read_input_float_register(29)]"));
         assert!(text.contains("movel(p[mv_target[0], mv_target[1], mv_target[2], mv_target[3], mv_target[4], mv_target[5]], a=mv_a, v=mv_v)"));
         assert!(text.contains("set_standard_digital_out(0, read_input_float_register(33) != 0)"));

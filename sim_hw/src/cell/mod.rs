@@ -67,7 +67,7 @@ pub enum SimCellError {
     #[error("RTDE: {0}")]
     Rtde(#[from] drivers::rtde::RtdeError),
     #[error("robot program: {0}")]
-    Program(&'static str),
+    Program(#[from] crate::ur5::robot::StartError),
     #[error("cameras: {0}")]
     Perception(#[from] perception::PerceptionError),
 }
@@ -161,8 +161,7 @@ impl SimCell {
             limits,
             ..SimConfig::default()
         })?;
-        sim.with_robot(|r| r.start_program("cell", 5.0))
-            .map_err(SimCellError::Program)?;
+        sim.with_robot(|r| r.start_program("cell", 5.0))?;
         let link = UrLink::connect(
             sim.rtde_addr(),
             ClientConfig {
@@ -255,7 +254,10 @@ impl SimCell {
                 } else if mode != 7 {
                     r.robot_mode = 7;
                 } else if runtime == 4 {
-                    r.runtime_state = 2;
+                    // Play would resume the move the controller abandoned at the stop (UR
+                    // keeps it pending); the cell stops the program and sends it again.
+                    r.stop_program();
+                    let _ = r.start_program("cell", 5.0);
                 } else if runtime != 2 {
                     let _ = r.start_program("cell", 5.0);
                 }

@@ -16,6 +16,7 @@ pub mod motion;
 pub mod robot;
 pub mod rtde_server;
 pub mod script;
+pub mod urscript;
 
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};

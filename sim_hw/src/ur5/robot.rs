@@ -3,11 +3,12 @@
 
 use drivers::io::{PHOTO_EYE_INPUT, SUCTION_OUTPUT, VACUUM_INPUT};
 use drivers::rtde::InputValues;
-use drivers::urscript::program::DEFAULT_STOP_DECEL;
-use drivers::urscript::protocol::{self as proto, error_code, Command, ScriptState};
+use drivers::urscript::protocol::{self as proto, ScriptState};
+use drivers::urscript::ProgramParams;
 
 use super::kinematics::{forward, from_pose_vector, inverse_nearest};
 use super::motion::{tcp_pose, Motion, MotionFault, Path};
+use super::urscript::{compile, CompileError, Interp, Machine, MoveKind, Status, Target};
 
 /// `robot_mode` values.
 pub mod robot_mode {
@@ -124,15 +125,51 @@ impl Default for Limits {
     }
 }
 
-/// Our program as the simulated controller runs it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A script the simulated controller runs (see [`super::urscript`]).
+#[derive(Debug, Clone)]
 pub struct Program {
-    /// `rtde_set_watchdog` minimum frequency of the heartbeat (Hz); 0 disables.
-    pub watchdog_hz: f64,
+    pub interp: Interp,
+}
+
+/// The heartbeat watchdog a program armed with `rtde_set_watchdog`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Watchdog {
+    /// Minimum frequency of the heartbeat (Hz); 0 disables.
+    pub hz: f64,
+    /// What a missed heartbeat does (`"ignore"`, `"pause"` or `"stop"`).
+    pub action: WatchdogAction,
     /// Seconds since an input package last set the heartbeat register.
-    pub heartbeat_age: f64,
-    /// Quit arrived during a move: the program ends once the arm has braked to rest.
-    pub quitting: bool,
+    pub age: f64,
+}
+
+/// `rtde_set_watchdog`'s action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WatchdogAction {
+    Ignore,
+    Pause,
+    Stop,
+}
+
+/// A motion a thread is waiting on, kept so that a protective stop can leave it pending and
+/// `play` resume it, as UR's controller does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MoveRequest {
+    pub id: u64,
+    pub kind: MoveKind,
+    pub target: Target,
+    pub a: f64,
+    pub v: f64,
+}
+
+/// Why a script was not started.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StartError {
+    #[error("robot not running")]
+    NotRunning,
+    #[error("invalid program parameters: {0}")]
+    Params(&'static str),
+    #[error("compile error: {0}")]
+    Compile(#[from] CompileError),
 }
 
 /// The whole simulated controller state.
@@ -157,6 +194,16 @@ pub struct Robot {
     pub output_double: [f64; 48],
     pub limits: Limits,
     pub program: Option<Program>,
+    /// The watchdog the running program armed.
+    pub watchdog: Option<Watchdog>,
+    /// Why the last program stopped with an error (compile or runtime), as the controller
+    /// would show it.
+    pub program_error: Option<String>,
+    /// The move in progress (or left pending by a protective stop).
+    pub current_move: Option<MoveRequest>,
+    /// Ids of moves: the last one started, the last one that ended.
+    pub moves_started: u64,
+    pub moves_ended: u64,
     /// Name shown by the dashboard (`load`, or the script's name).
     pub loaded_program: Option<String>,
     pub motion: Option<Motion>,
@@ -196,6 +243,11 @@ impl Robot {
             output_double: [0.0; 48],
             limits,
             program: None,
+            watchdog: None,
+            program_error: None,
+            current_move: None,
+            moves_started: 0,
+            moves_ended: 0,
             loaded_program: None,
             motion: None,
             item_under_cup: false,
@@ -223,13 +275,9 @@ impl Robot {
         u32::from(power) | (u32::from(running) << 1)
     }
 
+    /// The state our program reports in its output register.
     pub fn script_state(&self) -> ScriptState {
         ScriptState::from_code(self.output_int[proto::OUT_STATE])
-    }
-
-    fn set_script(&mut self, state: ScriptState, error: i32) {
-        self.output_int[proto::OUT_STATE] = state.code();
-        self.output_int[proto::OUT_ERROR] = error;
     }
 
     /// Applies an input package's standard outputs, honouring the masks.
@@ -246,33 +294,59 @@ impl Robot {
         }
     }
 
-    /// Our program arrived on the script port.
-    pub fn start_program(&mut self, name: &str, watchdog_hz: f64) -> Result<(), &'static str> {
+    /// A script arrived (the script port, or the cell simulation in-process): compiled, then
+    /// run from the next tick. It replaces a program that runs. The output registers keep
+    /// what the previous program left in them, as on a real controller.
+    pub fn start_script(&mut self, text: &str) -> Result<(), StartError> {
         if self.robot_mode != robot_mode::RUNNING || self.safety_mode != safety_mode::NORMAL {
-            return Err("robot not running");
+            return Err(StartError::NotRunning);
         }
+        let prog = match compile(text) {
+            Ok(p) => p,
+            Err(e) => {
+                self.program_error = Some(format!("compile error: {e}"));
+                return Err(e.into());
+            }
+        };
+        self.stop_program();
+        self.loaded_program = Some(prog.name.clone());
         self.program = Some(Program {
-            watchdog_hz,
-            heartbeat_age: 0.0,
-            quitting: false,
+            interp: Interp::new(prog),
         });
-        self.loaded_program = Some(name.to_owned());
+        self.program_error = None;
         self.runtime_state = runtime_state::PLAYING;
-        // A command left in the registers from before is not executed again.
-        self.output_int[proto::OUT_ACK] = self.inputs.int_registers[proto::IN_SEQUENCE];
-        self.set_script(ScriptState::Ready, error_code::NONE);
         Ok(())
     }
 
-    /// Ends the program (quit, watchdog, dashboard stop, emergency stop).
-    pub fn stop_program(&mut self) {
-        self.program = None;
-        self.motion = None;
-        self.runtime_state = runtime_state::STOPPED;
-        self.set_script(ScriptState::Unknown, self.output_int[proto::OUT_ERROR]);
+    /// Starts our own program (`drivers::urscript::ProgramParams`) with this name and
+    /// watchdog frequency: its text, run as the script port would run it.
+    pub fn start_program(&mut self, name: &str, watchdog_hz: f64) -> Result<(), StartError> {
+        let params = ProgramParams {
+            name: name.to_owned(),
+            watchdog_hz,
+            suction_output: SUCTION_OUTPUT,
+        };
+        params.validate().map_err(StartError::Params)?;
+        self.start_script(&params.render())
     }
 
-    /// Protective stop: motion ends, the program pauses.
+    /// Ends the program (its end, a runtime error, the watchdog, dashboard stop, emergency
+    /// stop): every thread ends and the arm stops.
+    pub fn stop_program(&mut self) {
+        self.program = None;
+        self.watchdog = None;
+        self.end_move();
+        self.runtime_state = runtime_state::STOPPED;
+    }
+
+    /// The motion in progress ends here (halted): nothing waits on it or resumes it.
+    fn end_move(&mut self) {
+        self.motion = None;
+        self.current_move = None;
+        self.moves_ended = self.moves_started;
+    }
+
+    /// Protective stop: the arm stops, the program pauses with its move pending.
     pub fn protective_stop(&mut self) {
         if self.safety_mode == safety_mode::PROTECTIVE_STOP {
             return;
@@ -280,13 +354,15 @@ impl Robot {
         log::info!("sim UR5: protective stop at t={:.3}", self.time);
         self.safety_mode = safety_mode::PROTECTIVE_STOP;
         self.protective_stop_at = Some(self.time);
+        // A move that was braking (stopj/stopl) has ended; one that was running stays
+        // pending in `current_move`, and `play` resumes it from where the arm stopped.
+        if self.motion.as_ref().is_some_and(Motion::is_braking) {
+            self.end_move();
+        }
         self.motion = None;
         self.qd = [0.0; 6];
         if self.runtime_state == runtime_state::PLAYING {
             self.runtime_state = runtime_state::PAUSED;
-        }
-        if self.program.is_some() && self.script_state() == ScriptState::Busy {
-            self.set_script(ScriptState::Error, error_code::SAFETY_STOP);
         }
     }
 
@@ -331,45 +407,47 @@ impl Robot {
         joints_ok && tcp_ok
     }
 
-    /// Speed and acceleration of a move within `max_v`, `max_a`; `None` when a request or a
-    /// limit is not a usable number.
-    fn rates(speed: f64, accel: f64, max_v: f64, max_a: f64) -> Option<(f64, f64)> {
-        Some((
-            bounded(speed, MIN_RATE, max_v)?,
-            bounded(accel, MIN_RATE, max_a)?,
-        ))
-    }
-
-    /// Starts the mover thread's move, or reports why not.
-    fn start_move(&mut self, motion: Option<Result<Motion, MotionFault>>) {
-        match motion {
-            Some(Ok(m)) => {
-                self.motion = Some(m);
-                self.set_script(ScriptState::Busy, error_code::NONE);
-            }
-            Some(Err(e)) => {
-                log::warn!("sim UR5: move refused: {e}");
-                self.set_script(ScriptState::Error, error_code::BAD_ARGUMENT);
-            }
-            None => {
-                log::warn!("sim UR5: move refused: speed, acceleration or limits unusable");
-                self.set_script(ScriptState::Error, error_code::BAD_ARGUMENT);
-            }
-        }
-    }
-
-    /// `kill` of the mover thread, then `stopj(a)`/`stopl(a)`: the move in progress brakes
-    /// along its path at `a` (the program's default for a non-positive request), bounded by
-    /// the acceleration limit of the move's kind. Returns whether a move was braking.
-    fn brake_move(&mut self, accel: f64) -> bool {
+    /// The motion for a request from the arm's current state, or why the controller refuses
+    /// it (the program then stops with that runtime error).
+    fn plan(&mut self, kind: MoveKind, target: Target, a: f64, v: f64) -> Result<Motion, String> {
         let l = self.limits;
-        let Some(m) = self.motion.as_mut() else {
-            return false;
+        let (goal, pose) = match (kind, target) {
+            (MoveKind::Joint, Target::Joints(q)) => (q, tcp_pose(&q)),
+            (_, Target::Pose(p)) => {
+                let Some(q) = inverse_nearest(&from_pose_vector(&p), &self.q) else {
+                    return Err("no inverse kinematics solution for the target".into());
+                };
+                (q, p)
+            }
+            (MoveKind::Linear, Target::Joints(q)) => (q, tcp_pose(&q)),
         };
-        let requested = if accel > 0.0 && accel.is_finite() {
-            accel
-        } else {
-            DEFAULT_STOP_DECEL
+        if !self.target_in_limits(&goal) {
+            // UR: a target beyond the safety limits is a violation; the arm protective-stops.
+            self.protective_stop();
+            return Err("the target is outside the joint or tool limits".into());
+        }
+        let (max_v, max_a) = match kind {
+            MoveKind::Joint => (l.max_joint_speed, l.max_joint_accel),
+            MoveKind::Linear => (l.max_tcp_speed, l.max_tcp_accel),
+        };
+        // The controller limits speed and acceleration to what the safety settings allow.
+        let (Some(v), Some(a)) = (bounded(v, MIN_RATE, max_v), bounded(a, MIN_RATE, max_a)) else {
+            return Err("the speed and acceleration limits are not usable".into());
+        };
+        let m = match kind {
+            MoveKind::Joint => Motion::joint(self.q, goal, v, a),
+            MoveKind::Linear => Motion::linear(&self.tcp_pose, &pose, v, a),
+        };
+        m.map_err(|e: MotionFault| e.to_string())
+    }
+
+    /// `stopj(a)`/`stopl(a)`: the move in progress brakes along its path at `a`, bounded by
+    /// the acceleration limit of the move's kind.
+    fn brake_move(&mut self, accel: f64) {
+        let l = self.limits;
+        self.current_move = None;
+        let Some(m) = self.motion.as_mut() else {
+            return;
         };
         let max = match m.path() {
             Path::Joint { .. } => l.max_joint_accel,
@@ -377,107 +455,51 @@ impl Robot {
         };
         // Unusable limits: the move's own deceleration, which is within the limits it was
         // planned with.
-        let rate = m.brake(bounded(requested, MIN_RATE, max));
+        let rate = m.brake(bounded(accel, MIN_RATE, max));
         log::info!("sim UR5: stop during a move, braking at {rate:.3}");
-        true
     }
 
-    /// Runs one command of our program.
-    fn execute(&mut self, cmd: Command) {
-        let r = &self.inputs.double_registers;
-        let target: [f64; 6] = std::array::from_fn(|i| r[proto::IN_TARGET + i]);
-        let (speed, accel) = (r[proto::IN_SPEED], r[proto::IN_ACCEL]);
-        let l = self.limits;
-        match cmd {
-            Command::Idle => {}
-            Command::MoveJ => {
-                if !self.target_in_limits(&target) {
-                    self.set_script(ScriptState::Error, error_code::OUTSIDE_LIMITS);
-                    self.protective_stop();
-                    return;
-                }
-                let motion = Self::rates(speed, accel, l.max_joint_speed, l.max_joint_accel)
-                    .map(|(v, a)| Motion::joint(self.q, target, v, a));
-                self.start_move(motion);
-            }
-            Command::MoveL => {
-                let Some(goal) = inverse_nearest(&from_pose_vector(&target), &self.q) else {
-                    self.set_script(ScriptState::Error, error_code::UNREACHABLE);
-                    return;
-                };
-                if !self.target_in_limits(&goal) {
-                    self.set_script(ScriptState::Error, error_code::OUTSIDE_LIMITS);
-                    self.protective_stop();
-                    return;
-                }
-                let motion = Self::rates(speed, accel, l.max_tcp_speed, l.max_tcp_accel)
-                    .map(|(v, a)| Motion::linear(&self.tcp_pose, &target, v, a));
-                self.start_move(motion);
-            }
-            Command::Stop => {
-                if self.brake_move(accel) {
-                    // Busy until the arm is at rest (the main loop is inside stopj/stopl).
-                    self.set_script(ScriptState::Busy, error_code::NONE);
-                } else {
-                    self.set_script(ScriptState::Done, error_code::NONE);
-                }
-            }
-            Command::Suction => {
-                let m = 1u8 << SUCTION_OUTPUT;
-                if r[proto::IN_ARG] != 0.0 {
-                    self.digital_outputs |= m;
-                } else {
-                    self.digital_outputs &= !m;
-                }
-                self.set_script(ScriptState::Done, error_code::NONE);
-            }
-            Command::Quit => {
-                if self.brake_move(accel) {
-                    self.set_script(ScriptState::Busy, error_code::NONE);
-                    if let Some(p) = self.program.as_mut() {
-                        p.quitting = true;
-                    }
-                } else {
-                    self.stop_program();
-                }
-            }
-        }
-    }
-
-    /// The register protocol, once per tick while the program plays: the main loop of the
-    /// program. Moves run in the mover thread ([`Robot::motion`]); while one runs only Stop and
-    /// Quit are taken, any other command waits unacknowledged until the move has ended. While
-    /// a stop brakes, the main loop is inside `stopj`/`stopl` and reads nothing.
+    /// One frame of the program's threads; a move a protective stop left pending is planned
+    /// again first (the program was resumed).
     fn run_program(&mut self) {
-        if self.motion.as_ref().is_some_and(Motion::is_braking) {
+        let Some(mut prog) = self.program.take() else {
             return;
-        }
-        let cmd_code = self.inputs.int_registers[proto::IN_COMMAND];
-        let seq = self.inputs.int_registers[proto::IN_SEQUENCE];
-        if cmd_code == Command::Idle.code() {
-            if matches!(self.script_state(), ScriptState::Done | ScriptState::Error) {
-                self.set_script(ScriptState::Ready, error_code::NONE);
+        };
+        if self.motion.is_none() {
+            if let Some(req) = self.current_move {
+                match self.plan(req.kind, req.target, req.a, req.v) {
+                    Ok(m) => {
+                        log::info!("sim UR5: resuming the pending move");
+                        self.motion = Some(m);
+                    }
+                    Err(why) => {
+                        self.fail(prog.interp.name(), &format!("resuming a move: {why}"));
+                        return;
+                    }
+                }
             }
-            return;
         }
-        if seq == self.output_int[proto::OUT_ACK] {
-            return;
+        match prog.interp.tick(self) {
+            Ok(Status::Running) => self.program = Some(prog),
+            Ok(Status::Finished) => {
+                log::info!("sim UR5: program {} ended", prog.interp.name());
+                self.stop_program();
+            }
+            Err(e) => self.fail(prog.interp.name(), &e.to_string()),
         }
-        let cmd = Command::from_code(cmd_code);
-        if self.motion.is_some() && !matches!(cmd, Some(Command::Stop | Command::Quit)) {
-            return;
-        }
-        self.output_int[proto::OUT_ACK] = seq;
-        match cmd {
-            Some(cmd) => self.execute(cmd),
-            None => self.set_script(ScriptState::Error, error_code::UNKNOWN_COMMAND),
-        }
+    }
+
+    /// A runtime error: the program stops, the error is kept for the dashboard and logs.
+    fn fail(&mut self, name: &str, why: &str) {
+        log::warn!("sim UR5: runtime error in {name}: {why}");
+        self.program_error = Some(format!("runtime error: {why}"));
+        self.stop_program();
     }
 
     /// An input package set the heartbeat register.
     pub fn heartbeat_seen(&mut self) {
-        if let Some(p) = self.program.as_mut() {
-            p.heartbeat_age = 0.0;
+        if let Some(w) = self.watchdog.as_mut() {
+            w.age = 0.0;
         }
     }
 
@@ -485,12 +507,22 @@ impl Robot {
     pub fn step(&mut self, dt: f64) {
         self.time += dt;
         self.ticks += 1;
-        if let Some(p) = self.program.as_mut() {
-            p.heartbeat_age += dt;
-            if p.watchdog_hz > 0.0 && p.heartbeat_age > 1.0 / p.watchdog_hz + 1e-9 {
-                log::warn!("sim UR5: heartbeat watchdog stopped the program");
-                self.watchdog_trips += 1;
+        let mut tripped = None;
+        if let Some(w) = self.watchdog.as_mut() {
+            w.age += dt;
+            if w.hz > 0.0 && w.age > 1.0 / w.hz + 1e-9 && w.action != WatchdogAction::Ignore {
+                w.age = 0.0;
+                tripped = Some(w.action);
+            }
+        }
+        if let Some(action) = tripped {
+            log::warn!("sim UR5: heartbeat watchdog ({action:?})");
+            self.watchdog_trips += 1;
+            if action == WatchdogAction::Stop {
                 self.stop_program();
+            } else {
+                self.runtime_state = runtime_state::PAUSED;
+                self.motion = None;
             }
         }
         if self.program.is_some()
@@ -507,19 +539,17 @@ impl Robot {
                     Ok((q, done)) => {
                         self.q = q;
                         if done {
-                            if self.script_state() == ScriptState::Busy {
-                                self.set_script(ScriptState::Done, error_code::NONE);
-                            }
-                            if self.program.as_ref().is_some_and(|p| p.quitting) {
-                                self.stop_program();
-                            }
+                            self.current_move = None;
+                            self.moves_ended = self.moves_started;
                         } else {
                             self.motion = Some(m);
                         }
                     }
-                    Err(_) => {
-                        self.set_script(ScriptState::Error, error_code::UNREACHABLE);
+                    Err(e) => {
+                        // No joint solution along a linear path: the arm stops there.
+                        let name = self.loaded_program.clone().unwrap_or_default();
                         self.protective_stop();
+                        self.fail(&name, &format!("during a move: {e}"));
                     }
                 }
             }
@@ -551,9 +581,104 @@ impl Robot {
     }
 }
 
+/// What the program's built-ins reach of the controller.
+impl Machine for Robot {
+    fn time(&self) -> f64 {
+        self.time
+    }
+    fn input_int(&self, register: usize) -> i32 {
+        self.inputs.int_registers[register]
+    }
+    fn input_float(&self, register: usize) -> f64 {
+        self.inputs.double_registers[register]
+    }
+    fn set_output_int(&mut self, register: usize, value: i32) {
+        self.output_int[register] = value;
+    }
+    fn set_output_float(&mut self, register: usize, value: f64) {
+        self.output_double[register] = value;
+    }
+    fn set_digital_out(&mut self, n: u8, on: bool) {
+        let m = 1u8 << n;
+        if on {
+            self.digital_outputs |= m;
+        } else {
+            self.digital_outputs &= !m;
+        }
+    }
+    fn digital_in(&self, n: u8) -> bool {
+        self.digital_inputs & (1 << n) != 0
+    }
+    fn set_watchdog(&mut self, variable: &str, hz: f64, action: &str) -> Result<(), String> {
+        let watched = format!("input_int_register_{}", proto::IN_HEARTBEAT);
+        if variable != watched {
+            return Err(format!(
+                "the simulated controller's RTDE heartbeat is {watched}, not {variable}"
+            ));
+        }
+        if !(hz.is_finite() && hz >= 0.0) {
+            return Err(format!("{hz} is not a frequency"));
+        }
+        let action = match action {
+            "ignore" => WatchdogAction::Ignore,
+            "pause" => WatchdogAction::Pause,
+            "stop" => WatchdogAction::Stop,
+            other => return Err(format!("unknown action \"{other}\"")),
+        };
+        self.watchdog = Some(Watchdog {
+            hz,
+            action,
+            age: 0.0,
+        });
+        Ok(())
+    }
+    fn start_move(
+        &mut self,
+        kind: MoveKind,
+        target: Target,
+        a: f64,
+        v: f64,
+    ) -> Result<u64, String> {
+        if self.motion.is_some() {
+            return Err("another motion is in progress".into());
+        }
+        let m = self.plan(kind, target, a, v)?;
+        self.moves_started += 1;
+        let id = self.moves_started;
+        self.motion = Some(m);
+        self.current_move = Some(MoveRequest {
+            id,
+            kind,
+            target,
+            a,
+            v,
+        });
+        Ok(id)
+    }
+    fn move_done(&self, id: u64) -> bool {
+        self.moves_ended >= id
+    }
+    fn brake(&mut self, _kind: MoveKind, a: f64) {
+        self.brake_move(a);
+    }
+    fn moving(&self) -> bool {
+        self.motion.is_some()
+    }
+    fn joints(&self) -> [f64; 6] {
+        self.q
+    }
+    fn tcp_pose(&self) -> [f64; 6] {
+        self.tcp_pose
+    }
+    fn message(&mut self, text: &str) {
+        log::info!("sim UR5 textmsg: {text}");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use drivers::urscript::protocol::{error_code, Command};
 
     const HOME: [f64; 6] = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0];
 
@@ -567,10 +692,17 @@ mod tests {
         r.inputs.double_registers[proto::IN_ACCEL] = 2.0;
     }
 
+    /// Our program, started and through its first frame (ready for a command).
+    fn started(r: &mut Robot, watchdog_hz: f64) {
+        r.start_program("cell", watchdog_hz).unwrap();
+        r.step(0.002);
+        assert_eq!(r.script_state(), ScriptState::Ready);
+    }
+
     #[test]
     fn movej_runs_to_target_and_reports_done() {
         let mut r = Robot::new(HOME, Limits::default(), true);
-        r.start_program("cell", 0.0).unwrap();
+        started(&mut r, 0.0);
         let mut target = HOME;
         target[0] = 0.5;
         command(&mut r, Command::MoveJ, 1, target);
@@ -590,14 +722,18 @@ mod tests {
     #[test]
     fn target_outside_limits_protective_stops() {
         let mut r = Robot::new(HOME, Limits::default(), true);
-        r.start_program("cell", 0.0).unwrap();
+        started(&mut r, 0.0);
         let mut target = HOME;
         target[0] = 7.0;
         command(&mut r, Command::MoveJ, 1, target);
         r.step(0.002);
+        // The controller's fault, not a code of our program: the arm protective-stops and
+        // the program stops with a runtime error.
         assert_eq!(r.safety_mode, safety_mode::PROTECTIVE_STOP);
-        assert_eq!(r.runtime_state, runtime_state::PAUSED);
-        assert_eq!(r.output_int[proto::OUT_ERROR], error_code::OUTSIDE_LIMITS);
+        assert_eq!(r.runtime_state, runtime_state::STOPPED);
+        assert!(r.program.is_none());
+        let why = r.program_error.clone().unwrap_or_default();
+        assert!(why.contains("outside the joint or tool limits"), "{why}");
         assert!(!r.unlock_protective_stop());
         for _ in 0..2600 {
             r.step(0.002);
@@ -609,7 +745,7 @@ mod tests {
     #[test]
     fn watchdog_stops_program_without_heartbeat() {
         let mut r = Robot::new(HOME, Limits::default(), true);
-        r.start_program("cell", 10.0).unwrap();
+        started(&mut r, 10.0);
         for _ in 0..50 {
             r.heartbeat_seen();
             r.step(0.002);
@@ -624,7 +760,7 @@ mod tests {
 
     /// Starts a long joint move of joint 0 and runs it `ticks` ticks; returns the target.
     fn moving(r: &mut Robot, ticks: u32) -> [f64; 6] {
-        r.start_program("cell", 0.0).unwrap();
+        started(r, 0.0);
         let mut target = HOME;
         target[0] = 2.0;
         command(r, Command::MoveJ, 1, target);
@@ -684,6 +820,10 @@ mod tests {
             r.step(0.002);
         }
         assert!((r.q[0] - target[0]).abs() < 1e-9);
+        // The mover sets its flag the next frame, the main loop joins it the frame after and
+        // takes the waiting command at once.
+        r.step(0.002);
+        assert_eq!(r.output_int[proto::OUT_ACK], 1);
         r.step(0.002);
         assert_eq!(r.output_int[proto::OUT_ACK], 2);
         assert_ne!(r.digital_outputs & (1 << SUCTION_OUTPUT), 0);
@@ -722,27 +862,30 @@ mod tests {
             Err(LimitsError::TooSmall("max_joint_speed"))
         );
         let mut r = Robot::new(HOME, limits, true);
-        r.start_program("cell", 0.0).unwrap();
+        started(&mut r, 0.0);
         let mut target = HOME;
         target[0] = 0.5;
         command(&mut r, Command::MoveJ, 1, target);
         r.step(0.002);
-        assert_eq!(r.script_state(), ScriptState::Error);
-        assert_eq!(r.output_int[proto::OUT_ERROR], error_code::BAD_ARGUMENT);
+        // The controller cannot plan it: a runtime error stops the program.
+        assert!(r.program.is_none());
+        let why = r.program_error.clone().unwrap_or_default();
+        assert!(why.contains("limits are not usable"), "{why}");
         assert!(r.motion.is_none());
         assert_eq!(r.q, HOME);
-        r.inputs.int_registers[proto::IN_COMMAND] = 0;
-        r.step(0.002);
+        let mut r = Robot::new(HOME, limits, true);
+        started(&mut r, 0.0);
         let mut pose = r.tcp_pose;
         pose[2] -= 0.05;
-        command(&mut r, Command::MoveL, 2, pose);
+        command(&mut r, Command::MoveL, 1, pose);
         r.step(0.002);
-        assert_eq!(r.output_int[proto::OUT_ERROR], error_code::BAD_ARGUMENT);
+        assert!(r.program.is_none());
         assert!(r.motion.is_none());
 
-        // NaN speed or acceleration from the host: refused, the arm stays put.
+        // NaN speed or acceleration from the host: our program refuses it with its own error
+        // code before it reaches movej, and the arm stays put.
         let mut r = Robot::new(HOME, Limits::default(), true);
-        r.start_program("cell", 0.0).unwrap();
+        started(&mut r, 0.0);
         command(&mut r, Command::MoveJ, 1, target);
         r.inputs.double_registers[proto::IN_ACCEL] = f64::NAN;
         r.step(0.002);
@@ -795,6 +938,79 @@ mod tests {
         assert_eq!(bounded(0.5, 1.0, 0.0), None);
         assert_eq!(bounded(0.5, 0.0, f64::NAN), None);
         assert_eq!(bounded(5.0, 0.0, 1.0), Some(1.0));
+    }
+
+    #[test]
+    fn a_protective_stop_pauses_the_program_with_its_move_pending_and_play_resumes_it() {
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        let target = moving(&mut r, 400);
+        r.protective_stop();
+        assert_eq!(r.runtime_state, runtime_state::PAUSED);
+        assert!(r.motion.is_none(), "the arm stopped");
+        let at = r.q[0];
+        assert!(at < target[0] - 0.3);
+        for _ in 0..100 {
+            r.step(0.002);
+        }
+        assert_eq!(r.q[0], at, "paused: nothing moves");
+        assert_eq!(
+            r.script_state(),
+            ScriptState::Busy,
+            "the program still waits on it"
+        );
+        // The operator unlocks (after 5 s) and presses play: the abandoned move goes on to
+        // its target before the program takes another command.
+        r.time += 5.0;
+        assert!(r.unlock_protective_stop());
+        r.runtime_state = runtime_state::PLAYING;
+        let mut ticks = 0;
+        while r.script_state() != ScriptState::Done {
+            r.step(0.002);
+            ticks += 1;
+            assert!(ticks < 5000, "never finished");
+        }
+        assert!((r.q[0] - target[0]).abs() < 1e-9, "{}", r.q[0]);
+        // Stopping the program instead drops it (what the cell does: stop, then resend).
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        moving(&mut r, 400);
+        r.protective_stop();
+        let at = r.q[0];
+        r.time += 5.0;
+        assert!(r.unlock_protective_stop());
+        r.stop_program();
+        started(&mut r, 0.0);
+        for _ in 0..200 {
+            r.step(0.002);
+        }
+        assert_eq!(r.q[0], at);
+    }
+
+    #[test]
+    fn a_script_that_does_not_compile_is_not_started_and_says_why() {
+        let mut r = Robot::new(HOME, Limits::default(), true);
+        let old_style = format!("{}cell_program()\n", ProgramParams::default().render());
+        let e = r.start_script(&old_style).unwrap_err();
+        assert!(
+            matches!(e, StartError::Compile(CompileError::OutsideProgram { .. })),
+            "{e}"
+        );
+        assert!(r.program.is_none());
+        assert_eq!(r.runtime_state, runtime_state::STOPPED);
+        assert!(r
+            .program_error
+            .as_deref()
+            .unwrap_or("")
+            .contains("outside def"));
+        // A runtime error is kept too, and the program stops.
+        r.start_script("def f():\n  x = nothing\nend\n").unwrap();
+        assert_eq!(r.runtime_state, runtime_state::PLAYING);
+        r.step(0.002);
+        assert_eq!(r.runtime_state, runtime_state::STOPPED);
+        assert!(r
+            .program_error
+            .as_deref()
+            .unwrap_or("")
+            .contains("`nothing`"));
     }
 
     #[test]

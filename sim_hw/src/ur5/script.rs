@@ -1,12 +1,10 @@
-//! The script port: accepts our URScript program; the register protocol itself is emulated by
-//! [`super::robot::Robot`] every tick.
+//! The script port: accepts a URScript program, which the controller compiles and runs
+//! ([`super::urscript`]).
 
 use std::io::Read;
 use std::net::TcpStream;
 use std::sync::Arc;
 use std::time::Duration;
-
-use drivers::urscript::program::parse_header;
 
 use super::Shared;
 
@@ -31,17 +29,13 @@ pub(crate) fn serve(shared: Arc<Shared>, stream: TcpStream) {
     if text.trim().is_empty() {
         return;
     }
-    match parse_header(&text) {
-        Some((name, watchdog_hz)) => {
-            let mut core = shared.lock();
-            match core.robot.start_program(&name, watchdog_hz) {
-                Ok(()) => log::info!("sim script port: running {name} (watchdog {watchdog_hz} Hz)"),
-                Err(why) => log::warn!("sim script port: {name} not started: {why}"),
-            }
-        }
-        None => log::warn!(
-            "sim script port: not our program, ignored ({} bytes)",
+    let mut core = shared.lock();
+    match core.robot.start_script(&text) {
+        Ok(()) => log::info!(
+            "sim script port: running {} ({} bytes)",
+            core.robot.loaded_program.as_deref().unwrap_or(""),
             text.len()
         ),
+        Err(why) => log::warn!("sim script port: program not started: {why}"),
     }
 }
