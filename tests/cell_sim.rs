@@ -230,10 +230,14 @@ fn camera_noise_runs_through_fusion() {
     assert!(p.frames > 10 && p.frames * 10 > p.reused, "{p:?}");
 }
 
-/// One depth pixel in five missing: the conveyor camera now and then measures an item a unit
-/// too large, and the bin camera then shows part of its footprint lower than the model. The
-/// model takes the smaller item (it was a repeated `bin-mismatch` stop before); the bin is
-/// packed to the end with no safe stop and no item lost.
+/// One depth pixel in five missing: the bin is packed to the end with no safe stop and no
+/// item lost. (Such holes can make the conveyor camera measure an item a unit too large; the
+/// model then takes the smaller item the bin camera shows, which was a repeated
+/// `bin-mismatch` stop before. That path is checked deterministically by
+/// `controller/tests/online_bin.rs::an_item_measured_too_large_is_shrunk_to_what_is_seen`:
+/// whether a run meets it depends on the ticks at which frames are taken, and since the
+/// simulated UR5 runs our program's text it reports a move done a frame or two later, and this
+/// run no longer does.)
 #[test]
 fn heavy_depth_holes_are_packed_through_without_a_stop() {
     let mut spec = spec(1, 0, 2, 14);
@@ -244,7 +248,6 @@ fn heavy_depth_holes_are_packed_through_without_a_stop() {
     let (s, utis) = run(spec, None);
     let c = s.controller();
     assert!(c.trip_log.is_empty(), "no safe stop: {:?}", c.trip_log);
-    assert!(c.reconciles >= 1, "the model was corrected from the camera");
     assert_eq!(utis.len(), 1);
     let l = &c.ledger;
     assert_eq!((l.shipped + l.rejected_total + l.returned) as usize, total);

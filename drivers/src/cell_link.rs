@@ -37,7 +37,17 @@ fn open(
 ) -> Result<(RtdeClient, InputRecipe), RtdeError> {
     let mut c = RtdeClient::connect(addr, cfg)?;
     c.negotiate_protocol_version()?;
-    c.controller_version()?;
+    let v = c.controller_version()?;
+    // UR's RTDE guide: CB-series controllers serve 1-125 Hz, e-Series up to 500 Hz. A CB3
+    // refuses more at setup without saying why; say it here.
+    let max = if v.major >= 5 { 500.0 } else { 125.0 };
+    if !(frequency > 0.0 && frequency <= max) {
+        return Err(RtdeError::FrequencyTooHigh {
+            asked: frequency,
+            max,
+            major: v.major,
+        });
+    }
     c.setup_outputs(frequency, &ROBOT_STATE_RECIPE)?;
     let inputs = c.setup_inputs(&HOST_INPUT_RECIPE)?;
     c.start()?;
@@ -84,7 +94,7 @@ impl UrLink {
     pub fn request_joint_move(&mut self, q: [f64; 6], v: f64, a: f64) {
         let r = Request::MoveJ { q, v, a };
         if self.host.request(r).is_err() {
-            self.host = HostProtocol::new(self.host.sequence(), 0);
+            self.host = self.host.restart();
             let _ = self.host.request(r);
         }
     }
@@ -104,8 +114,8 @@ impl RobotLink for UrLink {
                 Ok(c) => {
                     self.client = Some(c);
                     self.reconnects += 1;
-                    // A new connection: the program's ack tells where the sequence stands.
-                    self.host = HostProtocol::new(self.host.sequence(), 0);
+                    // A new connection: the sequence and the move timeout carry on.
+                    self.host = self.host.restart();
                 }
                 Err(e) => log::warn!("RTDE reconnect failed: {e}"),
             }
@@ -143,8 +153,8 @@ impl RobotLink for UrLink {
             Some(MotionCommand::MoveL { pose, v, a }) => {
                 let r = Request::MoveL { pose, v, a };
                 if self.host.request(r).is_err() {
-                    // A new command replaces one in progress.
-                    self.host = HostProtocol::new(self.host.sequence(), 0);
+                    // A new command replaces one in progress; its timeout still applies.
+                    self.host = self.host.restart();
                     let _ = self.host.request(r);
                 }
             }

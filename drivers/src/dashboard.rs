@@ -333,6 +333,18 @@ impl DashboardClient {
         }
     }
 
+    /// e-Series: whether the robot is in Remote Control mode (scripts from the network and
+    /// `play`/`load` are refused in Local mode). CB3 has no such mode and answers otherwise;
+    /// that reads as `None`.
+    pub fn is_in_remote_control(&mut self) -> Result<Option<bool>, DashboardError> {
+        let reply = self.send("is in remote control")?;
+        Ok(match reply.trim() {
+            "true" => Some(true),
+            "false" => Some(false),
+            _ => None,
+        })
+    }
+
     pub fn robot_mode(&mut self) -> Result<RobotMode, DashboardError> {
         let reply = self.send("robotmode")?;
         parse_robot_mode(&reply).ok_or(DashboardError::UnexpectedReply {

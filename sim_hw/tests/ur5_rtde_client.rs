@@ -496,3 +496,102 @@ fn ur_link_stop_program_quits_our_program() {
     assert!(!st.program_running, "the program quit");
     assert_eq!(st.runtime_state, 1);
 }
+
+/// Waits up to 3 s for the simulated controller to settle on whether a program runs.
+fn program_after_send(h: &SimHandle) -> (bool, Option<String>) {
+    let mut last = (false, None);
+    for _ in 0..60 {
+        std::thread::sleep(Duration::from_millis(50));
+        last = h.with_robot(|r| (r.program.is_some(), r.program_error.clone()));
+        if last.0 || last.1.is_some() {
+            break;
+        }
+    }
+    last
+}
+
+#[test]
+fn the_script_port_discards_a_script_whose_sender_did_not_read_and_runs_ours() {
+    use std::io::{Read, Write};
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let text = ProgramParams::default().render();
+    // What the sender used to do: write, close, never read the controller's stream.
+    {
+        let mut c = std::net::TcpStream::connect(h.script_addr()).unwrap();
+        c.write_all(text.as_bytes()).unwrap();
+        c.shutdown(std::net::Shutdown::Write).unwrap();
+    }
+    let (running, why) = program_after_send(&h);
+    assert!(!running);
+    assert!(why.unwrap_or_default().contains("discarded"));
+    // A client that reads the reply: the version message comes first.
+    let mut c = std::net::TcpStream::connect(h.script_addr()).unwrap();
+    let old_style = format!("{text}cell_program()\n");
+    c.write_all(old_style.as_bytes()).unwrap();
+    c.shutdown(std::net::Shutdown::Write).unwrap();
+    let mut reply = Vec::new();
+    c.read_to_end(&mut reply).unwrap_or(0);
+    assert!(reply.len() >= 79, "{} bytes", reply.len());
+    assert_eq!(reply[4], 20, "a robot message");
+    assert_eq!(reply[14], 3, "of kind version");
+    drop(c);
+    // ... but the line after `end` is outside the program: the controller refuses it.
+    let (running, why) = program_after_send(&h);
+    assert!(!running);
+    assert!(why.unwrap_or_default().contains("outside def"));
+    // Our sender reads the reply before closing, and our program has nothing after `end`.
+    h.with_robot(|r| r.program_error = None);
+    send_program(
+        h.script_addr(),
+        &ProgramParams::default(),
+        Duration::from_secs(2),
+    )
+    .unwrap();
+    let (running, why) = program_after_send(&h);
+    assert!(running, "{why:?}");
+}
+
+#[test]
+fn in_local_mode_an_e_series_refuses_scripts_play_and_load() {
+    use drivers::dashboard::DashboardClient;
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    h.set_remote_control(false);
+    let mut d = DashboardClient::connect(h.dashboard_addr(), Duration::from_secs(2)).unwrap();
+    assert_eq!(d.is_in_remote_control().unwrap(), Some(false));
+    assert!(d.play().is_err());
+    assert!(d.load("cell.urp").is_err());
+    send_program(
+        h.script_addr(),
+        &ProgramParams::default(),
+        Duration::from_secs(2),
+    )
+    .unwrap();
+    let (running, why) = program_after_send(&h);
+    assert!(!running);
+    assert!(why.unwrap_or_default().contains("Local mode"));
+    h.set_remote_control(true);
+    assert_eq!(d.is_in_remote_control().unwrap(), Some(true));
+    h.with_robot(|r| r.program_error = None);
+    send_program(
+        h.script_addr(),
+        &ProgramParams::default(),
+        Duration::from_secs(2),
+    )
+    .unwrap();
+    assert!(program_after_send(&h).0);
+}
+
+#[test]
+fn a_cb3_is_not_asked_for_500_hz_and_the_error_says_so() {
+    use drivers::cell_link::UrLink;
+    let h = sim(Clock::Lockstep, ControllerModel::Cb3);
+    let e = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
+        .err()
+        .expect("500 Hz refused on a CB3");
+    assert!(
+        matches!(e, RtdeError::FrequencyTooHigh { max, major: 3, .. } if max == 125.0),
+        "{e}"
+    );
+    assert!(e.to_string().contains("125 Hz"), "{e}");
+    UrLink::connect(h.rtde_addr(), ClientConfig::default(), 125.0, 0).expect("125 Hz is served");
+}

@@ -107,6 +107,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
 
     let host: IpAddr = cfg.robot.host.parse().context("robot.host")?;
     let (rtde_port, script_port) = (cfg.robot.rtde_port, cfg.robot.script_port);
+    let dashboard_port = cfg.robot.dashboard_port;
     let (period_s, move_timeout) = (c.period_s, c.move_timeout_ticks);
     // Called last, right before the loop: the robot's data stream must not queue up unread,
     // and the program arms its heartbeat watchdog as soon as it starts.
@@ -121,6 +122,18 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
             move_timeout,
         )
         .with_context(|| format!("RTDE {host}:{rtde_port}"))?;
+        // e-Series refuses scripts from the network in Local mode, silently for the sender.
+        let dash = SocketAddr::new(host, dashboard_port);
+        match drivers::dashboard::DashboardClient::connect(dash, Duration::from_secs(2))
+            .and_then(|mut d| d.is_in_remote_control())
+        {
+            Ok(Some(false)) => anyhow::bail!(
+                "the robot is in Local mode: switch the teach pendant to Remote Control, or it \
+                 refuses our program on port {script_port}"
+            ),
+            Ok(_) => {}
+            Err(e) => log::warn!("dashboard {dash}: {e}; Remote Control mode not checked"),
+        }
         let params = ProgramParams::default();
         send_program(
             SocketAddr::new(host, script_port),

@@ -58,6 +58,8 @@ pub enum RtdeError {
     FieldCount { expected: usize, got: usize },
     #[error("controller refused the setup (recipe id 0)")]
     SetupRefused,
+    #[error("{asked} Hz asked of a controller of major version {major}, which serves RTDE at up to {max} Hz (CB3: 125 Hz, e-Series: 500 Hz); lengthen the control period")]
+    FrequencyTooHigh { asked: f64, max: f64, major: u32 },
     #[error("controller refused protocol version {0}")]
     VersionRefused(u16),
     #[error("controller refused {0}")]

@@ -139,6 +139,12 @@ impl HostProtocol {
         }
     }
 
+    /// A host with no command in progress that carries on this one's sequence number and
+    /// timeout (after a connection was lost, or to replace a command in progress).
+    pub fn restart(&self) -> HostProtocol {
+        HostProtocol::new(self.seq, self.timeout_ticks)
+    }
+
     /// The sequence number of the current (or last) command.
     pub fn sequence(&self) -> i32 {
         self.seq
@@ -243,6 +249,15 @@ impl HostProtocol {
                     return HostEvent::Busy;
                 }
                 match script {
+                    // Acknowledged but ready: a program instance that started after the
+                    // command was written took the number in the register as done (it does
+                    // so, so as never to run a stale command twice). This command never ran:
+                    // it goes again under a fresh number.
+                    ScriptState::Ready => {
+                        out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+                        self.phase = Phase::WaitReady(r);
+                        HostEvent::Busy
+                    }
                     ScriptState::Done => {
                         out.int_registers[p::IN_COMMAND] = Command::Idle.code();
                         self.set_phase(Phase::Release);
@@ -486,6 +501,53 @@ mod tests {
         assert_eq!(
             h.tick(&running(ScriptState::Busy, 0), &mut out),
             HostEvent::Aborted(AbortReason::Timeout)
+        );
+    }
+
+    #[test]
+    fn a_command_swallowed_by_a_program_restart_is_sent_again() {
+        let mut h = HostProtocol::new(0, 0);
+        let mut out = InputValues::default();
+        h.request(Request::Suction(true)).unwrap();
+        h.tick(&running(ScriptState::Ready, 0), &mut out);
+        assert_eq!(out.int_registers[p::IN_SEQUENCE], 1);
+        // The program restarted meanwhile: it read 1 as done and reports ready.
+        assert_eq!(
+            h.tick(&running(ScriptState::Ready, 1), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(out.int_registers[p::IN_COMMAND], 0);
+        // Sent again with a fresh number.
+        assert_eq!(
+            h.tick(&running(ScriptState::Ready, 1), &mut out),
+            HostEvent::Busy
+        );
+        assert_eq!(out.int_registers[p::IN_COMMAND], Command::Suction.code());
+        assert_eq!(out.int_registers[p::IN_SEQUENCE], 2);
+        assert_eq!(
+            h.tick(&running(ScriptState::Done, 2), &mut out),
+            HostEvent::Done
+        );
+    }
+
+    #[test]
+    fn a_restarted_host_keeps_its_timeout() {
+        let h = HostProtocol::new(7, 3);
+        let mut h = h.restart();
+        assert_eq!(h.sequence(), 7);
+        let mut out = InputValues::default();
+        h.request(Request::Suction(true)).unwrap();
+        let busy = running(ScriptState::Busy, 0);
+        let mut events = Vec::new();
+        for _ in 0..5 {
+            events.push(h.tick(&busy, &mut out));
+        }
+        assert_eq!(
+            events
+                .iter()
+                .position(|e| *e == HostEvent::Aborted(AbortReason::Timeout)),
+            Some(3),
+            "{events:?}"
         );
     }
 }

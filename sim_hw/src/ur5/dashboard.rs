@@ -76,6 +76,10 @@ pub fn respond(r: &mut Robot, polyscope: &str, line: &str) -> (String, bool) {
             }
             "Brake releasing".to_owned()
         }
+        "play" | "pause" if !r.remote_control => {
+            // e-Series in Local mode: the pendant has control.
+            format!("Failed to execute: {cmd} (the robot is in Local mode)")
+        }
         "play" => {
             let ready = r.robot_mode == robot_mode::RUNNING && r.safety_mode == safety_mode::NORMAL;
             if ready && r.loaded_program.is_some() {
@@ -121,7 +125,7 @@ pub fn respond(r: &mut Robot, polyscope: &str, line: &str) -> (String, bool) {
             None => "No program loaded".to_owned(),
         },
         "isProgramSaved" => format!("true {program}"),
-        "is in remote control" => "true".to_owned(),
+        "is in remote control" => r.remote_control.to_string(),
         "get operational mode" => "NONE".to_owned(),
         "PolyscopeVersion" => polyscope.to_owned(),
         "get serial number" => "20205500000".to_owned(),
@@ -131,7 +135,9 @@ pub fn respond(r: &mut Robot, polyscope: &str, line: &str) -> (String, bool) {
         _ => {
             if let Some(file) = cmd.strip_prefix("load ") {
                 let file = file.trim();
-                if file.ends_with(".urp") {
+                if !r.remote_control {
+                    format!("Failed to execute: load {file} (the robot is in Local mode)")
+                } else if file.ends_with(".urp") {
                     r.loaded_program = Some(file.to_owned());
                     format!("Loading program: {file}")
                 } else {

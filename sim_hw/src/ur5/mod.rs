@@ -370,6 +370,11 @@ impl SimHandle {
         });
     }
 
+    /// The pendant's mode switch (e-Series): Remote Control (`true`) or Local.
+    pub fn set_remote_control(&self, remote: bool) {
+        self.with_robot(|r| r.remote_control = remote);
+    }
+
     /// Cell hook: the photo-eye sees an item.
     pub fn set_photo_eye(&self, blocked: bool) {
         self.with_robot(|r| {

@@ -206,6 +206,9 @@ pub struct Robot {
     pub moves_ended: u64,
     /// Name shown by the dashboard (`load`, or the script's name).
     pub loaded_program: Option<String>,
+    /// e-Series: the teach pendant's Remote Control mode. In Local mode the controller
+    /// refuses scripts on its script ports and the dashboard's `play` and `load`.
+    pub remote_control: bool,
     pub motion: Option<Motion>,
     pub item_under_cup: bool,
     pub vacuum_lost: bool,
@@ -249,6 +252,7 @@ impl Robot {
             moves_started: 0,
             moves_ended: 0,
             loaded_program: None,
+            remote_control: true,
             motion: None,
             item_under_cup: false,
             vacuum_lost: false,
