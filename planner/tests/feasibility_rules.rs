@@ -218,3 +218,58 @@ fn mask_agrees_with_single_checks() {
         }
     }
 }
+
+/// The whole 10×10 floor at height 2 with `low` cells at height 1.
+fn floor_with_low(low: &[(usize, usize)]) -> Heightmap {
+    let mut h = Heightmap::new(D);
+    for x in 0..10 {
+        for y in 0..10 {
+            h.set(x, y, 2);
+        }
+    }
+    for &(x, y) in low {
+        h.set(x, y, 1);
+    }
+    h
+}
+
+const CORNERS: [(usize, usize); 4] = [(0, 0), (9, 0), (0, 9), (9, 9)];
+
+#[test]
+fn code_rule_r_above_095_alone_decides_when_the_corners_are_below_the_landing_height() {
+    // All four corners at 1, every other cell at 2: z0 = 2, corner_max = 1 ≠ z0, so the
+    // corner branches are off and r = 96/100 > 0.95 alone makes it stable (worked by hand).
+    let h = floor_with_low(&CORNERS);
+    let s = Support::measure(&h, 0, 0, 10, 10);
+    assert_eq!(
+        (s.z0, s.corner_max, s.corners_at_max, s.at_z0),
+        (2, 1, 4, 96)
+    );
+    assert!(Rule::Code.stable(&s));
+    // Two more low cells: r = 94/100, not > 0.95 → not stable.
+    let mut low = CORNERS.to_vec();
+    low.extend([(4, 4), (5, 5)]);
+    let s = Support::measure(&floor_with_low(&low), 0, 0, 10, 10);
+    assert_eq!(s.at_z0, 94);
+    assert!(!Rule::Code.stable(&s));
+    // r = 95/100 exactly is not > 0.95.
+    low.truncate(5);
+    let s = Support::measure(&floor_with_low(&low), 0, 0, 10, 10);
+    assert_eq!(s.at_z0, 95);
+    assert!(!Rule::Code.stable(&s));
+}
+
+#[test]
+fn paper_rule_r_above_095_alone_decides_with_fewer_than_three_corners_at_z0() {
+    // Two corners low: corners_at_z0 = 2, so only r > 0.95 can make it stable: 98/100 does.
+    let h = floor_with_low(&CORNERS[..2]);
+    let s = Support::measure(&h, 0, 0, 10, 10);
+    assert_eq!((s.corners_at_z0, s.at_z0), (2, 98));
+    assert!(Rule::Paper.stable(&s));
+    // Three corners and two interior cells low: r = 95/100, corners_at_z0 = 1 → not stable.
+    let mut low = CORNERS[..3].to_vec();
+    low.extend([(4, 4), (5, 5)]);
+    let s = Support::measure(&floor_with_low(&low), 0, 0, 10, 10);
+    assert_eq!((s.corners_at_z0, s.at_z0), (1, 95));
+    assert!(!Rule::Paper.stable(&s));
+}

@@ -1,5 +1,7 @@
-//! The deterministic heuristics on the released CUT-1 and CUT-2 test sets land within ±0.02 Uti
-//! of the reference figures of `BENCHMARKS.md`.
+//! The deterministic heuristics on the released CUT-1 and CUT-2 test sets land within ±0.001 Uti
+//! of the reference figures of `BENCHMARKS.md` (given to three decimals, so ±0.0005 of that is
+//! rounding; measured: at most 0.00053 off, DBL on CUT-1). The heuristics' own figures lie
+//! 0.002 and more apart on each set, so a policy swapped for another fails.
 //!
 //! The reference figures are means over the first 2000 sequences; on the first 200 alone the
 //! sampling error of a policy with Sta ≈ 0.17 is ≈ 0.012 (DBL on CUT-1 gives 0.588 there), so
@@ -35,9 +37,9 @@ fn check(file: &str, reference: &[(&str, f64)]) {
     seqs.truncate(2000);
     for &(name, want) in reference {
         let got = uti(name, &seqs);
-        eprintln!("{file} {name}: {got:.3} (reference {want:.3})");
+        eprintln!("{file} {name}: {got:.5} (reference {want:.3})");
         assert!(
-            (got - want).abs() <= 0.02,
+            (got - want).abs() <= 0.001,
             "{file} {name}: {got:.3} vs reference {want:.3}"
         );
     }
