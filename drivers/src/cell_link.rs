@@ -11,7 +11,7 @@ use crate::rtde::{
     ClientConfig, InputRecipe, InputValues, RobotState, RtdeClient, RtdeError, HOST_INPUT_RECIPE,
     ROBOT_STATE_RECIPE,
 };
-use crate::urscript::{HostEvent, HostProtocol, Request};
+use crate::urscript::{send_program, HostEvent, HostProtocol, ProgramParams, Request};
 
 /// A UR robot as the control loop sees it.
 pub struct UrLink {
@@ -28,7 +28,17 @@ pub struct UrLink {
     /// Packets known not to come (lockstep simulation of a stall).
     skip: u64,
     pub reconnects: u32,
+    /// Where our program is sent again when a reconnect finds it stopped.
+    program: Option<(SocketAddr, ProgramParams)>,
+    /// A reconnect happened and the program has not been seen playing since.
+    resend: bool,
+    /// Times the program was sent again.
+    pub resends: u32,
 }
+
+/// Safety status bits that mean a safety stop of some kind.
+const SAFETY_STOP_BITS: u32 =
+    (1 << 2) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 10);
 
 fn open(
     addr: SocketAddr,
@@ -76,7 +86,46 @@ impl UrLink {
             conveyor: false,
             skip: 0,
             reconnects: 0,
+            program: None,
+            resend: false,
+            resends: 0,
         })
+    }
+
+    /// After a lost connection the robot's heartbeat watchdog has stopped our program, and
+    /// dashboard `play` would play the loaded `.urp`, not our script: with this, a reconnect
+    /// that finds the program stopped (robot running, no safety stop) sends it again to the
+    /// script port at `script` (blocking, like the reconnect itself, while the cell is in its
+    /// safe stop).
+    pub fn resend_program_to(mut self, script: SocketAddr, params: ProgramParams) -> Self {
+        self.program = Some((script, params));
+        self
+    }
+
+    fn resend_if_stopped(&mut self) {
+        let s = &self.state;
+        if s.runtime_state == 2 {
+            self.resend = false;
+            return;
+        }
+        let ready = s.robot_mode == 7 && s.safety_status_bits & SAFETY_STOP_BITS == 0;
+        let Some((addr, params)) = self.program.as_ref() else {
+            self.resend = false;
+            return;
+        };
+        if !ready || s.runtime_state != 1 {
+            return;
+        }
+        // One try per reconnect: a failure is logged and the cell stays in its safe stop.
+        self.resend = false;
+        match send_program(*addr, params, std::time::Duration::from_millis(500)) {
+            Ok(()) => {
+                self.resends += 1;
+                self.host = self.host.restart();
+                log::info!("program {} sent again after a reconnect", params.name);
+            }
+            Err(e) => log::warn!("sending the program again after a reconnect: {e}"),
+        }
     }
 
     /// The last robot state received.
@@ -114,6 +163,7 @@ impl RobotLink for UrLink {
                 Ok(c) => {
                     self.client = Some(c);
                     self.reconnects += 1;
+                    self.resend = self.program.is_some();
                     // A new connection: the sequence and the move timeout carry on.
                     self.host = self.host.restart();
                 }
@@ -126,7 +176,12 @@ impl RobotLink for UrLink {
             self.skip -= 1;
         } else if let Some((c, _)) = self.client.as_mut() {
             match c.receive_state(&mut self.state) {
-                Ok(()) => out.fresh = true,
+                Ok(()) => {
+                    out.fresh = true;
+                    if self.resend {
+                        self.resend_if_stopped();
+                    }
+                }
                 Err(RtdeError::Timeout) => {}
                 Err(e) => {
                     log::warn!("RTDE link lost: {e}");

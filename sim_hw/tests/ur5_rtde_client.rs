@@ -595,3 +595,46 @@ fn a_cb3_is_not_asked_for_500_hz_and_the_error_says_so() {
     assert!(e.to_string().contains("125 Hz"), "{e}");
     UrLink::connect(h.rtde_addr(), ClientConfig::default(), 125.0, 0).expect("125 Hz is served");
 }
+
+#[test]
+fn after_a_watchdog_stop_a_reconnecting_link_sends_the_program_again() {
+    use controller::hw::RobotLink;
+    use controller::io::{Outputs, RobotInputs};
+    use drivers::cell_link::UrLink;
+
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let params = ProgramParams::default();
+    send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
+    assert!(program_after_send(&h).0);
+    let mut link = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
+        .unwrap()
+        .resend_program_to(h.script_addr(), params);
+    let mut inputs = RobotInputs::default();
+    let out = Outputs::none();
+    let mut tick = 0;
+    let mut cycle = |link: &mut UrLink, n: u32| {
+        for _ in 0..n {
+            link.read_state(tick, &mut inputs);
+            link.write_command(&out);
+            tick += 1;
+        }
+    };
+    cycle(&mut link, 20);
+    assert!(h.state().program_running);
+    assert_eq!(link.resends, 0, "nothing to resend while the program plays");
+    // The network drops; the heartbeat watchdog stops the program meanwhile.
+    h.drop_rtde_connections();
+    h.with_robot(|r| r.stop_program());
+    let mut running = false;
+    for _ in 0..400 {
+        cycle(&mut link, 1);
+        std::thread::sleep(Duration::from_millis(2));
+        if h.state().program_running {
+            running = true;
+            break;
+        }
+    }
+    assert!(link.reconnects >= 1);
+    assert_eq!(link.resends, 1);
+    assert!(running, "the program runs again");
+}

@@ -121,7 +121,9 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
             1.0 / period_s,
             move_timeout,
         )
-        .with_context(|| format!("RTDE {host}:{rtde_port}"))?;
+        .with_context(|| format!("RTDE {host}:{rtde_port}"))?
+        // After a lost link the heartbeat watchdog has stopped the program: send it again.
+        .resend_program_to(SocketAddr::new(host, script_port), ProgramParams::default());
         // e-Series refuses scripts from the network in Local mode, silently for the sender.
         let dash = SocketAddr::new(host, dashboard_port);
         match drivers::dashboard::DashboardClient::connect(dash, Duration::from_secs(2))
