@@ -151,9 +151,8 @@ impl SimCell {
     /// Starts the simulated UR5 (lockstep, e-Series 500 Hz, powered), connects, starts the
     /// program.
     pub fn start(cfg: SimCellConfig, move_timeout_ticks: u32) -> Result<SimCell, SimCellError> {
-        let mut limits = crate::ur5::Limits::default();
-        // The table is 0.3 m below the robot's base.
-        limits.tcp_min[2] = -0.35;
+        // The default limits have the table 0.3 m below the robot's base.
+        let limits = crate::ur5::Limits::default();
         let sim = spawn(SimConfig {
             clock: Clock::Lockstep,
             model: ControllerModel::ESeries,

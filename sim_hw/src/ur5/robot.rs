@@ -115,7 +115,10 @@ impl Default for Limits {
         Limits {
             joint_min: [-two_pi; 6],
             joint_max: [two_pi; 6],
-            tcp_min: [-0.9, -0.9, -0.05],
+            // The cell's table is 0.3 m below the robot's base: the tool may reach 0.35 m below
+            // it (the deployed geometry, `deploy/cell.toml`, goes down to -0.10 m). A floor at
+            // -0.05 m refused the real cell's buffer and bin targets on `cell sim-ur5`.
+            tcp_min: [-0.9, -0.9, -0.35],
             tcp_max: [0.9, 0.9, 1.0],
             max_joint_speed: std::f64::consts::PI,
             max_joint_accel: 15.0,
@@ -1015,6 +1018,20 @@ mod tests {
             .as_deref()
             .unwrap_or("")
             .contains("`nothing`"));
+    }
+
+    #[test]
+    fn the_deployed_cells_lowest_targets_are_within_the_default_limits() {
+        // deploy/cell.toml: bin and buffer zones reach z = -0.10 m, tool pointing down.
+        let r = Robot::new(HOME, Limits::default(), true);
+        for p in [[0.5, 0.0, -0.10], [0.35, 0.40, -0.10], [-0.10, 0.55, -0.05]] {
+            let pose = [p[0], p[1], p[2], std::f64::consts::PI, 0.0, 0.0];
+            let q = inverse_nearest(&from_pose_vector(&pose), &HOME).expect("reachable");
+            assert!(r.target_in_limits(&q), "{p:?}");
+        }
+        let below = [0.5, 0.0, -0.40, std::f64::consts::PI, 0.0, 0.0];
+        let q = inverse_nearest(&from_pose_vector(&below), &HOME).expect("reachable");
+        assert!(!r.target_in_limits(&q), "below the table");
     }
 
     #[test]
