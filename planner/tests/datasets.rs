@@ -129,7 +129,11 @@ fn loader_reads_the_format_and_rejects_bad_lines_with_position() {
 #[test]
 fn released_files_load_when_present() {
     let Some(dir) = dataset::shared_datasets_dir() else {
-        eprintln!("skipped: ../shared/datasets not found");
+        assert!(
+            std::env::var_os("CI").is_none() && std::env::var_os("CELL_REQUIRE_ORACLES").is_none(),
+            "../shared/datasets is required under CI and scripts/test.sh"
+        );
+        eprintln!("SKIPPED: ../shared/datasets not found");
         return;
     };
     for f in ["cut1.txt", "cut2.txt", "rs.txt"] {

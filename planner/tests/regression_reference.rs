@@ -27,10 +27,10 @@ fn uti(name: &str, seqs: &[Sequence]) -> f64 {
 fn check(file: &str, reference: &[(&str, f64)]) {
     let Some(dir) = dataset::shared_datasets_dir() else {
         assert!(
-            std::env::var_os("CI").is_none(),
-            "../shared/datasets is required in CI"
+            std::env::var_os("CI").is_none() && std::env::var_os("CELL_REQUIRE_ORACLES").is_none(),
+            "../shared/datasets is required under CI and scripts/test.sh"
         );
-        eprintln!("skipped: ../shared/datasets not found");
+        eprintln!("SKIPPED: ../shared/datasets not found");
         return;
     };
     let mut seqs = dataset::load(&dir.join(file), BinDims::STANDARD, false).expect("loads");

@@ -11,6 +11,9 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 if [ "${CELL_SKIP_REALSENSE:-0}" = 1 ]; then
   echo "realsense: skipped (CELL_SKIP_REALSENSE=1)"
+  if [ -n "${CELL_SKIP_LOG:-}" ]; then
+    echo "realsense .bag test: CELL_SKIP_REALSENSE=1" >>"$CELL_SKIP_LOG"
+  fi
   exit 0
 fi
 VENV="${CELL_VENV:-$HOME/.cache/cell-venv}"
@@ -21,6 +24,10 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/cell-target}"
 # loudly and skip it rather than fail the suite for an environment problem.
 skip() {
   echo "realsense: WARNING: $1; the realsense feature test is SKIPPED" >&2
+  # Counted in the test command's closing summary (scripts/test.sh).
+  if [ -n "${CELL_SKIP_LOG:-}" ]; then
+    echo "realsense .bag test (scripts/setup.d/30-realsense.sh): $1" >>"$CELL_SKIP_LOG"
+  fi
   exit 0
 }
 if [ ! -x "$VENV/bin/python" ]; then
@@ -90,12 +97,16 @@ fi
 cargo test -p cell --features realsense --test realsense_bag --no-run
 # The test has been seen to hang inside librealsense on this stand-in (threads parked on a
 # futex, no CPU, for minutes); bound it so CI cannot hang. A timeout is reported
-# loudly and not counted; a failed assertion still fails the run.
+# loudly and counted as a skipped check in the closing summary; a failed assertion still
+# fails the run.
 rc=0
 LD_PRELOAD="$LIBPYTHON" timeout --kill-after=10 "${CELL_RS_TEST_TIMEOUT:-240}" \
   cargo test -p cell --features realsense --test realsense_bag || rc=$?
 if [ "$rc" = 124 ] || [ "$rc" = 137 ]; then
-  echo "WARNING: realsense .bag test timed out after ${CELL_RS_TEST_TIMEOUT:-240}s (librealsense playback hang); not counted"
+  echo "WARNING: realsense .bag test timed out after ${CELL_RS_TEST_TIMEOUT:-240}s (librealsense playback hang); SKIPPED"
+  if [ -n "${CELL_SKIP_LOG:-}" ]; then
+    echo "realsense .bag test: timed out after ${CELL_RS_TEST_TIMEOUT:-240}s inside librealsense" >>"$CELL_SKIP_LOG"
+  fi
   exit 0
 fi
 exit "$rc"
