@@ -133,6 +133,33 @@ fn a_value_made_by_cell_value_plays_in_eval() {
     );
     assert!(ok, "{err}");
     assert!(table.contains("pun-search"), "{table}");
+    // The file changes play: the same sequences with and without it (and with it weighted
+    // higher) pack differently.
+    let figures = |extra: &[&str]| {
+        let (ok, out, err) = eval(
+            &[
+                &common[..],
+                &["--dataset", "data2", "--generated", "--json"],
+                extra,
+            ]
+            .concat(),
+            "1",
+        );
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON line");
+        (
+            v["uti"].as_f64().expect("uti"),
+            v["unpacks"].clone(),
+            v["num"].clone(),
+        )
+    };
+    let with = figures(&["--value", v]);
+    let without = figures(&["--no-value"]);
+    let heavier = figures(&["--value", v, "--value-weight", "30"]);
+    assert!(
+        with != without || heavier != without,
+        "the value file changes nothing: {with:?} / {without:?} / {heavier:?}"
+    );
     let (ok, _, err) = eval(
         &[&common[..], &["--dataset", "data3", "--value", v]].concat(),
         "1",
