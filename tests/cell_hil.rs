@@ -129,11 +129,22 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
             .spawn()
             .unwrap(),
     );
-    // Let it pick and place for a while (simulated UR5 in real time).
+    // Let it pick and place (simulated UR5 in real time) until the cycle log, as far as it is
+    // written, shows two moves commanded.
     let log = d.join("cycle.log");
     let started = Instant::now();
-    std::thread::sleep(Duration::from_secs(8));
-    assert!(cell.0.try_wait().unwrap().is_none(), "still running");
+    let seen_cycles = loop {
+        assert!(cell.0.try_wait().unwrap().is_none(), "still running");
+        let (moves, cycles) = logged(&log);
+        if moves >= 2 {
+            break cycles;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(40),
+            "no two moves within 40 s ({moves} logged)"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
     assert_eq!(
         dashboard(ports[1], "programState")
             .split_whitespace()
@@ -162,10 +173,8 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut stderr).unwrap();
     println!("{stdout}");
     assert!(status.success(), "exit {status:?}\n{stdout}\n{stderr}");
-    assert!(
-        stdout.contains("stopped (shutdown)") || stdout.contains("stopped ("),
-        "{stdout}"
-    );
+    // SIGTERM is the operator's stop: the run ends through the shutdown interlock, nothing else.
+    assert!(stdout.contains("cell: stopped (shutdown), "), "{stdout}");
     // The robot program is stopped.
     let state = dashboard(ports[1], "programState");
     assert!(state.starts_with("STOPPED"), "{state}");
@@ -173,7 +182,7 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     let bytes = std::fs::read(&log).unwrap();
     let outcome = controller::replay::replay(std::io::Cursor::new(&bytes)).unwrap();
     assert!(
-        matches!(outcome, controller::replay::ReplayOutcome::Identical { cycles } if cycles > 1000),
+        matches!(outcome, controller::replay::ReplayOutcome::Identical { cycles } if cycles >= seen_cycles),
         "{outcome:?}"
     );
     let mut r = controller::record::LogReader::open(std::io::Cursor::new(&bytes)).unwrap();
@@ -192,6 +201,25 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
         last.out_flags & (1 << 3) != 0,
         "the last cycle asks the program to stop"
     );
+}
+
+/// Move commands and cycles in the cycle log's records written so far (a partly written log
+/// reads up to its last whole record).
+fn logged(log: &std::path::Path) -> (u32, u64) {
+    let Ok(bytes) = std::fs::read(log) else {
+        return (0, 0);
+    };
+    let Ok(mut r) = controller::record::LogReader::open(std::io::Cursor::new(&bytes)) else {
+        return (0, 0);
+    };
+    let (mut moves, mut cycles) = (0, 0);
+    while let Ok(Some(rec)) = r.next_record() {
+        if let controller::record::LogRecord::Cycle(c) = rec {
+            moves += (c.command == 1) as u32;
+            cycles += 1;
+        }
+    }
+    (moves, cycles)
 }
 
 /// `cell run --config cfg` fails; its error output.
