@@ -366,7 +366,10 @@ impl Agent for MaskedRandom {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    // The discrete parameters span 6 buffers × 2 × 3 rules × 4 kinds × 2 × 3 depths × 3 swaps =
+    // 2592 combinations: 2048 cases (about a second) reach most of them, each with its own
+    // sequence; 48 reached one in fifty.
+    #![proptest_config(ProptestConfig::with_cases(2048))]
 
     #[test]
     fn random_episodes_keep_every_invariant(seed in 0u64..100_000, buffer in 0usize..6, masks: bool, rule_i in 0usize..3, kind_i in 0usize..4, stuck: bool, depth in 1u8..4, swap in 0u8..3) {
