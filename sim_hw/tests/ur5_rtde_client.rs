@@ -345,7 +345,7 @@ fn target_outside_limits_protective_stops_and_reports_error() {
     let mut host = HostProtocol::new(0, 0);
     start_program(&h, &mut s, &mut host);
     let mut pose = s.state.actual_tcp_pose;
-    pose[2] = -0.3; // below the table
+    pose[2] = -0.45; // below the table (the tool floor is 0.35 m below the base)
     host.request(Request::MoveL {
         pose,
         v: 0.2,
