@@ -11,7 +11,11 @@ use crate::rtde::{
     ClientConfig, InputRecipe, InputValues, RobotState, RtdeClient, RtdeError, HOST_INPUT_RECIPE,
     ROBOT_STATE_RECIPE,
 };
+use crate::urscript::host::{ROBOT_MODE_RUNNING, RUNTIME_PLAYING, STOP_BITS};
 use crate::urscript::{send_program, HostEvent, HostProtocol, ProgramParams, Request};
+
+/// `runtime_state` of a program that is not running (neither playing nor paused).
+const RUNTIME_STOPPED: u32 = 1;
 
 /// A UR robot as the control loop sees it.
 pub struct UrLink {
@@ -35,10 +39,6 @@ pub struct UrLink {
     /// Times the program was sent again.
     pub resends: u32,
 }
-
-/// Safety status bits that mean a safety stop of some kind.
-const SAFETY_STOP_BITS: u32 =
-    (1 << 2) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 10);
 
 fn open(
     addr: SocketAddr,
@@ -104,16 +104,17 @@ impl UrLink {
 
     fn resend_if_stopped(&mut self) {
         let s = &self.state;
-        if s.runtime_state == 2 {
+        if s.runtime_state == RUNTIME_PLAYING {
             self.resend = false;
             return;
         }
-        let ready = s.robot_mode == 7 && s.safety_status_bits & SAFETY_STOP_BITS == 0;
+        let ready = s.robot_mode == ROBOT_MODE_RUNNING && s.safety_status_bits & STOP_BITS == 0;
         let Some((addr, params)) = self.program.as_ref() else {
             self.resend = false;
             return;
         };
-        if !ready || s.runtime_state != 1 {
+        // Stopped, not paused: a paused program resumes with `play`.
+        if !ready || s.runtime_state != RUNTIME_STOPPED {
             return;
         }
         // One try per reconnect: a failure is logged and the cell stays in its safe stop.

@@ -18,11 +18,11 @@ use super::protocol::{self as p, Command, ScriptState};
 
 /// Safety status bits that mean the robot is stopped by safety (protective, safeguard,
 /// emergency, violation, fault, stopped due to safety).
-const STOP_BITS: u32 =
+pub(crate) const STOP_BITS: u32 =
     (1 << 2) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 10);
 const PROTECTIVE_BIT: u32 = 1 << 2;
-const ROBOT_MODE_RUNNING: i32 = 7;
-const RUNTIME_PLAYING: u32 = 2;
+pub(crate) const ROBOT_MODE_RUNNING: i32 = 7;
+pub(crate) const RUNTIME_PLAYING: u32 = 2;
 
 /// A command for the program.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -546,8 +546,7 @@ impl Robot {
                     Ok((q, done)) => {
                         self.q = q;
                         if done {
-                            self.current_move = None;
-                            self.moves_ended = self.moves_started;
+                            self.end_move();
                         } else {
                             self.motion = Some(m);
                         }
