@@ -122,6 +122,22 @@ fn onnxruntime_agrees_with_tract() {
     let calib = Calibration::from_states(&net, &obs);
     let w = compare(&py, &export_int8(&net, &calib), &obs, ol, 0.05);
     eprintln!("int8: largest difference {w:.2e}");
+    // The same with the cell convolution (an integer ConvInteger per layer in the int8 file).
+    let mut ccfg = tc.net_config();
+    ccfg.conv = Some(planner::pun::net::CellConv {
+        channels: 8,
+        l: env_cfg.dims.l as usize,
+        w: env_cfg.dims.w as usize,
+    });
+    let mut cnet = Net::new(ccfg, 23);
+    for v in cnet.params.iter_mut() {
+        *v *= 1.5;
+    }
+    let w = compare(&py, &export_f32(&cnet), &obs, ol, 1e-4);
+    eprintln!("conv f32: largest difference {w:.2e}");
+    let ccalib = Calibration::from_states(&cnet, &obs);
+    let w = compare(&py, &export_int8(&cnet, &ccalib), &obs, ol, 0.05);
+    eprintln!("conv int8: largest difference {w:.2e}");
     // The shipped models, on the same states (every shipped model takes B = 12 observations).
     let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
     let mut shipped = 0;

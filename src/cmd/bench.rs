@@ -9,7 +9,7 @@ use planner::dataset::DatasetKind;
 use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, PackUnpackEnv};
 use planner::pun::agent::PunAgent;
-use planner::pun::infer::TractNet;
+use planner::pun::infer::{Int8Path, TractNet};
 use sim_hw::cell::session::SimSession;
 
 #[derive(Args, Debug)]
@@ -146,6 +146,10 @@ fn embedded(name: &str) -> anyhow::Result<&'static [u8]> {
 fn kernels(net: &TractNet) -> String {
     let mut ks: Vec<String> = Vec::new();
     for n in net.model().nodes() {
+        let op = n.op().name().to_string();
+        if op.starts_with("PunQ") && !ks.contains(&op) {
+            ks.push(op);
+        }
         if let Some(info) = n
             .op()
             .info()
@@ -182,24 +186,49 @@ fn net_bench(args: &BenchArgs) -> anyhow::Result<()> {
         let int8_bytes = embedded(&format!("pun-{}-int8", kind.name()))?;
         let mut f = TractNet::from_bytes(f32_bytes).map_err(|e| anyhow!("{e}"))?;
         let mut q = TractNet::from_bytes(int8_bytes).map_err(|e| anyhow!("{e}"))?;
+        let mut qt =
+            TractNet::from_bytes_with(int8_bytes, Int8Path::Tract).map_err(|e| anyhow!("{e}"))?;
         let (obs, envs) = observations(kind, f32_bytes, 400)?;
         anyhow::ensure!(!obs.is_empty(), "no states to time");
-        // Warm both, then alternate so that the machine's noise falls on both alike.
-        for o in obs.iter().take(50) {
-            f.run(o).map_err(|e| anyhow!("{e}"))?;
-            q.run(o).map_err(|e| anyhow!("{e}"))?;
+        // The fused ops compute the file's own arithmetic: compare with tract's kernels.
+        let mut fused_vs_tract = 0.0f32;
+        for o in &obs {
+            let a = q.run(o).map_err(|e| anyhow!("{e}"))?.clone();
+            let b = qt.run(o).map_err(|e| anyhow!("{e}"))?;
+            for (x, y) in a
+                .pack_logits
+                .iter()
+                .chain(&a.unpack_logits)
+                .chain([&a.pack_value, &a.unpack_value])
+                .zip(
+                    b.pack_logits
+                        .iter()
+                        .chain(&b.unpack_logits)
+                        .chain([&b.pack_value, &b.unpack_value]),
+                )
+            {
+                fused_vs_tract = fused_vs_tract.max((x - y).abs());
+            }
         }
-        let (mut tf, mut tq) = (Vec::with_capacity(args.runs), Vec::with_capacity(args.runs));
+        // Warm all three, then alternate so that the machine's noise falls on all alike.
+        let mut nets = [&mut f, &mut qt, &mut q];
+        for o in obs.iter().take(50) {
+            for n in nets.iter_mut() {
+                n.run(o).map_err(|e| anyhow!("{e}"))?;
+            }
+        }
+        let mut times: [Vec<u64>; 3] = std::array::from_fn(|_| Vec::with_capacity(args.runs));
         for i in 0..args.runs {
             let o = &obs[i % obs.len()];
-            let s = Instant::now();
-            std::hint::black_box(f.run(o).map_err(|e| anyhow!("{e}"))?);
-            tf.push(s.elapsed().as_nanos() as u64);
-            let s = Instant::now();
-            std::hint::black_box(q.run(o).map_err(|e| anyhow!("{e}"))?);
-            tq.push(s.elapsed().as_nanos() as u64);
+            for (n, t) in nets.iter_mut().zip(times.iter_mut()) {
+                let s = Instant::now();
+                std::hint::black_box(n.run(o).map_err(|e| anyhow!("{e}"))?);
+                t.push(s.elapsed().as_nanos() as u64);
+            }
         }
+        let [mut tf, mut tt, mut tq] = times;
         let (f50, f99) = (percentile(&mut tf, 0.5), percentile(&mut tf, 0.99));
+        let (t50, t99) = (percentile(&mut tt, 0.5), percentile(&mut tt, 0.99));
         let (q50, q99) = (percentile(&mut tq, 0.5), percentile(&mut tq, 0.99));
         // Arg-max agreement of the whole agents (masks, branch choice) on the same states.
         let env_cfg = envs.first().map(|e| *e.config());
@@ -222,10 +251,12 @@ fn net_bench(args: &BenchArgs) -> anyhow::Result<()> {
             }
         }
         println!(
-            "{}: f32 p50 {f50:.1} µs p99 {f99:.1} µs [{}] | int8 p50 {q50:.1} µs p99 {q99:.1} µs [{}] | int8/f32 p50 {:.2} | file int8/f32 {:.2} | same action {}/{} | {} runs each, alternated",
+            "{}: f32 p50 {f50:.1} µs p99 {f99:.1} µs [{}] | int8 on tract's kernels p50 {t50:.1} µs p99 {t99:.1} µs [{}] | int8 fused p50 {q50:.1} µs p99 {q99:.1} µs [{}] | int8/f32 p50: tract's {:.2}, fused {:.2} | fused vs tract's int8: largest |difference| {fused_vs_tract:.2e} | file int8/f32 {:.2} | same action (fused int8, f32) {}/{} | {} runs each, alternated",
             kind.name(),
             kernels(&f),
+            kernels(&qt),
             kernels(&q),
+            t50 / f50,
             q50 / f50,
             int8_bytes.len() as f64 / f32_bytes.len() as f64,
             same,
@@ -233,7 +264,11 @@ fn net_bench(args: &BenchArgs) -> anyhow::Result<()> {
             args.runs,
         );
         if args.profile {
-            for (label, net) in [("f32", &mut f), ("int8", &mut q)] {
+            for (label, net) in [
+                ("f32", &mut f),
+                ("int8 (tract's kernels)", &mut qt),
+                ("int8 (fused)", &mut q),
+            ] {
                 let prof = net.profile(&obs[0], 500).map_err(|e| anyhow!("{e}"))?;
                 let total: u64 = prof.iter().map(|p| p.median_ns).sum();
                 println!(

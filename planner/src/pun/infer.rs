@@ -7,6 +7,16 @@ use tract_onnx::prelude::*;
 
 use super::net::NetConfig;
 use super::onnx;
+use super::qops;
+
+/// Which integer kernels an int8 model's products run on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Int8Path {
+    /// The fused u8 × i8 ops of [`qops`] in place of our export's int8 chains (the default).
+    Fused,
+    /// tract's own `MatMulInteger` / `ConvInteger` kernels (for the benchmark's comparison).
+    Tract,
+}
 
 /// Errors of loading or running a model file.
 #[derive(Debug, thiserror::Error)]
@@ -64,12 +74,19 @@ impl std::fmt::Debug for TractNet {
 impl TractNet {
     /// Loads, optimizes and plans an exported model.
     pub fn from_bytes(bytes: &[u8]) -> Result<TractNet, ModelError> {
+        TractNet::from_bytes_with(bytes, Int8Path::Fused)
+    }
+
+    /// Loads a model with the int8 products on `path` (f32 models are the same either way).
+    pub fn from_bytes_with(bytes: &[u8], path: Int8Path) -> Result<TractNet, ModelError> {
         let cfg = onnx::config_of(bytes).ok_or(ModelError::NoConfig)?;
-        let typed = optimized_model(bytes)?;
+        let typed = optimized_model_with(bytes, path)?;
         let quantized = typed.nodes().iter().any(|n| {
-            n.outputs
-                .iter()
-                .any(|o| o.fact.datum_type == i32::datum_type())
+            n.op_is::<qops::PunQDense>()
+                || n.op_is::<qops::PunQConv>()
+                || n.outputs
+                    .iter()
+                    .any(|o| o.fact.datum_type == i32::datum_type())
         });
         let plan = typed.into_runnable().map_err(tract_err)?;
         let state = TypedSimpleState::new(&plan).map_err(tract_err)?;
@@ -199,11 +216,26 @@ pub struct NodeTime {
     pub median_ns: u64,
 }
 
-/// The optimized typed model of ONNX bytes.
+/// The optimized typed model of ONNX bytes (int8 products on the fused ops).
 pub fn optimized_model(bytes: &[u8]) -> Result<TypedModel, ModelError> {
-    let mut r = bytes;
-    tract_onnx::onnx()
-        .model_for_read(&mut r)
+    optimized_model_with(bytes, Int8Path::Fused)
+}
+
+/// The optimized typed model of ONNX bytes, the int8 products on `path`.
+pub fn optimized_model_with(bytes: &[u8], path: Int8Path) -> Result<TypedModel, ModelError> {
+    let onnx = qops::onnx_with_qops();
+    let mut proto = onnx
+        .proto_model_for_read(&mut &bytes[..])
+        .map_err(tract_err)?;
+    if path == Int8Path::Fused {
+        if let Some(g) = proto.graph.as_mut() {
+            let fused = qops::fuse_int8(g);
+            if fused > 0 {
+                log::debug!("int8 model: {fused} layers on the fused u8×i8 ops");
+            }
+        }
+    }
+    onnx.model_for_proto_model(&proto)
         .and_then(|m| m.into_optimized())
         .map_err(tract_err)
 }

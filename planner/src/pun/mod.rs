@@ -6,6 +6,7 @@
 //! * [`train`]: A2C over the pack-and-unpack MDP ([`crate::mdp`]); [`checkpoint`], [`curve`].
 //! * [`onnx`]: export of one file holding both branches, in f32 and int8.
 //! * [`infer`]: tract inference with one optimized plan and one reusable state.
+//! * [`qops`]: fused int8 dense and convolution ops for tract (the int8 files' fast path).
 //! * [`agent`]: the decision rule, usable by `cell eval` and the controller's planner thread.
 //! * [`search`]: PUN with a one-step lookahead through its critic.
 //! * [`distill`]: expert iteration, the network trained on what the search decides.
@@ -19,6 +20,7 @@ pub mod loss;
 pub mod net;
 pub mod onnx;
 pub mod optim;
+pub mod qops;
 pub mod search;
 pub mod train;
 pub mod value;

@@ -270,6 +270,15 @@ impl Workspace {
     pub fn activations(&self, k: usize) -> &[f32] {
         &self.acts[k]
     }
+
+    /// Activations entering layer `k ≥ 1` of the cell convolution (the output of layer `k − 1`
+    /// after its ReLU, `[n·cells][c]`) in the last forward pass; empty without a convolution.
+    /// (Layer 0 reads the observation's first planes.)
+    pub fn conv_activations(&self, k: usize) -> &[f32] {
+        k.checked_sub(1)
+            .and_then(|j| self.conv_out.get(j))
+            .map_or(&[], |v| v.as_slice())
+    }
 }
 
 /// General matrix product `C = A·B + beta·C` with explicit strides, checked and safe.

@@ -39,7 +39,7 @@ use tract_onnx::pb::{
     TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
 };
 
-use super::net::{Dense, Net, NetConfig, Workspace, N_TRUNK};
+use super::net::{Dense, Net, NetConfig, Workspace, CONV_IN, CONV_LAYERS, N_TRUNK};
 
 /// Names of the graph's tensors (see the module documentation).
 pub const INPUT: &str = "obs";
@@ -49,10 +49,12 @@ const OPSET: i64 = 13;
 const IR_VERSION: i64 = 7;
 
 /// Per-layer activation scales for the int8 graph: the largest input value of each dense layer
-/// (five trunk layers, then the head) over the calibration states.
+/// (five trunk layers, then the head) over the calibration states, and of each layer of the cell
+/// convolution where there is one (its first layer reads the observation's first planes).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Calibration {
     pub max_input: [f32; N_TRUNK + 1],
+    pub conv_max_input: [f32; CONV_LAYERS + 1],
 }
 
 impl Calibration {
@@ -62,6 +64,8 @@ impl Calibration {
         let n = states.len() / net.cfg.obs_len.max(1);
         let mut ws = Workspace::new();
         let mut max_input = [0.0f32; N_TRUNK + 1];
+        let mut conv_max_input = [0.0f32; CONV_LAYERS + 1];
+        let planes = net.cfg.conv.map_or(0, |c| CONV_IN * c.cells());
         for chunk in states.chunks(256 * net.cfg.obs_len) {
             let rows = chunk.len() / net.cfg.obs_len;
             net.forward(chunk, rows, &mut ws);
@@ -70,16 +74,31 @@ impl Calibration {
                     *m = m.max(v);
                 }
             }
+            for row in chunk.chunks_exact(net.cfg.obs_len) {
+                for &v in &row[..planes] {
+                    conv_max_input[0] = conv_max_input[0].max(v);
+                }
+            }
+            for (k, m) in conv_max_input.iter_mut().enumerate().skip(1) {
+                for &v in ws.conv_activations(k) {
+                    *m = m.max(v);
+                }
+            }
         }
         if n == 0 {
             max_input = [1.0; N_TRUNK + 1];
+            conv_max_input = [1.0; CONV_LAYERS + 1];
         }
-        for m in &mut max_input {
-            if *m <= 0.0 {
+        for m in max_input.iter_mut().chain(conv_max_input.iter_mut()) {
+            // A layer whose input never left zero, or a NaN in the states: scale 1/255.
+            if !(*m > 0.0 && m.is_finite()) {
                 *m = 1.0;
             }
         }
-        Calibration { max_input }
+        Calibration {
+            max_input,
+            conv_max_input,
+        }
     }
 }
 
@@ -154,7 +173,7 @@ fn reshape(g: &mut GraphProto, name: &str, input: &str, shape: &[i64]) {
 /// The cell convolution ([`crate::pun::net::CellConv`]) in f32: nodes from `obs` to two
 /// tensors, the pack term `[1, pack_actions]` and the unpack term `[1, unpack_actions]`, which
 /// are added to the dense heads' logits. A network without the conv is left as it is.
-fn add_cell_conv(net: &Net, g: &mut GraphProto) {
+fn add_cell_conv(net: &Net, g: &mut GraphProto, calib: Option<&Calibration>) {
     let (Some(conv), Some(layers)) = (net.cfg.conv, net.cfg.conv_layers()) else {
         return;
     };
@@ -180,34 +199,82 @@ fn add_cell_conv(net: &Net, g: &mut GraphProto) {
         } else {
             (d.inputs / 9, d.outputs, 3)
         };
-        // Our rows are im2col columns `ci·9 + ky·3 + kx` (or `ci` for the 1×1); ONNX wants
-        // `[c_out][c_in][ky][kx]`.
         let per = d.inputs;
-        let mut w = vec![0.0f32; c_out * per];
-        for co in 0..c_out {
-            for r in 0..per {
-                w[co * per + r] = net.params[d.w + r * c_out + co];
-            }
-        }
         let (wn, bn, out) = (
             format!("conv{k}.w"),
             format!("conv{k}.b"),
             format!("conv{k}.y"),
         );
-        g.initializer
-            .push(tensor_f32(&wn, &[c_out, c_in, ksize, ksize], &w));
-        g.initializer
-            .push(tensor_f32(&bn, &[c_out], &net.params[d.b..d.b + d.outputs]));
-        let mut c = node(
-            "Conv",
-            &out,
-            &[input.as_str(), wn.as_str(), bn.as_str()],
-            &out,
-        );
-        let pad = if last { 0 } else { 1 };
-        c.attribute
-            .push(ints("kernel_shape", &[ksize as i64, ksize as i64]));
-        c.attribute.push(ints("pads", &[pad, pad, pad, pad]));
+        let bias = &net.params[d.b..d.b + d.outputs];
+        let dims = [c_out, c_in, ksize, ksize];
+        let c = if let Some(calib) = calib {
+            // int8: u8 input (scale from the calibration), 7-bit weights per output channel,
+            // an integer convolution, then the same dequantize, bias and ReLU as a dense layer.
+            let sx = calib.conv_max_input[k] / 255.0;
+            let (wq, sw) = quantize_columns(&net.params[d.w..], per, c_out);
+            let mut wo = vec![0i8; c_out * per];
+            for co in 0..c_out {
+                for r in 0..per {
+                    wo[co * per + r] = wq[r * c_out + co];
+                }
+            }
+            let (sn, xq) = (format!("conv{k}.x.scale"), format!("conv{k}.x.q"));
+            g.initializer.push(tensor_f32(&sn, &[], &[sx]));
+            g.node.push(node(
+                "QuantizeLinear",
+                &xq,
+                &[input.as_str(), sn.as_str(), "zp_u8"],
+                &xq,
+            ));
+            g.initializer.push(tensor_i8(&wn, &dims, &wo));
+            let deq: Vec<f32> = sw.iter().map(|s| s * sx).collect();
+            let dn = format!("conv{k}.dq");
+            g.initializer.push(tensor_f32(&dn, &[c_out, 1, 1], &deq));
+            g.initializer.push(tensor_f32(&bn, &[c_out, 1, 1], bias));
+            let (ci, cast, scaled) = (
+                format!("conv{k}.ci"),
+                format!("conv{k}.f"),
+                format!("conv{k}.s"),
+            );
+            let mut cv = node("ConvInteger", &ci, &[&xq, &wn, "zp_u8", "zp_i8"], &ci);
+            let mut cn = node("Cast", &cast, &[ci.as_str()], &cast);
+            cn.attribute.push(AttributeProto {
+                name: "to".into(),
+                r#type: AttributeType::Int as i32,
+                i: DataType::Float as i64,
+                ..Default::default()
+            });
+            cv.attribute
+                .push(ints("kernel_shape", &[ksize as i64, ksize as i64]));
+            let pad = if last { 0 } else { 1 };
+            cv.attribute.push(ints("pads", &[pad, pad, pad, pad]));
+            g.node.push(cv);
+            g.node.push(cn);
+            g.node.push(node("Mul", &scaled, &[&cast, &dn], &scaled));
+            node("Add", &out, &[&scaled, &bn], &out)
+        } else {
+            // Our rows are im2col columns `ci·9 + ky·3 + kx` (or `ci` for the 1×1); ONNX wants
+            // `[c_out][c_in][ky][kx]`.
+            let mut w = vec![0.0f32; c_out * per];
+            for co in 0..c_out {
+                for r in 0..per {
+                    w[co * per + r] = net.params[d.w + r * c_out + co];
+                }
+            }
+            g.initializer.push(tensor_f32(&wn, &dims, &w));
+            g.initializer.push(tensor_f32(&bn, &[c_out], bias));
+            let mut c = node(
+                "Conv",
+                &out,
+                &[input.as_str(), wn.as_str(), bn.as_str()],
+                &out,
+            );
+            let pad = if last { 0 } else { 1 };
+            c.attribute
+                .push(ints("kernel_shape", &[ksize as i64, ksize as i64]));
+            c.attribute.push(ints("pads", &[pad, pad, pad, pad]));
+            c
+        };
         g.node.push(c);
         input = out;
         if !last {
@@ -406,7 +473,7 @@ pub fn export_f32(net: &Net) -> Vec<u8> {
             ));
         }
     }
-    add_cell_conv(net, &mut g);
+    add_cell_conv(net, &mut g, None);
     (g.input, g.output) = io(&net.cfg);
     model(&net.cfg, g, "f32").encode_to_vec()
 }
@@ -508,8 +575,8 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
             ));
         }
     }
-    // The cell convolution, where there is one, stays in f32.
-    add_cell_conv(net, &mut g);
+    // The cell convolution, where there is one, in int8 too.
+    add_cell_conv(net, &mut g, Some(calib));
     (g.input, g.output) = io(&net.cfg);
     model(&net.cfg, g, "int8").encode_to_vec()
 }
