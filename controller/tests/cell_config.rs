@@ -37,9 +37,16 @@ fn bad_fields_are_named() {
 /// config file's directory.
 #[test]
 fn the_planner_policy_may_be_pun_with_a_model() {
+    // The example runs the embedded int8 network.
+    let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
+    assert!(c.planner.quantized);
+    assert_eq!(
+        c.model_path(std::path::Path::new("/etc/cell/cell.toml")),
+        None
+    );
     let pun = EXAMPLE.replacen(
         "policy = \"pun\"",
-        "policy = \"pun\"\nmodel = \"models/pun-data1-int8.onnx\"\nquantized = true",
+        "policy = \"pun\"\nmodel = \"models/pun-data1-int8.onnx\"",
         1,
     );
     let c = CellConfig::from_toml_str(&pun, "cell.toml").unwrap();
@@ -57,6 +64,8 @@ fn the_planner_policy_may_be_pun_with_a_model() {
         "policy = \"first-fit\"\nmodel = \"m.onnx\""
     )
     .contains("`planner.model`"));
+    // `quantized` names PUN's int8 model: with a heuristic it is a mistake, said so.
+    assert!(error_of("policy = \"pun\"", "policy = \"floor\"").contains("`planner.model`"));
 }
 
 #[test]
