@@ -233,10 +233,12 @@ fn movej_and_movel_through_our_program_reach_their_targets() {
     while host.is_busy() {
         s.cycle(&mut host);
     }
-    host.request(Request::Suction(true)).unwrap();
+    // The suction valve is the host's RTDE standard digital output (its one writer).
+    drivers::io::set_output(&mut s.values, drivers::io::SUCTION_OUTPUT, true);
     h.set_item_under_cup(true);
-    assert_eq!(s.run(&mut host, 1000).0, HostEvent::Done);
-    s.cycle(&mut host);
+    for _ in 0..5 {
+        s.cycle(&mut host);
+    }
     assert!(s.state.digital_output(0), "suction output on");
     assert!(
         s.state.digital_input(0),
@@ -334,7 +336,7 @@ fn stop_mid_move_decelerates_the_arm_short_of_the_target() {
     while host.is_busy() {
         s.cycle(&mut host);
     }
-    host.request(Request::Suction(true)).unwrap();
+    host.request(Request::Stop { a: 1.0 }).unwrap();
     assert_eq!(s.run(&mut host, 100).0, HostEvent::Done);
 }
 

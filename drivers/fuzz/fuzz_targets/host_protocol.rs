@@ -48,7 +48,7 @@ fuzz_target!(|data: &[u8]| {
                 });
             }
             2 => {
-                let _ = host.request(Request::Suction(x > 0.0));
+                let _ = host.request(Request::MoveJ { q: [x; 6], v: 0.5, a: 1.0 });
             }
             3 => {
                 let _ = host.request(Request::Stop { a: x });

@@ -35,8 +35,6 @@ pub enum Request {
     /// linear one). A value that is not a positive number is sent as [`DEFAULT_STOP_DECEL`]:
     /// a stop always decelerates.
     Stop { a: f64 },
-    /// Suction on or off.
-    Suction(bool),
 }
 
 impl Request {
@@ -45,7 +43,6 @@ impl Request {
             Request::MoveJ { .. } => Command::MoveJ,
             Request::MoveL { .. } => Command::MoveL,
             Request::Stop { .. } => Command::Stop,
-            Request::Suction(_) => Command::Suction,
         }
     }
 
@@ -64,7 +61,6 @@ impl Request {
                     DEFAULT_STOP_DECEL
                 }
             }
-            Request::Suction(on) => r[p::IN_ARG] = if on { 1.0 } else { 0.0 },
         }
     }
 }
@@ -297,6 +293,15 @@ fn next_seq(last: i32, ack: i32) -> i32 {
 mod tests {
     use super::*;
 
+    /// A command that is not a stop (it waits for the program's ready).
+    fn quick() -> Request {
+        Request::MoveJ {
+            q: [0.0; 6],
+            v: 0.25,
+            a: 1.0,
+        }
+    }
+
     fn running(script: ScriptState, ack: i32) -> RobotState {
         let mut s = RobotState {
             robot_mode: ROBOT_MODE_RUNNING,
@@ -324,7 +329,7 @@ mod tests {
             a: 1.0,
         };
         h.request(r).unwrap();
-        assert_eq!(h.request(Request::Suction(true)), Err(Busy));
+        assert_eq!(h.request(quick()), Err(Busy));
         // Not ready yet: nothing commanded.
         assert_eq!(
             h.tick(&running(ScriptState::Busy, 0), &mut out),
@@ -373,10 +378,10 @@ mod tests {
     fn program_error_is_reported_with_its_code() {
         let mut h = HostProtocol::new(5, 0);
         let mut out = InputValues::default();
-        h.request(Request::Suction(true)).unwrap();
+        h.request(quick()).unwrap();
         h.tick(&running(ScriptState::Ready, 5), &mut out);
         assert_eq!(out.int_registers[p::IN_SEQUENCE], 6);
-        assert_eq!(out.double_registers[p::IN_ARG], 1.0);
+        assert_eq!(out.double_registers[p::IN_SPEED], 0.25);
         let mut s = running(ScriptState::Error, 6);
         s.output_int_registers[p::OUT_ERROR - 24] = 2;
         assert_eq!(h.tick(&s, &mut out), HostEvent::Error(2));
@@ -460,7 +465,7 @@ mod tests {
     fn only_stop_skips_waiting_for_ready() {
         let mut h = HostProtocol::new(0, 0);
         let mut out = InputValues::default();
-        h.request(Request::Suction(true)).unwrap();
+        h.request(quick()).unwrap();
         h.tick(&running(ScriptState::Busy, 0), &mut out);
         assert_eq!(out.int_registers[p::IN_COMMAND], 0);
         // A stop whose deceleration is not a positive number still decelerates.
@@ -491,7 +496,7 @@ mod tests {
     fn timeout_counts_ticks() {
         let mut h = HostProtocol::new(0, 3);
         let mut out = InputValues::default();
-        h.request(Request::Suction(false)).unwrap();
+        h.request(quick()).unwrap();
         for _ in 0..3 {
             assert_eq!(
                 h.tick(&running(ScriptState::Busy, 0), &mut out),
@@ -508,7 +513,7 @@ mod tests {
     fn a_command_swallowed_by_a_program_restart_is_sent_again() {
         let mut h = HostProtocol::new(0, 0);
         let mut out = InputValues::default();
-        h.request(Request::Suction(true)).unwrap();
+        h.request(quick()).unwrap();
         h.tick(&running(ScriptState::Ready, 0), &mut out);
         assert_eq!(out.int_registers[p::IN_SEQUENCE], 1);
         // The program restarted meanwhile: it read 1 as done and reports ready.
@@ -522,7 +527,7 @@ mod tests {
             h.tick(&running(ScriptState::Ready, 1), &mut out),
             HostEvent::Busy
         );
-        assert_eq!(out.int_registers[p::IN_COMMAND], Command::Suction.code());
+        assert_eq!(out.int_registers[p::IN_COMMAND], Command::MoveJ.code());
         assert_eq!(out.int_registers[p::IN_SEQUENCE], 2);
         assert_eq!(
             h.tick(&running(ScriptState::Done, 2), &mut out),
@@ -536,7 +541,7 @@ mod tests {
         let mut h = h.restart();
         assert_eq!(h.sequence(), 7);
         let mut out = InputValues::default();
-        h.request(Request::Suction(true)).unwrap();
+        h.request(quick()).unwrap();
         let busy = running(ScriptState::Busy, 0);
         let mut events = Vec::new();
         for _ in 0..5 {

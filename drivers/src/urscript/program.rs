@@ -13,8 +13,6 @@ pub struct ProgramParams {
     /// Minimum heartbeat frequency (Hz) for `rtde_set_watchdog`; the robot stops the program
     /// when `input_int_register_26` is not updated that often.
     pub watchdog_hz: f64,
-    /// Standard digital output the suction command drives.
-    pub suction_output: u8,
 }
 
 impl Default for ProgramParams {
@@ -22,7 +20,6 @@ impl Default for ProgramParams {
         ProgramParams {
             name: "cell_program".into(),
             watchdog_hz: 10.0,
-            suction_output: crate::io::SUCTION_OUTPUT,
         }
     }
 }
@@ -63,9 +60,6 @@ impl ProgramParams {
         }
         if !(self.watchdog_hz.is_finite() && self.watchdog_hz >= 0.0) {
             return Err("watchdog frequency must be finite and non-negative");
-        }
-        if self.suction_output > 7 {
-            return Err("suction output must be a standard digital output 0..=7");
         }
         Ok(())
     }
@@ -171,9 +165,6 @@ impl ProgramParams {
              \x20       end\n\
              \x20     elif cmd == {stop}:\n\
              \x20       state = {done}\n\
-             \x20     elif cmd == {suction}:\n\
-             \x20       set_standard_digital_out({so}, read_input_float_register({arg}) != 0)\n\
-             \x20       state = {done}\n\
              \x20     elif cmd == {quit}:\n\
              \x20       break\n\
              \x20     else:\n\
@@ -196,9 +187,7 @@ impl ProgramParams {
             seqr = p::IN_SEQUENCE,
             speed = p::IN_SPEED,
             accel = p::IN_ACCEL,
-            arg = p::IN_ARG,
             wd = self.watchdog_hz,
-            so = self.suction_output,
             stop_a = fmt_float(DEFAULT_STOP_DECEL),
             none = error_code::NONE,
             unknown = error_code::UNKNOWN_COMMAND,
@@ -213,7 +202,6 @@ impl ProgramParams {
             movej = Command::MoveJ.code(),
             movel = Command::MoveL.code(),
             stop = Command::Stop.code(),
-            suction = Command::Suction.code(),
             quit = Command::Quit.code(),
         );
         s
@@ -291,7 +279,6 @@ mod tests {
         ProgramParams {
             name: "cell_program".into(),
             watchdog_hz: 12.5,
-            suction_output: 0,
         }
         .render()
     }
@@ -301,7 +288,6 @@ mod tests {
         let params = ProgramParams {
             name: "cell_program".into(),
             watchdog_hz: 12.5,
-            suction_output: 0,
         };
         params.validate().unwrap();
         let text = params.render();
@@ -314,7 +300,9 @@ mod tests {
         assert!(text.contains("mv_ok = v > 0 and v < 1000000.0 and a > 0 and a < 1000000.0"));
         assert!(text.contains("mv_target = [read_input_float_register(24), read_input_float_register(25), read_input_float_register(26), read_input_float_register(27), read_input_float_register(28), read_input_float_register(29)]"));
         assert!(text.contains("movel(p[mv_target[0], mv_target[1], mv_target[2], mv_target[3], mv_target[4], mv_target[5]], a=mv_a, v=mv_v)"));
-        assert!(text.contains("set_standard_digital_out(0, read_input_float_register(33) != 0)"));
+        // One writer on the suction valve: the host's RTDE standard digital output, never the
+        // program (two writers overwrite each other within a cycle).
+        assert!(!text.contains("set_standard_digital_out"));
         // Balanced blocks: every def/thread/while/if opens one `end`.
         let opens = text
             .lines()
@@ -403,12 +391,6 @@ mod tests {
         .is_err());
         assert!(ProgramParams {
             watchdog_hz: f64::NAN,
-            ..d()
-        }
-        .validate()
-        .is_err());
-        assert!(ProgramParams {
-            suction_output: 8,
             ..d()
         }
         .validate()

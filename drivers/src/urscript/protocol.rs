@@ -12,7 +12,8 @@ pub const IN_TARGET: usize = 24;
 pub const IN_SPEED: usize = 30;
 /// `input_double_register_N`: acceleration.
 pub const IN_ACCEL: usize = 31;
-/// `input_double_register_N`: command argument (suction: 1 on, 0 off).
+/// `input_double_register_N`: reserved for a command argument (the suction command that used it
+/// is gone: the valve has one writer, the host's RTDE standard digital output).
 pub const IN_ARG: usize = 33;
 
 /// `output_int_register_N`: program state.
@@ -29,7 +30,6 @@ pub enum Command {
     MoveJ,
     MoveL,
     Stop,
-    Suction,
     Quit,
 }
 
@@ -40,7 +40,8 @@ impl Command {
             Command::MoveJ => 1,
             Command::MoveL => 2,
             Command::Stop => 3,
-            Command::Suction => 4,
+            // 4 was a suction command: the suction valve has one writer, the host's RTDE
+            // `standard_digital_output` (`drivers::io`), so the program no longer drives it.
             Command::Quit => 255,
         }
     }
@@ -50,7 +51,6 @@ impl Command {
             1 => Command::MoveJ,
             2 => Command::MoveL,
             3 => Command::Stop,
-            4 => Command::Suction,
             255 => Command::Quit,
             _ => return None,
         })

@@ -331,7 +331,6 @@ impl Robot {
         let params = ProgramParams {
             name: name.to_owned(),
             watchdog_hz,
-            suction_output: SUCTION_OUTPUT,
         };
         params.validate().map_err(StartError::Params)?;
         self.start_script(&params.render())
@@ -817,11 +816,9 @@ mod tests {
     fn other_commands_wait_while_a_move_runs() {
         let mut r = Robot::new(HOME, Limits::default(), true);
         let target = moving(&mut r, 10);
-        command(&mut r, Command::Suction, 2, HOME);
-        r.inputs.double_registers[proto::IN_ARG] = 1.0;
+        command(&mut r, Command::MoveJ, 2, HOME);
         r.step(0.002);
         assert_eq!(r.output_int[proto::OUT_ACK], 1, "not acknowledged yet");
-        assert_eq!(r.digital_outputs & (1 << SUCTION_OUTPUT), 0);
         while r.motion.is_some() {
             r.step(0.002);
         }
@@ -832,7 +829,7 @@ mod tests {
         assert_eq!(r.output_int[proto::OUT_ACK], 1);
         r.step(0.002);
         assert_eq!(r.output_int[proto::OUT_ACK], 2);
-        assert_ne!(r.digital_outputs & (1 << SUCTION_OUTPUT), 0);
+        assert_eq!(r.output_int[proto::OUT_STATE], ScriptState::Busy.code());
     }
 
     #[test]

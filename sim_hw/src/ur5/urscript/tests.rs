@@ -351,8 +351,8 @@ fn a_stop_kills_the_mover_and_brakes_and_other_commands_wait() {
     let mut c = Cell::start();
     c.command(Command::MoveJ, Q, 1.0, 2.0);
     c.frames(1);
-    // Suction while moving: not acknowledged until the move ends.
-    c.command(Command::Suction, Q, 1.0, 2.0);
+    // Another move while moving: not acknowledged until the move ends.
+    c.command(Command::MoveL, [0.3, 0.1, 0.2, 0.0, 3.1, 0.0], 1.0, 2.0);
     c.frames(1);
     assert_eq!(c.rig.out_int[p::OUT_ACK], 1);
     c.command(Command::Stop, Q, 0.0, 3.0);
