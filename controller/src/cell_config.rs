@@ -73,6 +73,11 @@ pub struct PlannerSection {
     /// item when that packs better); `false` unpacks only for an item that fits nowhere.
     #[serde(default = "default_swaps")]
     pub swaps: bool,
+    /// For `pun-search` with swaps: how much better a swap must score than packing the item
+    /// directly (default: the dataset's). Larger: fewer unpacks, so fewer arm moves per item, at
+    /// some utilization (the curve in `models/MODEL_CARD.md`, "Robot time").
+    #[serde(default)]
+    pub swap_margin: Option<f32>,
 }
 
 fn default_swaps() -> bool {
@@ -96,6 +101,7 @@ impl Default for PlannerSection {
             model: None,
             quantized: false,
             swaps: default_swaps(),
+            swap_margin: None,
         }
     }
 }
@@ -236,6 +242,17 @@ impl CellConfig {
                 "planner.model",
                 "a model (and quantized) is for a PUN policy only",
             ));
+        }
+        if let Some(m) = cfg.planner.swap_margin {
+            if !(m.is_finite() && m >= 0.0) {
+                return Err(field("planner.swap_margin", "a finite number ≥ 0"));
+            }
+            if cfg.planner.policy != planner::pun::SEARCH_POLICY || !cfg.planner.swaps {
+                return Err(field(
+                    "planner.swap_margin",
+                    "is for policy \"pun-search\" with swaps",
+                ));
+            }
         }
         if cfg.orders.bins == 0 {
             return Err(field("orders.bins", "must be ≥ 1"));

@@ -67,6 +67,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         model: cfg.model_path(path),
         quantized: cfg.planner.quantized,
         no_swaps: !cfg.planner.swaps,
+        swap_margin: cfg.planner.swap_margin,
         ..Default::default()
     };
     let (model, search, env) =
