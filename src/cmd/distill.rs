@@ -206,7 +206,7 @@ fn save_net(path: &Path, net: &Net, adam: &Adam, rounds: usize) -> anyhow::Resul
 }
 
 fn curve_png(history: &[RoundRecord], start: f64, teacher: Option<f64>) -> Vec<u8> {
-    use planner::pun::curve::{plot_xy, PALETTE};
+    use planner::pun::curve::{plot_xy, Labels, PALETTE};
     let mut alone = vec![(0.0, start)];
     alone.extend(history.iter().map(|r| (r.round as f64, r.held_uti)));
     let agree: Vec<(f64, f64)> = history
@@ -218,7 +218,21 @@ fn curve_png(history: &[RoundRecord], start: f64, teacher: Option<f64>) -> Vec<u
         series.push((vec![(0.0, t), (history.len().max(1) as f64, t)], PALETTE[6]));
     }
     let ticks: Vec<f64> = (0..=history.len()).map(|r| r as f64).collect();
-    plot_xy(&series, &ticks, (0.4, 1.0))
+    plot_xy(
+        &series,
+        &ticks,
+        (0.4, 1.0),
+        &Labels {
+            title: "Expert iteration: the network alone by round",
+            x: "round (0: the starting network)",
+            y: "utilization / agreement (0-1)",
+            legend: &[
+                "network alone, held-back utilization",
+                "agreement with the teacher",
+                "teacher (pun-search)",
+            ],
+        },
+    )
 }
 
 /// The student before the first round.

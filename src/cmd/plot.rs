@@ -3,11 +3,12 @@
 //!
 //! The first column is x; every further column is a series, coloured in order by
 //! [`planner::pun::curve::PALETTE`] (blue, orange, green, red, purple, brown, grey). Empty cells
-//! are gaps. The header names the series; the plot itself carries numbers only.
+//! are gaps. The header names the x axis and the series (the legend); `--title` and `--y-label`
+//! name the rest.
 
 use anyhow::{bail, Context};
 use clap::Args;
-use planner::pun::curve::{plot_xy, XySeries, PALETTE};
+use planner::pun::curve::{plot_xy, Labels, XySeries, PALETTE};
 use std::path::PathBuf;
 
 #[derive(Args, Debug)]
@@ -26,6 +27,12 @@ pub struct PlotArgs {
     /// The CSV is a training run's `curve.csv`: plot its learning curve as `cell train` does.
     #[arg(long)]
     pub learning_curve: bool,
+    /// The plot's title.
+    #[arg(long, default_value = "")]
+    pub title: String,
+    /// The y axis' name (with its unit).
+    #[arg(long, default_value = "")]
+    pub y_label: String,
 }
 
 /// The series of a CSV table, and its x values.
@@ -89,7 +96,18 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
             args.y_max
         );
     }
-    let png = plot_xy(&series, &xs, (args.y_min, args.y_max));
+    let legend: Vec<&str> = header.iter().skip(1).map(String::as_str).collect();
+    let png = plot_xy(
+        &series,
+        &xs,
+        (args.y_min, args.y_max),
+        &Labels {
+            title: &args.title,
+            x: &header[0],
+            y: &args.y_label,
+            legend: &legend,
+        },
+    );
     std::fs::write(&args.out, png).with_context(|| format!("writing {}", args.out.display()))?;
     let names = ["blue", "orange", "green", "red", "purple", "brown", "grey"];
     for (k, h) in header.iter().skip(1).enumerate() {
@@ -113,7 +131,7 @@ mod tests {
         let e = parse_table("B,a\n2,zero\n").unwrap_err().to_string();
         assert!(e.contains("row 2"), "{e}");
         assert!(parse_table("B\n2\n").is_err());
-        let png = plot_xy(&s, &xs, (0.4, 0.8));
+        let png = plot_xy(&s, &xs, (0.4, 0.8), &Labels::default());
         assert_eq!(&png[1..4], b"PNG");
     }
 }

@@ -239,16 +239,28 @@ fn write_plot(out: &Path) -> anyhow::Result<()> {
 /// held-back evaluation utilization (blue) against environment steps.
 pub fn learning_curve_png(csv: &Path) -> anyhow::Result<Vec<u8>> {
     let pts = curve::read_csv(csv)?;
-    let train: Vec<(u64, f64)> = pts
+    let train: Vec<(f64, f64)> = pts
         .iter()
         .filter(|p| p.train_uti > 0.0)
-        .map(|p| (p.env_steps, p.train_uti))
+        .map(|p| (p.env_steps as f64, p.train_uti))
         .collect();
-    let eval: Vec<(u64, f64)> = pts.iter().map(|p| (p.env_steps, p.eval_uti)).collect();
-    Ok(curve::plot(&[
-        (train, [150, 150, 150]),
-        (eval, [30, 80, 220]),
-    ]))
+    let eval: Vec<(f64, f64)> = pts
+        .iter()
+        .map(|p| (p.env_steps as f64, p.eval_uti))
+        .collect();
+    let xmax = pts.iter().map(|p| p.env_steps).max().unwrap_or(1).max(1);
+    let ticks: Vec<f64> = (0..=4).map(|k| (xmax * k / 4) as f64).collect();
+    Ok(curve::plot_xy(
+        &[(train, [150, 150, 150]), (eval, [30, 80, 220])],
+        &ticks,
+        (0.0, 1.0),
+        &curve::Labels {
+            title: "PUN training (A2C): utilization",
+            x: "environment steps",
+            y: "utilization (volume packed / bin)",
+            legend: &["training episodes", "held-back evaluation"],
+        },
+    ))
 }
 
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {

@@ -1,9 +1,7 @@
 //! The learning curve: a CSV of evaluation points and a PNG plot of it.
 //!
-//! The PNG is drawn into an RGB buffer and written with stored (uncompressed) deflate blocks, so
-//! no image crate is needed. The y axis is utilization in [0, 1] with grid lines every 0.1; the x
-//! axis is environment steps. Series colours are given by the caller (training utilization in
-//! grey, held-back evaluation in blue in `cell train`).
+//! The PNG is drawn into an RGB buffer and deflated here, so no image crate is needed; every plot
+//! has a title, named axes and a legend ([`Labels`], in a 3×5 pixel font of capitals).
 
 use std::io::Write;
 
@@ -117,7 +115,8 @@ impl Canvas {
         }
     }
 
-    /// Text in a 3×5 pixel font (digits, '.', 'k', 'M'), scaled by `s`.
+    /// Text in a 3×5 pixel font (digits, capitals, a few signs; lower case drawn as capitals),
+    /// scaled by `s`.
     pub fn text(&mut self, x: i64, y: i64, s: &str, c: [u8; 3], scale: i64) {
         for (k, ch) in s.chars().enumerate() {
             let g = glyph(ch);
@@ -267,7 +266,44 @@ fn glyph(c: char) -> [u8; 5] {
         '9' => [7, 5, 7, 1, 7],
         '.' => [0, 0, 0, 0, 2],
         'k' => [4, 5, 6, 5, 5],
+        'A' => [2, 5, 7, 5, 5],
+        'B' => [6, 5, 6, 5, 6],
+        'C' => [3, 4, 4, 4, 3],
+        'D' => [6, 5, 5, 5, 6],
+        'E' => [7, 4, 6, 4, 7],
+        'F' => [7, 4, 6, 4, 4],
+        'G' => [3, 4, 5, 5, 3],
+        'H' => [5, 5, 7, 5, 5],
+        'I' => [7, 2, 2, 2, 7],
+        'J' => [1, 1, 1, 5, 2],
+        'K' => [5, 5, 6, 5, 5],
+        'L' => [4, 4, 4, 4, 7],
         'M' => [5, 7, 7, 5, 5],
+        'N' => [6, 5, 5, 5, 5],
+        'O' => [2, 5, 5, 5, 2],
+        'P' => [6, 5, 6, 4, 4],
+        'Q' => [2, 5, 5, 6, 3],
+        'R' => [6, 5, 6, 5, 5],
+        'S' => [3, 4, 2, 1, 6],
+        'T' => [7, 2, 2, 2, 2],
+        'U' => [5, 5, 5, 5, 7],
+        'V' => [5, 5, 5, 5, 2],
+        'W' => [5, 5, 7, 7, 5],
+        'X' => [5, 5, 2, 5, 5],
+        'Y' => [5, 5, 2, 2, 2],
+        'Z' => [7, 1, 2, 4, 7],
+        '-' => [0, 0, 7, 0, 0],
+        '+' => [0, 2, 7, 2, 0],
+        '/' => [1, 1, 2, 4, 4],
+        '(' => [1, 2, 2, 2, 1],
+        ')' => [4, 2, 2, 2, 4],
+        ':' => [0, 2, 0, 2, 0],
+        '=' => [0, 7, 0, 7, 0],
+        ',' => [0, 0, 0, 2, 4],
+        '%' => [5, 1, 2, 4, 5],
+        '_' => [0, 0, 0, 0, 7],
+        // Other letters in capitals (the font has one case; 'k' and 'M' are the tick suffixes).
+        c if c.is_ascii_lowercase() => glyph(c.to_ascii_uppercase()),
         _ => [0; 5],
     }
 }
@@ -315,53 +351,6 @@ fn short(v: u64) -> String {
     }
 }
 
-/// One plotted line: (environment steps, utilization) points and an RGB colour.
-pub type Series = (Vec<(u64, f64)>, [u8; 3]);
-
-/// Plots utilization series against environment steps.
-pub fn plot(series: &[Series]) -> Vec<u8> {
-    let (w, h) = (800usize, 500usize);
-    let (ml, mr, mt, mb) = (60i64, 20i64, 20i64, 40i64);
-    let mut c = Canvas::new(w, h);
-    let xmax = series
-        .iter()
-        .flat_map(|(p, _)| p.iter().map(|q| q.0))
-        .max()
-        .unwrap_or(1)
-        .max(1);
-    let (pw, ph) = (w as i64 - ml - mr, h as i64 - mt - mb);
-    let px = |x: u64| ml + (x as f64 / xmax as f64 * pw as f64) as i64;
-    let py = |y: f64| mt + ph - (y.clamp(0.0, 1.0) * ph as f64) as i64;
-    for k in 0..=10 {
-        let y = py(k as f64 / 10.0);
-        let col = if k % 5 == 0 { [170; 3] } else { [225; 3] };
-        c.line((ml, y), (ml + pw, y), col, 1);
-        c.text(8, y - 5, &format!("{:.1}", k as f64 / 10.0), [0; 3], 2);
-    }
-    c.line((ml, mt), (ml, mt + ph), [0; 3], 2);
-    c.line((ml, mt + ph), (ml + pw, mt + ph), [0; 3], 2);
-    for k in 0..=4 {
-        let xv = xmax * k / 4;
-        let x = px(xv);
-        c.line((x, mt + ph), (x, mt + ph + 6), [0; 3], 1);
-        c.text(x - 8, mt + ph + 12, &short(xv), [0; 3], 2);
-    }
-    for (pts, col) in series {
-        for win in pts.windows(2) {
-            c.line(
-                (px(win[0].0), py(win[0].1)),
-                (px(win[1].0), py(win[1].1)),
-                *col,
-                3,
-            );
-        }
-        if let [p] = pts.as_slice() {
-            c.line((px(p.0), py(p.1)), (px(p.0), py(p.1)), *col, 5);
-        }
-    }
-    c.to_png()
-}
-
 /// One line of [`plot_xy`]: (x, y) points and an RGB colour.
 pub type XySeries = (Vec<(f64, f64)>, [u8; 3]);
 
@@ -376,11 +365,21 @@ pub const PALETTE: [[u8; 3]; 7] = [
     [127, 127, 127],
 ];
 
+/// The words of a plot: a title, the axes' names (with units), one legend entry per series.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Labels<'a> {
+    pub title: &'a str,
+    pub x: &'a str,
+    pub y: &'a str,
+    pub legend: &'a [&'a str],
+}
+
 /// Plots lines of (x, y) points, x labelled at `x_ticks`, y from `y.0` to `y.1` with ten grid
-/// lines. Points outside the y range are clamped to its edges; a series of one point is a dot.
-pub fn plot_xy(series: &[XySeries], x_ticks: &[f64], y: (f64, f64)) -> Vec<u8> {
-    let (w, h) = (800usize, 500usize);
-    let (ml, mr, mt, mb) = (70i64, 30i64, 20i64, 40i64);
+/// lines, with a title, axis names and a legend. Points outside the y range are clamped to its
+/// edges; a series of one point is a dot.
+pub fn plot_xy(series: &[XySeries], x_ticks: &[f64], y: (f64, f64), labels: &Labels) -> Vec<u8> {
+    let (w, h) = (800usize, 540usize);
+    let (ml, mr, mt, mb) = (70i64, 30i64, 40i64, 60i64);
     let mut c = Canvas::new(w, h);
     let xs = series
         .iter()
@@ -412,7 +411,9 @@ pub fn plot_xy(series: &[XySeries], x_ticks: &[f64], y: (f64, f64)) -> Vec<u8> {
     for &t in x_ticks {
         let x = px(t);
         c.line((x, mt + ph), (x, mt + ph + 6), [0; 3], 1);
-        let label = if t.fract() == 0.0 {
+        let label = if t.fract() == 0.0 && t >= 1000.0 {
+            short(t as u64)
+        } else if t.fract() == 0.0 {
             format!("{t:.0}")
         } else {
             format!("{t}")
@@ -435,6 +436,37 @@ pub fn plot_xy(series: &[XySeries], x_ticks: &[f64], y: (f64, f64)) -> Vec<u8> {
         for p in &pts {
             c.line((px(p.0), py(p.1)), (px(p.0), py(p.1)), *col, 7);
         }
+    }
+    c.text(ml, 10, labels.title, [0; 3], 3);
+    let xw = 8 * labels.x.chars().count() as i64;
+    c.text(ml + (pw - xw) / 2, mt + ph + 36, labels.x, [0; 3], 2);
+    c.text(ml + 6, mt + 6, labels.y, [0; 3], 2);
+    // The legend, top right inside the plot: a short line of the series' colour, then its name.
+    let widest = labels
+        .legend
+        .iter()
+        .map(|l| l.chars().count())
+        .max()
+        .unwrap_or(0) as i64;
+    let lx = ml + pw - 36 - 8 * widest;
+    let shown = labels.legend.len().min(series.len()) as i64;
+    if shown > 0 {
+        // A white box with a grey frame under the legend, so lines behind it do not cross it.
+        let (bx0, by0, bx1, by1) = (lx - 6, mt + 24, ml + pw - 2, mt + 32 + 16 * shown);
+        for yy in by0..by1 {
+            for xx in bx0..bx1 {
+                c.set(xx, yy, [255; 3]);
+            }
+        }
+        c.line((bx0, by0), (bx1, by0), [170; 3], 1);
+        c.line((bx0, by1), (bx1, by1), [170; 3], 1);
+        c.line((bx0, by0), (bx0, by1), [170; 3], 1);
+        c.line((bx1, by0), (bx1, by1), [170; 3], 1);
+    }
+    for (k, (name, (_, col))) in labels.legend.iter().zip(series).enumerate() {
+        let ly = mt + 30 + 16 * k as i64;
+        c.line((lx, ly + 4), (lx + 22, ly + 4), *col, 3);
+        c.text(lx + 28, ly, name, [0; 3], 2);
     }
     c.to_png()
 }
@@ -504,13 +536,63 @@ mod tests {
         assert!(out.status.success(), "zlib refused the stream");
         assert_eq!(out.stdout, data);
         // A plot compresses to a small fraction of its 1.2 MB of pixels.
-        let png = plot(&[(vec![(0, 0.2), (100, 0.5), (200, 0.6)], [0, 0, 255])]);
+        let png = plot_xy(
+            &[(vec![(0.0, 0.2), (100.0, 0.5), (200.0, 0.6)], [0, 0, 255])],
+            &[0.0, 100.0, 200.0],
+            (0.0, 1.0),
+            &Labels {
+                title: "A title",
+                x: "steps",
+                y: "utilization",
+                legend: &["one series"],
+            },
+        );
         assert!(png.len() < 100_000, "{} bytes", png.len());
     }
 
     #[test]
+    fn the_font_draws_letters_and_lower_case_as_capitals() {
+        assert_ne!(glyph('A'), [0; 5]);
+        assert_eq!(glyph('a'), glyph('A'));
+        assert_eq!(glyph('z'), glyph('Z'));
+        assert_ne!(glyph('W'), glyph('M'));
+        assert_eq!(
+            glyph('k'),
+            [4, 5, 6, 5, 5],
+            "the thousands suffix keeps its shape"
+        );
+        // Labels change the picture.
+        let bare = plot_xy(
+            &[(vec![(0.0, 0.5)], [0; 3])],
+            &[0.0],
+            (0.0, 1.0),
+            &Labels::default(),
+        );
+        let named = plot_xy(
+            &[(vec![(0.0, 0.5)], [0; 3])],
+            &[0.0],
+            (0.0, 1.0),
+            &Labels {
+                title: "T",
+                ..Labels::default()
+            },
+        );
+        assert_ne!(bare, named);
+    }
+
+    #[test]
     fn png_has_signature_and_chunks() {
-        let png = plot(&[(vec![(0, 0.2), (100, 0.5), (200, 0.6)], [0, 0, 255])]);
+        let png = plot_xy(
+            &[(vec![(0.0, 0.2), (100.0, 0.5), (200.0, 0.6)], [0, 0, 255])],
+            &[0.0, 100.0, 200.0],
+            (0.0, 1.0),
+            &Labels {
+                title: "A title",
+                x: "steps",
+                y: "utilization",
+                legend: &["one series"],
+            },
+        );
         assert_eq!(&png[..8], &[0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a]);
         assert_eq!(&png[12..16], b"IHDR");
         assert_eq!(&png[png.len() - 8..png.len() - 4], b"IEND");
