@@ -295,3 +295,29 @@ fn a_chain_the_fused_op_cannot_compute_is_left_to_tract() {
     z.raw_data[0] = 3;
     assert_eq!(fuse_int8(g), 0);
 }
+
+/// A file that carries a fused node of its own with sizes out of range is refused with an error,
+/// not a panic or a huge allocation.
+#[test]
+fn a_fused_node_with_bad_sizes_is_refused() {
+    use prost::Message;
+    use tract_onnx::pb::ModelProto;
+    let net = trained_net();
+    let states = recorded_states(&net, 1);
+    let bytes = export_int8(&net, &Calibration::from_states(&net, &states));
+    let mut proto = ModelProto::decode(bytes.as_slice()).expect("decode");
+    let g = proto.graph.as_mut().expect("graph");
+    assert!(planner::pun::qops::fuse_int8(g) > 0);
+    let dense = g
+        .node
+        .iter_mut()
+        .find(|n| n.op_type == "PunQDense")
+        .expect("a fused node");
+    for a in dense.attribute.iter_mut() {
+        if a.name == "k" {
+            a.i = -1;
+        }
+    }
+    let e = TractNet::from_bytes(&proto.encode_to_vec()).expect_err("refused");
+    assert!(format!("{e}").contains("outside"), "{e}");
+}

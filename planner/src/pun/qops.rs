@@ -428,6 +428,20 @@ fn attr<'a>(node: &'a NodeProto, name: &str) -> TractResult<&'a AttributeProto> 
         .with_context(|| format!("{} has no attribute {name}", node.name))
 }
 
+/// The largest size a fused op takes (inputs, outputs, channels).
+const MAX_SIZE: i64 = 1 << 16;
+
+/// A size attribute in `1..=MAX_SIZE` (a file could carry a fused node of its own).
+fn size(node: &NodeProto, name: &str) -> TractResult<usize> {
+    let v = attr(node, name)?.i;
+    ensure!(
+        (1..=MAX_SIZE).contains(&v),
+        "{} attribute {name} = {v}: outside 1..={MAX_SIZE}",
+        node.name
+    );
+    Ok(v as usize)
+}
+
 fn attr_f32s(node: &NodeProto, name: &str) -> TractResult<Vec<f32>> {
     let t = attr(node, name)?
         .t
@@ -458,10 +472,10 @@ fn requant(node: &NodeProto, n: usize) -> TractResult<Requant> {
 type Built = TractResult<(Box<dyn InferenceOp>, Vec<String>)>;
 
 fn build_dense(_ctx: &tract_onnx::model::ParsingContext, node: &NodeProto) -> Built {
-    let (k, n) = (attr(node, "k")?.i as usize, attr(node, "n")?.i as usize);
+    let (k, n) = (size(node, "k")?, size(node, "n")?);
     let w = attr_i8s(node, "w")?;
     ensure!(
-        w.len() == k * n,
+        k.checked_mul(n) == Some(w.len()),
         "PunQDense weights: {} for {k}×{n}",
         w.len()
     );
@@ -476,14 +490,11 @@ fn build_dense(_ctx: &tract_onnx::model::ParsingContext, node: &NodeProto) -> Bu
 }
 
 fn build_conv(_ctx: &tract_onnx::model::ParsingContext, node: &NodeProto) -> Built {
-    let (c_in, n, ks) = (
-        attr(node, "c_in")?.i as usize,
-        attr(node, "n")?.i as usize,
-        attr(node, "ksize")?.i as usize,
-    );
+    let (c_in, n, ks) = (size(node, "c_in")?, size(node, "n")?, size(node, "ksize")?);
+    ensure!(ks == 1 || ks == 3, "PunQConv kernel {ks}: 1 or 3 only");
     let w = attr_i8s(node, "w")?;
     ensure!(
-        w.len() == n * c_in * ks * ks,
+        n.checked_mul(c_in * ks * ks) == Some(w.len()),
         "PunQConv weights: {} for {n}×{c_in}×{ks}×{ks}",
         w.len()
     );
@@ -692,7 +703,7 @@ fn find_chain(
             .find(|a| a.name == "auto_pad")
             .is_none_or(|a| a.s.is_empty() || a.s == b"NOTSET");
         if !(pads_ok && ok_ints("strides", 1) && ok_ints("dilations", 1) && group_ok && auto_ok)
-            || w.len() != c_out * c_in * ks * ks
+            || c_out.checked_mul(c_in).and_then(|v| v.checked_mul(ks * ks)) != Some(w.len())
         {
             return None;
         }
