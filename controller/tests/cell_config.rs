@@ -65,21 +65,26 @@ fn the_planner_policy_may_be_pun_with_a_model() {
     )
     .contains("`planner.model`"));
     // A swap margin for pun-search with swaps only, finite and ≥ 0.
-    let search = EXAMPLE.replacen(
-        "policy = \"pun\"",
-        "policy = \"pun-search\"\nswap_margin = 0.8",
-        1,
-    )
-    .replacen("quantized = true", "", 1);
+    let search = EXAMPLE
+        .replacen(
+            "policy = \"pun\"",
+            "policy = \"pun-search\"\nswap_margin = 0.8",
+            1,
+        )
+        .replacen("quantized = true", "", 1);
     let c = CellConfig::from_toml_str(&search, "cell.toml").unwrap();
     assert_eq!(c.planner.swap_margin, Some(0.8));
     for bad in ["-0.1", "nan", "inf"] {
         let s = search.replacen("swap_margin = 0.8", &format!("swap_margin = {bad}"), 1);
-        let e = CellConfig::from_toml_str(&s, "cell.toml").unwrap_err().to_string();
+        let e = CellConfig::from_toml_str(&s, "cell.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("`planner.swap_margin`"), "{bad}: {e}");
     }
     let s = search.replacen("swap_margin = 0.8", "swap_margin = 0.8\nswaps = false", 1);
-    let e = CellConfig::from_toml_str(&s, "cell.toml").unwrap_err().to_string();
+    let e = CellConfig::from_toml_str(&s, "cell.toml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("`planner.swap_margin`"), "{e}");
     // `quantized` names PUN's int8 model: with a heuristic it is a mistake, said so.
     assert!(error_of("policy = \"pun\"", "policy = \"floor\"").contains("`planner.model`"));

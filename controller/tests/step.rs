@@ -234,7 +234,8 @@ fn trip_and_recover(
     let o = h.step();
     assert_eq!(h.c.phase, Phase::Stopped, "{why:?}");
     assert_eq!(h.c.interlock, Some(why));
-    assert_eq!(why.code(), why as u8);
+    // The code the cycle log records decodes back to this interlock (what replay reads).
+    assert_eq!(Interlock::from_code(why.code()), Some(why));
     assert!(o.suction, "{why:?}: the carried item is held, not dropped");
     assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Gripper));
     // Resume is refused while the cause persists.

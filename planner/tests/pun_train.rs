@@ -94,6 +94,8 @@ fn decisions_respect_the_masks() {
             }
         }
         eprintln!("sampling {sampling}: {unpacks} unpacks");
+        // Both branches were exercised: the unpack decisions, too, went through the mask check.
+        assert!(unpacks > 0, "sampling {sampling}: no unpack decided");
     }
 }
 
