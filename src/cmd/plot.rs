@@ -33,6 +33,9 @@ pub struct PlotArgs {
     /// The y axis' name (with its unit).
     #[arg(long, default_value = "")]
     pub y_label: String,
+    /// Ticks on the x axis every this much from 0 (default: one at each row's x).
+    #[arg(long)]
+    pub x_step: Option<f64>,
 }
 
 /// The series of a CSV table, and its x values.
@@ -97,6 +100,15 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
         );
     }
     let legend: Vec<&str> = header.iter().skip(1).map(String::as_str).collect();
+    let xs = match args.x_step {
+        Some(step) if step > 0.0 && step.is_finite() => {
+            let top = xs.iter().copied().fold(0.0f64, f64::max);
+            let n = (top / step).ceil().min(1000.0) as usize;
+            (0..=n).map(|k| k as f64 * step).collect()
+        }
+        Some(step) => bail!("--x-step {step} must be a positive number"),
+        None => xs,
+    };
     let png = plot_xy(
         &series,
         &xs,

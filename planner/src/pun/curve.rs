@@ -416,7 +416,9 @@ pub fn plot_xy(series: &[XySeries], x_ticks: &[f64], y: (f64, f64), labels: &Lab
         } else if t.fract() == 0.0 {
             format!("{t:.0}")
         } else {
-            format!("{t}")
+            // Three decimals at most, without trailing zeros (0.30000000000000004 reads 0.3).
+            let l = format!("{t:.3}");
+            l.trim_end_matches('0').trim_end_matches('.').to_string()
         };
         c.text(x - 4 * label.len() as i64, mt + ph + 12, &label, [0; 3], 2);
     }
