@@ -141,7 +141,7 @@ fn bench_decisions(c: &mut Criterion) {
 }
 
 /// pun-search as `cell eval` plays it (the DATA-2 model, stuck-only unpacking two deep, at
-/// most 2 unpacks per item, B = 12): every decision of 60 generated DATA-2 bins timed, and
+/// most 2 unpacks per item, B = 12, and the defaults at B = 2): every decision of 60 generated DATA-2 bins timed, and
 /// apart those the chain planner takes (an item in the buffer, or the current one stuck); with
 /// the shipped learned value (`models/pun-data2.pval`, the default) and without it, with
 /// swaps of one and of two items, and with the cut sets' chain budget, side by side.
@@ -168,20 +168,35 @@ fn whole_episodes() {
         search: ChainSearch::Dfs,
     };
     let variants = [
-        ("room only", None, 0, dfs100),
-        ("with the value", value.clone(), 0, dfs100),
-        ("with the value and swaps", value.clone(), 1, dfs100),
-        ("with the value and swaps of two", value.clone(), 2, dfs100),
+        ("room only", None, 0, dfs100, 12),
+        ("with the value", value.clone(), 0, dfs100, 12),
+        ("with the value and swaps", value.clone(), 1, dfs100, 12),
+        (
+            "with the value and swaps of two",
+            value.clone(),
+            2,
+            dfs100,
+            12,
+        ),
         (
             "the DATA-2 defaults: swaps of two, chain 400 by discrepancy",
+            value.clone(),
+            2,
+            planner::pun::search::default_chain(DatasetKind::Data2),
+            12,
+        ),
+        (
+            "the DATA-2 defaults with a buffer of 2 (the cell's slots)",
             value,
             2,
             planner::pun::search::default_chain(DatasetKind::Data2),
+            2,
         ),
     ];
-    for (label, value, swaps, chain) in variants {
+    for (label, value, swaps, chain, buffer) in variants {
         let cfg = EnvConfig {
             swap_unpacks: swaps,
+            buffer,
             ..cfg
         };
         let mut agent = SearchAgent::new(
