@@ -74,6 +74,17 @@ fn poe(q: &[f64; 6]) -> Matrix4<f64> {
     t * m
 }
 
+/// The product of exponentials in UR's base frame (Lynch and Park's base turned by π about z).
+fn poe_in_ur_base(q: &[f64; 6]) -> Matrix4<f64> {
+    let turn = Matrix4::new(
+        -1.0, 0.0, 0.0, 0.0, //
+        0.0, -1.0, 0.0, 0.0, //
+        0.0, 0.0, 1.0, 0.0, //
+        0.0, 0.0, 0.0, 1.0,
+    );
+    turn * poe(q)
+}
+
 fn lcg(s: &mut u64) -> f64 {
     *s = s
         .wrapping_mul(6364136223846793005)
@@ -83,12 +94,6 @@ fn lcg(s: &mut u64) -> f64 {
 
 #[test]
 fn forward_kinematics_agrees_with_the_product_of_exponentials() {
-    let turn = Matrix4::new(
-        -1.0, 0.0, 0.0, 0.0, //
-        0.0, -1.0, 0.0, 0.0, //
-        0.0, 0.0, 1.0, 0.0, //
-        0.0, 0.0, 0.0, 1.0,
-    );
     // UR's zero pose, as its DH page gives it: x = a2 + a3, y = −(d4 + d6), z = d1 − d5.
     let z = forward(&[0.0; 6]);
     assert!((z[(0, 3)] - (A2 + A3)).abs() < 1e-12);
@@ -99,7 +104,7 @@ fn forward_kinematics_agrees_with_the_product_of_exponentials() {
     for _ in 0..500 {
         let q: [f64; 6] = std::array::from_fn(|_| (lcg(&mut s) * 2.0 - 1.0) * std::f64::consts::PI);
         let a = forward(&q);
-        let b = turn * poe(&q);
+        let b = poe_in_ur_base(&q);
         worst = worst.max((a - b).abs().max());
     }
     assert!(worst < 1e-9, "largest |DH − PoE| = {worst:e}");
@@ -107,19 +112,13 @@ fn forward_kinematics_agrees_with_the_product_of_exponentials() {
 
 #[test]
 fn the_inverse_lands_on_the_pose_the_independent_forward_gives() {
-    let turn = Matrix4::new(
-        -1.0, 0.0, 0.0, 0.0, //
-        0.0, -1.0, 0.0, 0.0, //
-        0.0, 0.0, 1.0, 0.0, //
-        0.0, 0.0, 0.0, 1.0,
-    );
     let mut s = 5u64;
     let mut solved = 0;
     for _ in 0..200 {
         let q: [f64; 6] = std::array::from_fn(|_| (lcg(&mut s) * 2.0 - 1.0) * 2.5);
-        let target = turn * poe(&q);
+        let target = poe_in_ur_base(&q);
         if let Some(sol) = inverse_nearest(&target, &q) {
-            let back = turn * poe(&sol);
+            let back = poe_in_ur_base(&sol);
             assert!((back - target).abs().max() < 1e-6, "{q:?} -> {sol:?}");
             solved += 1;
         }

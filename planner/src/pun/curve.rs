@@ -538,7 +538,13 @@ mod tests {
         assert!(out.status.success(), "zlib refused the stream");
         assert_eq!(out.stdout, data);
         // A plot compresses to a small fraction of its 1.2 MB of pixels.
-        let png = plot_xy(
+        let png = sample_plot();
+        assert!(png.len() < 100_000, "{} bytes", png.len());
+    }
+
+    /// A labelled plot of one three-point series.
+    fn sample_plot() -> Vec<u8> {
+        plot_xy(
             &[(vec![(0.0, 0.2), (100.0, 0.5), (200.0, 0.6)], [0, 0, 255])],
             &[0.0, 100.0, 200.0],
             (0.0, 1.0),
@@ -548,8 +554,7 @@ mod tests {
                 y: "utilization",
                 legend: &["one series"],
             },
-        );
-        assert!(png.len() < 100_000, "{} bytes", png.len());
+        )
     }
 
     #[test]
@@ -584,17 +589,7 @@ mod tests {
 
     #[test]
     fn png_has_signature_and_chunks() {
-        let png = plot_xy(
-            &[(vec![(0.0, 0.2), (100.0, 0.5), (200.0, 0.6)], [0, 0, 255])],
-            &[0.0, 100.0, 200.0],
-            (0.0, 1.0),
-            &Labels {
-                title: "A title",
-                x: "steps",
-                y: "utilization",
-                legend: &["one series"],
-            },
-        );
+        let png = sample_plot();
         assert_eq!(&png[..8], &[0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a]);
         assert_eq!(&png[12..16], b"IHDR");
         assert_eq!(&png[png.len() - 8..png.len() - 4], b"IEND");

@@ -151,6 +151,18 @@ fn ints(name: &str, v: &[i64]) -> AttributeProto {
     }
 }
 
+/// `Cast` of `input` to f32, named and written as `name`.
+fn cast_to_f32(name: &str, input: &str) -> NodeProto {
+    let mut c = node("Cast", name, &[input], name);
+    c.attribute.push(AttributeProto {
+        name: "to".into(),
+        r#type: AttributeType::Int as i32,
+        i: DataType::Float as i64,
+        ..Default::default()
+    });
+    c
+}
+
 /// `Slice` of `input` along axis 1 from `start` to `end`.
 fn slice_1(g: &mut GraphProto, name: &str, input: &str, start: usize, end: usize) {
     let (s, e, a) = (
@@ -200,6 +212,7 @@ fn add_cell_conv(net: &Net, g: &mut GraphProto, calib: Option<&Calibration>) {
             (d.inputs / 9, d.outputs, 3)
         };
         let per = d.inputs;
+        let pad = if last { 0 } else { 1 };
         let (wn, bn, out) = (
             format!("conv{k}.w"),
             format!("conv{k}.b"),
@@ -237,16 +250,9 @@ fn add_cell_conv(net: &Net, g: &mut GraphProto, calib: Option<&Calibration>) {
                 format!("conv{k}.s"),
             );
             let mut cv = node("ConvInteger", &ci, &[&xq, &wn, "zp_u8", "zp_i8"], &ci);
-            let mut cn = node("Cast", &cast, &[ci.as_str()], &cast);
-            cn.attribute.push(AttributeProto {
-                name: "to".into(),
-                r#type: AttributeType::Int as i32,
-                i: DataType::Float as i64,
-                ..Default::default()
-            });
+            let cn = cast_to_f32(&cast, &ci);
             cv.attribute
                 .push(ints("kernel_shape", &[ksize as i64, ksize as i64]));
-            let pad = if last { 0 } else { 1 };
             cv.attribute.push(ints("pads", &[pad, pad, pad, pad]));
             g.node.push(cv);
             g.node.push(cn);
@@ -269,7 +275,6 @@ fn add_cell_conv(net: &Net, g: &mut GraphProto, calib: Option<&Calibration>) {
                 &[input.as_str(), wn.as_str(), bn.as_str()],
                 &out,
             );
-            let pad = if last { 0 } else { 1 };
             c.attribute
                 .push(ints("kernel_shape", &[ksize as i64, ksize as i64]));
             c.attribute.push(ints("pads", &[pad, pad, pad, pad]));
@@ -549,14 +554,7 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
             &mm,
         ));
         let cast = format!("{}.f", l.name);
-        let mut c = node("Cast", &cast, &[mm.as_str()], &cast);
-        c.attribute.push(AttributeProto {
-            name: "to".into(),
-            r#type: AttributeType::Int as i32,
-            i: DataType::Float as i64,
-            ..Default::default()
-        });
-        g.node.push(c);
+        g.node.push(cast_to_f32(&cast, &mm));
         let scaled = format!("{}.s", l.name);
         g.node
             .push(node("Mul", &scaled, &[cast.as_str(), dn.as_str()], &scaled));
