@@ -57,6 +57,7 @@ fn states(n: usize) -> Vec<PackUnpackEnv> {
                         pack_actions: 100,
                         unpack_actions: 100,
                         conv: None,
+                        derived: 0,
                     },
                     k as u64,
                 ),

@@ -14,6 +14,7 @@ fn cfg() -> NetConfig {
         pack_actions: 4,
         unpack_actions: 2,
         conv: None,
+        derived: 0,
     }
 }
 
@@ -212,14 +213,14 @@ fn a_sample_never_moves_the_other_branch_head() {
 /// does: three zero-padded 3×3 layers with ReLU, then a 1×1 to one value per orientation and
 /// cell (pack) and one per cell (unpack).
 fn forward64_conv(cfg: &NetConfig, p: &[f64], x: &[f64]) -> Vec<f64> {
-    use planner::pun::net::{CONV_IN, CONV_LAYERS};
+    use planner::pun::net::CONV_LAYERS;
     let mut row = forward64(cfg, p, x);
     let conv = cfg.conv.expect("a conv config");
     let layers = cfg.conv_layers().expect("conv layers");
     let (l, w) = (conv.l as isize, conv.w as isize);
     let cells = conv.cells();
     // planes[c][cell]
-    let mut planes: Vec<Vec<f64>> = (0..CONV_IN)
+    let mut planes: Vec<Vec<f64>> = (0..cfg.planes())
         .map(|c| x[c * cells..(c + 1) * cells].to_vec())
         .collect();
     for (k, d) in layers.iter().enumerate() {
@@ -267,9 +268,18 @@ fn forward64_conv(cfg: &NetConfig, p: &[f64], x: &[f64]) -> Vec<f64> {
 
 #[test]
 fn cell_conv_forward_and_backward_match_a_direct_f64_convolution() {
+    check_cell_conv(0);
+}
+
+#[test]
+fn cell_conv_over_placement_planes_matches_too() {
+    check_cell_conv(2 * planner::pun::features::PER_ORIENT);
+}
+
+fn check_cell_conv(derived: usize) {
     let cells = 6;
     let cfg = NetConfig {
-        obs_len: 4 * cells + 1,
+        obs_len: (4 + derived) * cells + 1,
         hidden: [5, 4, 5, 4, 3],
         pack_actions: 2 * cells,
         unpack_actions: cells,
@@ -278,6 +288,7 @@ fn cell_conv_forward_and_backward_match_a_direct_f64_convolution() {
             l: 3,
             w: 2,
         }),
+        derived,
     };
     let mut net = Net::new(cfg.clone(), 5);
     // The 1×1 layer starts at zero; give it weights so every path carries gradient.

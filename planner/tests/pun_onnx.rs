@@ -140,6 +140,7 @@ fn models_of_another_bin_are_refused() {
         pack_actions: 100,
         unpack_actions: 100,
         conv: None,
+        derived: 0,
     };
     let net = Net::new(cfg, 1);
     let small = BinDims::new(5, 5, 5).expect("dims");

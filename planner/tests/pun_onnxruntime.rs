@@ -3,10 +3,11 @@
 //! `CI` is set, where that is a failure.
 
 use planner::dataset::{self, DatasetKind};
+use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, PackUnpackEnv};
-use planner::pun::agent::PunAgent;
+use planner::pun::agent::{adapt_observation, PunAgent};
 use planner::pun::infer::TractNet;
-use planner::pun::net::Net;
+use planner::pun::net::{Net, NetConfig};
 use planner::pun::onnx::{export_f32, export_int8, Calibration};
 use planner::pun::train::TrainConfig;
 use std::process::Command;
@@ -76,6 +77,16 @@ fn compare(py: &str, model: &[u8], obs: &[f32], obs_len: usize, tol: f32) -> f32
     worst
 }
 
+/// The env observations (`ol` each, B = 12) in the layout of a model of `cfg` (placement
+/// planes rebuilt as the agent does).
+fn model_obs(cfg: &NetConfig, obs: &[f32], ol: usize, dims: BinDims) -> Vec<f32> {
+    let mut out = vec![0.0; obs.len() / ol * cfg.obs_len];
+    for (o, m) in obs.chunks(ol).zip(out.chunks_mut(cfg.obs_len)) {
+        adapt_observation(o, dims, 12, 12, cfg.derived, m);
+    }
+    out
+}
+
 fn arg_max(v: &[f32]) -> Option<usize> {
     v.iter()
         .enumerate()
@@ -138,6 +149,25 @@ fn onnxruntime_agrees_with_tract() {
     let ccalib = Calibration::from_states(&cnet, &obs);
     let w = compare(&py, &export_int8(&cnet, &ccalib), &obs, ol, 0.05);
     eprintln!("conv int8: largest difference {w:.2e}");
+    // And with the placement planes (the conv's input grows from 4 planes to 9).
+    let mut pcfg = cnet.cfg.clone();
+    pcfg.derived = planner::pun::features::PER_ORIENT;
+    pcfg.obs_len += pcfg.derived * env_cfg.dims.cells();
+    let mut pnet = Net::new(pcfg.clone(), 25);
+    for v in pnet.params.iter_mut() {
+        *v *= 1.5;
+    }
+    let pobs = model_obs(&pcfg, &obs, ol, env_cfg.dims);
+    assert!(
+        pobs.chunks(pcfg.obs_len)
+            .any(|o| o[4 * 100..9 * 100].iter().any(|&v| v > 0.0)),
+        "the placement planes are not all zero"
+    );
+    let w = compare(&py, &export_f32(&pnet), &pobs, pcfg.obs_len, 1e-4);
+    eprintln!("placement planes f32: largest difference {w:.2e}");
+    let pcalib = Calibration::from_states(&pnet, &pobs);
+    let w = compare(&py, &export_int8(&pnet, &pcalib), &pobs, pcfg.obs_len, 0.05);
+    eprintln!("placement planes int8: largest difference {w:.2e}");
     // The shipped models, on the same states (every shipped model takes B = 12 observations).
     let models = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
     let mut shipped = 0;
@@ -147,9 +177,17 @@ fn onnxruntime_agrees_with_tract() {
             continue;
         }
         let bytes = std::fs::read(&path).expect("read model");
-        let int8 = TractNet::from_bytes(&bytes).expect("tract").is_quantized();
+        let t = TractNet::from_bytes(&bytes).expect("tract");
+        let int8 = t.is_quantized();
+        let mo = model_obs(t.config(), &obs, ol, env_cfg.dims);
         // Their logits reach ±60, so f32 rounding differs by up to ~3·10⁻⁵ there.
-        let w = compare(&py, &bytes, &obs, ol, if int8 { 0.05 } else { 1e-4 });
+        let w = compare(
+            &py,
+            &bytes,
+            &mo,
+            t.config().obs_len,
+            if int8 { 0.05 } else { 1e-4 },
+        );
         eprintln!("{}: largest difference {w:.2e}", path.display());
         shipped += 1;
     }

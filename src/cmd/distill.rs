@@ -79,6 +79,10 @@ pub struct DistillArgs {
     /// at zero so the student starts as the shipped network.
     #[arg(long, default_value_t = 0)]
     pub conv: usize,
+    /// A fresh student also sees the placement planes (`planner::pun::features`: landing
+    /// height, gap, support and contact of the current item at every cell).
+    #[arg(long)]
+    pub placement_planes: bool,
     /// Trunk widths of a fresh student (comma-separated, five).
     #[arg(long)]
     pub hidden: Option<String>,
@@ -262,7 +266,7 @@ fn initial_net(
         w: env.dims.w as usize,
     });
     let net = match args.init.as_str() {
-        "shipped" if args.hidden.is_none() => {
+        "shipped" if args.hidden.is_none() && !args.placement_planes => {
             let bytes = pun_eval::model_bytes(&args.pun, Some(kind))?;
             let mlp = onnx::import_f32(&bytes).map_err(|e| anyhow!("the shipped model: {e}"))?;
             if conv.is_some() && mlp.cfg.conv.is_none() {
@@ -275,17 +279,25 @@ fn initial_net(
                 mlp
             }
         }
-        "shipped" => bail!("--hidden needs --init fresh"),
-        "fresh" => Net::new(
-            planner::pun::NetConfig {
-                obs_len: layout.obs_len(),
-                hidden,
-                pack_actions: layout.orientations * env.dims.cells(),
-                unpack_actions: env.dims.cells(),
-                conv,
-            },
-            args.seed,
-        ),
+        "shipped" => bail!("--hidden and --placement-planes need --init fresh"),
+        "fresh" => {
+            let derived = if args.placement_planes {
+                planner::pun::features::PER_ORIENT * layout.orientations
+            } else {
+                0
+            };
+            Net::new(
+                planner::pun::NetConfig {
+                    obs_len: layout.obs_len_with(derived),
+                    hidden,
+                    pack_actions: layout.orientations * env.dims.cells(),
+                    unpack_actions: env.dims.cells(),
+                    conv,
+                    derived,
+                },
+                args.seed,
+            )
+        }
         other => bail!("--init {other}: shipped or fresh"),
     };
     Ok(net)
@@ -302,6 +314,13 @@ fn fit_only(
     let labels =
         LabelFile::read(&args.out.join("labels.bin"), layout).map_err(|e| anyhow!("{e}"))?;
     let mut net = initial_net(args, kind, layout, env)?;
+    if net.cfg.obs_len != layout.obs_len_with(net.cfg.derived) {
+        bail!(
+            "the student takes {} inputs, the labels give {}",
+            net.cfg.obs_len,
+            layout.obs_len_with(net.cfg.derived)
+        );
+    }
     let mut adam = Adam::new(net.params.len());
     let start = evaluate_alone(&net, *env, held);
     println!(
@@ -395,12 +414,12 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         (ck.net, ck.adam, labels, st)
     } else {
         let net = initial_net(&args, kind, &layout, &env)?;
-        if net.cfg.obs_len != layout.obs_len() {
+        if net.cfg.obs_len != layout.obs_len_with(net.cfg.derived) {
             bail!(
                 "the student takes {} inputs, B={} gives {}",
                 net.cfg.obs_len,
                 args.buffer,
-                layout.obs_len()
+                layout.obs_len_with(net.cfg.derived)
             );
         }
         let start = evaluate_alone(&net, env, &held);

@@ -50,12 +50,13 @@ pub fn run(args: QuantizeArgs) -> anyhow::Result<()> {
         min_item_side: kind.min_side(),
         ..EnvConfig::default()
     };
-    if net.cfg.obs_len != planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer) {
+    let want = planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer)
+        + net.cfg.derived * env_cfg.dims.cells();
+    if net.cfg.obs_len != want {
         bail!(
-            "the model takes {} inputs, a {}-item buffer gives {}: pass the --buffer it was trained for",
+            "the model takes {} inputs, a {}-item buffer gives {want}: pass the --buffer it was trained for",
             net.cfg.obs_len,
             env_cfg.buffer,
-            planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer)
         );
     }
     let (out, calib, states) =

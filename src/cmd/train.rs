@@ -179,11 +179,22 @@ pub fn calibration_states(
     let mut env = PackUnpackEnv::new(env_cfg);
     let mut states = Vec::new();
     let mut obs = vec![0.0; env.obs_len()];
+    let mut model_obs = vec![0.0; net.cfg.obs_len];
+    let model_b = planner::pun::agent::model_buffer(&net.cfg, env_cfg.dims)
+        .ok_or_else(|| anyhow::anyhow!("the model's inputs do not fit a {:?} bin", env_cfg.dims))?;
     for seq in planner::dataset::generate_many(kind, env_cfg.dims, 2_000_000, n) {
         env.reset(seq);
         while !env.is_done() {
             env.observe(&mut obs);
-            states.extend_from_slice(&obs);
+            planner::pun::agent::adapt_observation(
+                &obs,
+                env_cfg.dims,
+                env_cfg.buffer,
+                model_b,
+                net.cfg.derived,
+                &mut model_obs,
+            );
+            states.extend_from_slice(&model_obs);
             let Some(d) = agent.decide(&env)? else { break };
             env.step(d.action)?;
         }

@@ -89,29 +89,58 @@ pub fn choose_branch(pack_valid: bool, unpack_valid: bool, vp: f32, vu: f32) -> 
     }
 }
 
-/// Model buffer capacity from its observation length (`4·L·W + 3·B + 1`).
+/// Model buffer capacity from its observation length (`(4 + derived)·L·W + 3·B + 1`).
 pub fn model_buffer(cfg: &NetConfig, dims: BinDims) -> Option<usize> {
-    let base = 4 * dims.cells() + 1;
+    let base = cfg.planes() * dims.cells() + 1;
     (cfg.obs_len >= base && (cfg.obs_len - base).is_multiple_of(3))
         .then(|| (cfg.obs_len - base) / 3)
 }
 
-/// Copies an environment observation (buffer capacity `env_b`) into the layout of a model with
-/// capacity `model_b`.
+/// Copies an environment observation (the paper's layout, buffer capacity `env_b`) into the
+/// layout of a model with capacity `model_b` and `derived` placement planes
+/// ([`super::features`], rebuilt from the observation's heightmap and item maps, which hold
+/// small integers over the bin's sides exactly).
 pub fn adapt_observation(
     env_obs: &[f32],
-    cells: usize,
+    dims: BinDims,
     env_b: usize,
     model_b: usize,
+    derived: usize,
     out: &mut [f32],
 ) {
+    let cells = dims.cells();
     let base = 4 * cells;
     out[..base].copy_from_slice(&env_obs[..base]);
-    let slots = &mut out[base..base + 3 * model_b];
+    let start = base + derived * cells;
+    if derived > 0 {
+        let mut heights = [0u8; crate::geometry::MAX_CELLS];
+        let unit = |v: f32, side: u8| (v * side as f32).round().clamp(0.0, 255.0) as u8;
+        for (h, &v) in heights.iter_mut().zip(&env_obs[..cells]) {
+            *h = unit(v, dims.h);
+        }
+        let item = if cells == 0 {
+            [0; 3]
+        } else {
+            [
+                unit(env_obs[cells], dims.l),
+                unit(env_obs[2 * cells], dims.w),
+                unit(env_obs[3 * cells], dims.h),
+            ]
+        };
+        let n_orient = derived / super::features::PER_ORIENT;
+        super::features::placement_planes(
+            dims,
+            &heights[..cells],
+            item,
+            n_orient,
+            &mut out[base..start],
+        );
+    }
+    let slots = &mut out[start..start + 3 * model_b];
     slots.fill(0.0);
     let k = env_b.min(model_b);
     slots[..3 * k].copy_from_slice(&env_obs[base..base + 3 * k]);
-    out[base + 3 * model_b] = env_obs[base + 3 * env_b];
+    out[start + 3 * model_b] = env_obs[base + 3 * env_b];
 }
 
 /// The PUN agent.
@@ -148,6 +177,14 @@ pub enum AgentError {
     },
     #[error("model observation length {0} does not match a {1}x{2} bin")]
     ObsLen(usize, u8, u8),
+    #[error(
+        "model has {got} placement planes; with {orientations} orientation(s) it takes 0 or {want}"
+    )]
+    Derived {
+        got: usize,
+        want: usize,
+        orientations: usize,
+    },
 }
 
 impl PunAgent {
@@ -165,6 +202,14 @@ impl PunAgent {
                 l: dims.l,
                 w: dims.w,
                 rotation,
+            });
+        }
+        let want = super::features::PER_ORIENT * space.orientations;
+        if cfg.derived != 0 && cfg.derived != want {
+            return Err(AgentError::Derived {
+                got: cfg.derived,
+                want,
+                orientations: space.orientations,
             });
         }
         let model_b =
@@ -223,6 +268,7 @@ impl PunAgent {
                 pack_actions: space.pack_actions(),
                 unpack_actions: space.unpack_actions(),
                 conv: None,
+                derived: 0,
             },
             seed,
         );
@@ -289,11 +335,13 @@ impl PunAgent {
     /// The critics' values (pack, unpack) of a state given as an env observation (buffer
     /// capacity `env_b`).
     pub fn values(&mut self, env_obs: &[f32], env_b: usize) -> Result<(f32, f32), ModelError> {
+        let derived = self.backend.config().derived;
         adapt_observation(
             env_obs,
-            self.dims.cells(),
+            self.dims,
             env_b,
             self.model_b,
+            derived,
             &mut self.obs,
         );
         Ok(match &mut self.backend {
@@ -320,11 +368,13 @@ impl PunAgent {
         }
         self.env_obs.resize(env.obs_len(), 0.0);
         env.observe(&mut self.env_obs);
+        let derived = self.backend.config().derived;
         adapt_observation(
             &self.env_obs,
-            self.dims.cells(),
+            self.dims,
             env.config().buffer,
             self.model_b,
+            derived,
             &mut self.obs,
         );
         let (pack_logits, vp, unpack_logits, vu): (&[f32], f32, &[f32], f32) =

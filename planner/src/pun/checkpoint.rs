@@ -130,6 +130,7 @@ mod tests {
             pack_actions: 2,
             unpack_actions: 2,
             conv: None,
+            derived: 0,
         };
         let net = Net::new(cfg.clone(), 4);
         let mut adam = Adam::new(net.params.len());

@@ -107,6 +107,13 @@ impl LabelLayout {
 
     /// The observation of a label, as [`PackUnpackEnv::observe`] makes it.
     pub fn observe(&self, l: &Label, out: &mut [f32]) {
+        self.observe_with(l, 0, out);
+    }
+
+    /// The observation of a label for a network with `derived` placement planes
+    /// ([`super::features`]; 0: [`LabelLayout::observe`]), as the agent builds it
+    /// ([`super::agent::adapt_observation`]).
+    pub fn observe_with(&self, l: &Label, derived: usize, out: &mut [f32]) {
         let d = self.dims;
         let n = d.cells();
         let (lf, wf, hf) = (d.l as f32, d.w as f32, d.h as f32);
@@ -116,14 +123,24 @@ impl LabelLayout {
         out[n..2 * n].fill(l.item[0] as f32 / lf);
         out[2 * n..3 * n].fill(l.item[1] as f32 / wf);
         out[3 * n..4 * n].fill(l.item[2] as f32 / hf);
-        let b = &mut out[4 * n..4 * n + 3 * self.buffer];
+        let start = (4 + derived) * n;
+        if derived > 0 {
+            super::features::placement_planes(
+                d,
+                &l.heights,
+                l.item,
+                derived / super::features::PER_ORIENT,
+                &mut out[4 * n..start],
+            );
+        }
+        let b = &mut out[start..start + 3 * self.buffer];
         b.fill(0.0);
         for (slot, it) in b.chunks_mut(3).zip(&l.buffer) {
             slot[0] = it[0] as f32 / lf;
             slot[1] = it[1] as f32 / wf;
             slot[2] = it[2] as f32 / hf;
         }
-        out[4 * n + 3 * self.buffer] = if self.buffer == 0 {
+        out[start + 3 * self.buffer] = if self.buffer == 0 {
             0.0
         } else {
             l.buffer.len() as f32 / self.buffer as f32
@@ -132,6 +149,11 @@ impl LabelLayout {
 
     pub fn obs_len(&self) -> usize {
         crate::mdp::obs_len(self.dims, self.buffer)
+    }
+
+    /// Observation length for a network with `derived` placement planes.
+    pub fn obs_len_with(&self, derived: usize) -> usize {
+        self.obs_len() + derived * self.dims.cells()
     }
 
     fn write_mask(m: &CellMask, bits: usize, out: &mut Vec<u8>) {
@@ -560,7 +582,7 @@ pub fn fit(
     let space = layout.space();
     let ncfg = net.cfg.clone();
     let head = ncfg.head();
-    let ol = layout.obs_len();
+    let ol = layout.obs_len_with(ncfg.derived);
     let mut ws = Workspace::new();
     let mut grad = vec![0.0f32; net.params.len()];
     let mut g_out = Vec::new();
@@ -590,7 +612,7 @@ pub fn fit(
                 let l = &labels[k];
                 let at = x.len();
                 x.resize(at + ol, 0.0);
-                layout.observe(l, &mut x[at..]);
+                layout.observe_with(l, ncfg.derived, &mut x[at..]);
                 if !l.pack_mask.is_empty() && !l.unpack_mask.is_empty() {
                     branch_rows.push((samples.len(), l.branch == Branch::Unpack));
                 }
@@ -629,7 +651,7 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     let space = layout.space();
     let ncfg = net.cfg.clone();
     let head = ncfg.head();
-    let ol = layout.obs_len();
+    let ol = layout.obs_len_with(ncfg.derived);
     let mut ws = Workspace::new();
     let mut probs = Vec::new();
     let mut st = FitStats::default();
@@ -637,7 +659,7 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     let mut x = vec![0.0f32; ol * 256];
     for chunk in labels.chunks(256) {
         for (i, l) in chunk.iter().enumerate() {
-            layout.observe(l, &mut x[i * ol..(i + 1) * ol]);
+            layout.observe_with(l, ncfg.derived, &mut x[i * ol..(i + 1) * ol]);
         }
         let out = forward(
             &ncfg,
@@ -751,18 +773,42 @@ mod tests {
         );
         let mut want = vec![0.0; env.obs_len()];
         let mut got = vec![0.0; env.obs_len()];
+        // With placement planes: the agent rebuilds them from the env's observation, the
+        // label from its record, and the two agree.
+        let derived = super::super::features::PER_ORIENT * layout.orientations;
+        let mut agent_obs = vec![0.0; layout.obs_len_with(derived)];
+        let mut label_obs = vec![0.0; layout.obs_len_with(derived)];
         let mut labels = Vec::new();
+        let mut lit = 0;
         while let Some(a) = teacher.act(&env) {
             let l = label_of(&env, a, 7);
             env.observe(&mut want);
             layout.observe(&l, &mut got);
             assert_eq!(want, got, "the record holds the whole observation");
+            super::super::agent::adapt_observation(
+                &want,
+                c.dims,
+                c.buffer,
+                c.buffer,
+                derived,
+                &mut agent_obs,
+            );
+            layout.observe_with(&l, derived, &mut label_obs);
+            assert_eq!(agent_obs, label_obs, "placement planes");
+            let n = c.dims.cells();
+            lit += label_obs[4 * n..(4 + derived) * n]
+                .iter()
+                .filter(|&&v| v > 0.0)
+                .count();
+            assert_eq!(&agent_obs[..4 * n], &want[..4 * n]);
+            assert_eq!(&agent_obs[(4 + derived) * n..], &want[4 * n..]);
             labels.push(l);
             if env.step(a).is_err() || env.is_done() {
                 break;
             }
         }
         assert!(labels.len() > 5);
+        assert!(lit > 0, "the placement planes were all zero");
         assert!(labels.iter().any(|l| !l.buffer.is_empty()) || labels.len() > 10);
         let dir = std::env::temp_dir().join(format!("pun-labels-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("tmp dir");

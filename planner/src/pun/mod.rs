@@ -10,11 +10,13 @@
 //! * [`agent`]: the decision rule, usable by `cell eval` and the controller's planner thread.
 //! * [`search`]: PUN with a one-step lookahead through its critic.
 //! * [`distill`]: expert iteration, the network trained on what the search decides.
+//! * [`features`]: placement planes, what packing the current item at each cell would do.
 
 pub mod agent;
 pub mod checkpoint;
 pub mod curve;
 pub mod distill;
+pub mod features;
 pub mod infer;
 pub mod loss;
 pub mod net;

@@ -33,11 +33,19 @@ pub struct NetConfig {
     /// (Not written when absent, so older files are made again byte for byte.)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub conv: Option<CellConv>,
+    /// Placement planes after the paper's four ([`super::features`]): `PER_ORIENT · n_orient`,
+    /// or 0 for the paper's observation. (Not written when 0, like `conv`.)
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub derived: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 /// A fully convolutional path beside the dense trunk: three 3×3 convolutions (zero padding,
-/// ReLU) over the observation's first four planes (the heightmap and the current item's l, w,
-/// h maps, `L × W` each), then a 1×1 convolution to one value per orientation and cell (added
+/// ReLU) over the observation's planes (the heightmap and the current item's l, w, h maps,
+/// `L × W` each, then the placement planes if the network has them), then a 1×1 convolution to one value per orientation and cell (added
 /// to the pack logits) and one per cell (added to the unpack logits). Weights are shared
 /// across cells, so a placement learned at one cell holds at every other.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -47,7 +55,8 @@ pub struct CellConv {
     pub w: usize,
 }
 
-/// Input planes of the cell convolution.
+/// The paper's planes of the observation (heightmap, item l, w, h), the cell convolution's input
+/// without placement planes.
 pub const CONV_IN: usize = 4;
 /// 3×3 layers of the cell convolution.
 pub const CONV_LAYERS: usize = 3;
@@ -59,7 +68,7 @@ impl CellConv {
 
     /// The four convolutions as dense maps of im2col rows: three `[9·c_in][c]`, then the 1×1
     /// `[c][n_orient + 1]`, with their offsets after `base`.
-    pub fn layers(&self, base: usize, n_orient: usize) -> [Dense; CONV_LAYERS + 1] {
+    pub fn layers(&self, base: usize, n_orient: usize, planes: usize) -> [Dense; CONV_LAYERS + 1] {
         let mut out = [Dense {
             inputs: 0,
             outputs: 0,
@@ -67,7 +76,7 @@ impl CellConv {
             b: 0,
         }; CONV_LAYERS + 1];
         let mut off = base;
-        let mut c_in = CONV_IN;
+        let mut c_in = planes;
         for (k, d) in out.iter_mut().enumerate() {
             let (inputs, outputs) = if k < CONV_LAYERS {
                 (9 * c_in, self.channels)
@@ -177,7 +186,13 @@ impl NetConfig {
     /// The cell convolution's layers, if it has one.
     pub fn conv_layers(&self) -> Option<[Dense; CONV_LAYERS + 1]> {
         self.conv
-            .map(|c| c.layers(self.dense_params(), self.n_orient()))
+            .map(|c| c.layers(self.dense_params(), self.n_orient(), self.planes()))
+    }
+
+    /// Planes of `L × W` at the start of the observation: the paper's four and the placement
+    /// planes.
+    pub fn planes(&self) -> usize {
+        CONV_IN + self.derived
     }
 
     /// Multiply-accumulates of one forward pass for one observation.
@@ -662,6 +677,7 @@ mod tests {
             pack_actions: 4,
             unpack_actions: 3,
             conv: None,
+            derived: 0,
         }
     }
 

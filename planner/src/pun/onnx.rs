@@ -39,7 +39,7 @@ use tract_onnx::pb::{
     TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
 };
 
-use super::net::{Dense, Net, NetConfig, Workspace, CONV_IN, CONV_LAYERS, N_TRUNK};
+use super::net::{Dense, Net, NetConfig, Workspace, CONV_LAYERS, N_TRUNK};
 
 /// Names of the graph's tensors (see the module documentation).
 pub const INPUT: &str = "obs";
@@ -65,7 +65,7 @@ impl Calibration {
         let mut ws = Workspace::new();
         let mut max_input = [0.0f32; N_TRUNK + 1];
         let mut conv_max_input = [0.0f32; CONV_LAYERS + 1];
-        let planes = net.cfg.conv.map_or(0, |c| CONV_IN * c.cells());
+        let planes = net.cfg.conv.map_or(0, |c| net.cfg.planes() * c.cells());
         for chunk in states.chunks(256 * net.cfg.obs_len) {
             let rows = chunk.len() / net.cfg.obs_len;
             net.forward(chunk, rows, &mut ws);
@@ -191,17 +191,13 @@ fn add_cell_conv(net: &Net, g: &mut GraphProto, calib: Option<&Calibration>) {
     };
     let cells = conv.cells();
     let no = net.cfg.n_orient();
-    slice_1(g, "conv.planes", INPUT, 0, crate::pun::net::CONV_IN * cells);
+    let planes = net.cfg.planes();
+    slice_1(g, "conv.planes", INPUT, 0, planes * cells);
     reshape(
         g,
         "conv.x0",
         "conv.planes",
-        &[
-            1,
-            crate::pun::net::CONV_IN as i64,
-            conv.l as i64,
-            conv.w as i64,
-        ],
+        &[1, planes as i64, conv.l as i64, conv.w as i64],
     );
     let mut input = "conv.x0".to_string();
     for (k, d) in layers.iter().enumerate() {
@@ -628,7 +624,7 @@ pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
             || c.channels == 0
             || c.channels > 1024
             || c.cells() != cfg.unpack_actions
-            || cfg.obs_len < crate::pun::net::CONV_IN * c.cells()
+            || cfg.obs_len < cfg.planes() * c.cells()
         {
             return Err(ImportError::Config(format!("{cfg:?}")));
         }
@@ -752,7 +748,10 @@ pub fn env_of(bytes: &[u8]) -> Option<ModelEnv> {
 pub fn config_of(bytes: &[u8]) -> Option<NetConfig> {
     let m = ModelProto::decode(bytes).ok()?;
     let v = m.metadata_props.iter().find(|p| p.key == "pun.config")?;
-    serde_json::from_str(&v.value).ok()
+    let cfg: NetConfig = serde_json::from_str(&v.value).ok()?;
+    // Placement planes come in sets of one per orientation, at most two.
+    let sets = cfg.derived / super::features::PER_ORIENT;
+    (cfg.derived.is_multiple_of(super::features::PER_ORIENT) && sets <= 2).then_some(cfg)
 }
 
 #[cfg(test)]
@@ -766,6 +765,7 @@ mod tests {
             pack_actions: 6,
             unpack_actions: 3,
             conv: None,
+            derived: 0,
         };
         Net::new(cfg, 9)
     }
@@ -892,6 +892,7 @@ mod tests {
                 pack_actions: 3,
                 unpack_actions: 3,
                 conv: None,
+                derived: 0,
             },
             1,
         );
@@ -916,6 +917,7 @@ mod tests {
             pack_actions: 3,
             unpack_actions: 3,
             conv: None,
+            derived: 0,
         };
         let bytes = export_f32(&Net::new(cfg.clone(), 1));
         assert_eq!(config_of(&bytes), Some(cfg));

@@ -92,6 +92,7 @@ impl TrainConfig {
             pack_actions: space.pack_actions(),
             unpack_actions: space.unpack_actions(),
             conv: None,
+            derived: 0,
         }
     }
 

@@ -53,6 +53,7 @@ pub fn net_config(cells: usize) -> NetConfig {
         pack_actions: 0,
         unpack_actions: 0,
         conv: None,
+        derived: 0,
     }
 }
 
