@@ -36,6 +36,8 @@ enum Command {
     Quantize(cmd::quantize::QuantizeArgs),
     /// Learn a state value for pun-search from its own episodes.
     Value(cmd::value::ValueArgs),
+    /// Many simulated bins with random faults, every bin checked (ledger, world, model, recovery).
+    Soak(cmd::soak::SoakArgs),
     /// Run a simulated UR5 controller (RTDE, dashboard, script port) on loopback.
     SimUr5(cmd::sim_ur5::SimUr5Args),
     /// Plot a CSV table (x, then one column per series) as a PNG.
@@ -57,6 +59,7 @@ fn main() -> anyhow::Result<()> {
         Command::Quantize(args) => cmd::quantize::run(args),
         Command::Value(args) => cmd::value::run(args),
         Command::SimUr5(args) => cmd::sim_ur5::run(args),
+        Command::Soak(args) => cmd::soak::run(args),
         Command::Plot(args) => cmd::plot::run(args),
     }
 }

@@ -87,6 +87,9 @@ pub struct BinReport {
     pub unpacks: u32,
     pub faults: u32,
     pub ticks: u64,
+    /// The bin was closed because its contents no longer agreed with the model (the model
+    /// of it is known to be wrong).
+    pub diverged: bool,
 }
 
 /// The controller state.
@@ -156,6 +159,9 @@ pub struct Controller {
     pub trips: u32,
     /// The safe stops so far: (tick, reason); the first 32 are kept.
     pub trip_log: heapless::Vec<(u64, Interlock), 32>,
+    /// The heightmap the model held for the last finished bin when it was closed (what its
+    /// camera should have shown), `x·W + y`.
+    pub last_bin_heights: [u8; MAX_CELLS],
 }
 
 impl Controller {
@@ -208,6 +214,7 @@ impl Controller {
             last_report: BinReport::default(),
             trips: 0,
             trip_log: heapless::Vec::new(),
+            last_bin_heights: [0; MAX_CELLS],
         }
     }
 
@@ -390,6 +397,10 @@ impl Controller {
             Phase::Move if self.task.is_some() => Phase::Move,
             Phase::Move => Phase::Observe,
             Phase::Startup => Phase::Startup,
+            // An observation continues with `resume_phase` once the bin is confirmed; a stop
+            // during it keeps that (else a fetch interrupted twice would resume as a decision
+            // with an item at the pick position the planner was never told of).
+            Phase::Observe => self.resume_phase,
             p => p,
         };
         if reason == Interlock::Shutdown {
@@ -426,6 +437,12 @@ impl Controller {
         self.interlock = None;
         self.pending = None;
         self.decision = None;
+        if reason == Interlock::BinMismatch {
+            // The operator has seen the bin the model could not explain; asking the planner
+            // again would stop again, and again. The bin is closed as it stands (what waits at
+            // the pick position or in the buffer goes to the reject lane).
+            self.diverged = true;
+        }
         let back = self.resume_phase;
         match back {
             Phase::Move => {
@@ -452,8 +469,11 @@ impl Controller {
         {
             self.start_observe();
             if back != Phase::Move {
+                // A fetch goes on as a fetch: an item may wait at the pick position that the
+                // planner has not been told of yet (resuming at Decide would have the planner
+                // ask for another item and the ledger refuse it, stop after stop).
                 self.resume_phase = match back {
-                    Phase::NewBin | Phase::Exchange | Phase::Startup => back,
+                    Phase::NewBin | Phase::Exchange | Phase::Startup | Phase::Fetch => back,
                     _ => Phase::Decide,
                 };
             }
@@ -613,6 +633,8 @@ impl Controller {
             Phase::NewBin => self.request_new_bin(out),
             Phase::Exchange => self.set_phase(Phase::Exchange),
             _ if self.diverged => self.start_clear(),
+            // The item at the pick position is measured (again) and announced to the planner.
+            Phase::Fetch if self.lost.is_none() => self.set_phase(Phase::Fetch),
             _ if self.lost.is_some() => {
                 self.set_phase(Phase::Reconcile);
                 self.on_reconcile(out);
@@ -1044,14 +1066,23 @@ impl Controller {
                     unpacks: self.unpacks,
                     faults: self.faults,
                     ticks: self.tick - self.bin_started_tick,
+                    diverged: self.diverged,
                 };
                 self.bins_done += 1;
+                let mut model = [0u8; MAX_CELLS];
+                self.expected_into(&mut model);
+                self.last_bin_heights = model;
                 self.ledger.close_bin();
                 self.exchange = true;
                 self.set_phase(Phase::Exchange);
                 let _ = out;
             }
         }
+    }
+
+    /// The latest bin camera frame the controller received.
+    pub fn latest_bin_frame(&self) -> Option<&BinObs> {
+        self.latest_bin.as_ref()
     }
 
     /// Number of items on this bin's manifest.

@@ -74,6 +74,10 @@ pub struct DistillArgs {
     pub fit_only: bool,
     #[arg(long, default_value_t = 5)]
     pub eval_every: usize,
+    /// With --fit-only: the learning rate falls linearly over the passes, to a tenth at the
+    /// last (a step per --eval-every block).
+    #[arg(long)]
+    pub lr_decay: bool,
     /// Channels of a cell convolution beside the dense trunk (`planner::pun::net::CellConv`;
     /// 0: the MLP alone). With `--init shipped` the conv is added to the shipped MLP, starting
     /// at zero so the student starts as the shipped network.
@@ -334,10 +338,15 @@ fn fit_only(
     while done < args.epochs {
         let n = args.eval_every.max(1).min(args.epochs - done);
         let t = Instant::now();
+        let lr = if args.lr_decay {
+            args.lr * (1.0 - 0.9 * done as f32 / args.epochs.max(1) as f32)
+        } else {
+            args.lr
+        };
         let fc = FitConfig {
             epochs: n,
             batch: args.batch,
-            lr: args.lr,
+            lr,
             seed: args.seed.wrapping_add(done as u64),
             ..FitConfig::default()
         };

@@ -11,5 +11,6 @@ pub mod replay;
 pub mod run;
 pub mod run_real;
 pub mod sim_ur5;
+pub mod soak;
 pub mod train;
 pub mod value;

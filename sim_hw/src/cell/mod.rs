@@ -9,6 +9,7 @@
 pub mod hil;
 pub mod perception;
 pub mod session;
+pub mod soak;
 mod world;
 
 pub use perception::CameraNoise;
