@@ -327,6 +327,12 @@ impl World {
             self.recompute();
             return;
         }
+        if Self::near(&g.conveyor_pick, tcp) && self.at_pick.is_none() {
+            // Let go over the pick position (a stop between grip and lift, then the suction
+            // off): the item stays on the conveyor where it was picked.
+            self.at_pick = Some(item);
+            return;
+        }
         self.misplaced += 1;
         self.dropped = Some(item);
     }
@@ -351,5 +357,35 @@ impl World {
         self.next = 0;
         self.conveyor_progress = 0;
         self.at_pick = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use controller::config::CellGeometry;
+    use planner::geometry::BinDims;
+
+    #[test]
+    fn an_item_let_go_over_the_pick_position_stays_on_the_conveyor() {
+        let g = CellGeometry::sim_default(BinDims::STANDARD);
+        let item = Item::new(3, 4, 2);
+        let mut w = World::new(g.clone(), vec![vec![item]]);
+        let mut steps = 0;
+        while w.at_pick().is_none() {
+            w.update(&[0.0; 6], 0.0, false, false, true, 3);
+            steps += 1;
+            assert!(steps < 10, "the conveyor delivers");
+        }
+        let p = g.conveyor_pick;
+        let tcp = [p[0], p[1], p[2] + 2.0 * g.grid_m, 0.0, 0.0, 0.0];
+        // Suction and vacuum: gripped.
+        w.update(&tcp, 0.0, true, true, false, 3);
+        assert!(w.holding() && w.at_pick().is_none());
+        // Suction off where it was gripped: it is back at the pick position, not on the floor.
+        w.update(&tcp, 0.0, false, false, false, 3);
+        assert!(!w.holding());
+        assert_eq!(w.at_pick(), Some(item));
+        assert_eq!((w.dropped(), w.misplaced), (None, 0));
     }
 }
