@@ -437,6 +437,19 @@ impl Controller {
         self.interlock = None;
         self.pending = None;
         self.decision = None;
+        if reason == Interlock::GripFailed
+            && !self.gripped
+            && self.task.is_some_and(|t| t.kind == TaskKind::Unpack)
+        {
+            // The cup found nothing where the model has the item to unpack: the model of the
+            // bin is wrong there, and trying again would fail again, stop after stop. The bin
+            // is closed as it stands once the camera has looked.
+            self.diverged = true;
+            self.task = None;
+            self.resume_phase = Phase::Decide;
+            self.start_observe();
+            return;
+        }
         if reason == Interlock::BinMismatch {
             // The operator has seen the bin the model could not explain; asking the planner
             // again would stop again, and again. The bin is closed as it stands (what waits at

@@ -279,6 +279,20 @@ fn play(
         match (c.phase == Phase::Stopped, stopped_since) {
             (true, None) => {
                 stopped_since = Some(tick);
+                log::debug!(
+                    "soak: tick {tick}: {:?}; world: at pick {:?}, holding {}, dropped {:?}, misplaced {}",
+                    c.interlock,
+                    s.runner.hw.world.at_pick(),
+                    s.runner.hw.world.holding(),
+                    s.runner.hw.world.dropped(),
+                    s.runner.hw.world.misplaced
+                );
+                let r = s
+                    .runner
+                    .hw
+                    .sim
+                    .with_robot(|r| (r.vacuum_lost, r.item_under_cup));
+                log::debug!("soak: robot vacuum lost {}, item under cup {}", r.0, r.1);
                 let code = c.interlock.map_or(0, Interlock::code) as usize;
                 if let Some(n) = out.stops.get_mut(code) {
                     *n += 1;
