@@ -80,7 +80,8 @@ pub struct BinObs {
     /// Tick at which the frame was captured.
     pub captured: u64,
     /// Cells the camera could not see (holes, [`HOLE`] in `heights`); more than a quarter of
-    /// the bin is refused.
+    /// the bin is refused (a `camera-holes` stop), more than half once the operator has
+    /// resumed from such a stop in this bin (the holes are then the stacks' shadows).
     pub holes: u16,
     pub heights: [u8; MAX_CELLS],
 }

@@ -122,6 +122,12 @@ pub struct Controller {
     expected: [u8; MAX_CELLS],
     /// Heights the camera showed above the items (accepted obstacles), per cell.
     floor: [u8; MAX_CELLS],
+    /// The operator resumed from a `camera-holes` stop in this bin: the camera's unseen cells
+    /// are taken for shadows of the stacks (a nearly full bin hides cells between tall stacks
+    /// from an oblique camera, frame after frame), so its frames are accepted with up to half
+    /// of the cells unseen until the bin is exchanged. Without it the cell would stop at every
+    /// look, for as long as the stacks stand (found by the soak).
+    holes_acknowledged: bool,
     /// The frame a reconciliation is about.
     plan_frame: Option<BinObs>,
     /// The measured conveyor item the planner has not been told of yet.
@@ -187,6 +193,7 @@ impl Controller {
             item_arrived: false,
             expected: [0; MAX_CELLS],
             floor: [0; MAX_CELLS],
+            holes_acknowledged: false,
             plan_frame: None,
             arrived: None,
             arrivals: 0,
@@ -450,6 +457,9 @@ impl Controller {
             self.start_observe();
             return;
         }
+        if reason == Interlock::CameraHoles {
+            self.holes_acknowledged = true;
+        }
         if reason == Interlock::BinMismatch {
             // The operator has seen the bin the model could not explain; asking the planner
             // again would stop again, and again. The bin is closed as it stands (what waits at
@@ -555,6 +565,7 @@ impl Controller {
                 self.faults = 0;
                 self.diverged = false;
                 self.floor = [0; MAX_CELLS];
+                self.holes_acknowledged = false;
                 self.plan_frame = None;
                 self.arrived = None;
                 self.arrivals = 0;
@@ -605,7 +616,19 @@ impl Controller {
         };
         let d = self.cfg.geometry.bin;
         let n = d.l as usize * d.w as usize;
-        if frame.holes as usize * 4 > n {
+        let holes_allowed = if self.holes_acknowledged {
+            n / 2
+        } else {
+            n / 4
+        };
+        if frame.holes as usize > holes_allowed {
+            log::debug!(
+                "tick {}: {} of {n} cells unseen (frame of tick {}): {:?}",
+                self.tick,
+                frame.holes,
+                frame.captured,
+                &frame.heights[..n]
+            );
             self.trip(Interlock::CameraHoles, out);
             return;
         }

@@ -97,6 +97,21 @@ impl Harness {
         })
     }
 
+    /// A frame of the empty bin with the first `holes` cells unseen.
+    fn holey_frame(&mut self, holes: usize) -> Outputs {
+        let mut h = [0u8; MAX_CELLS];
+        h[..holes].fill(HOLE);
+        let tick = self.tick;
+        self.step_with(|i| {
+            i.bin = Some(BinObs {
+                frame: tick as u32,
+                captured: tick,
+                holes: holes as u16,
+                heights: h,
+            })
+        })
+    }
+
     /// Startup → new bin (3 items) → observe (empty) → decide → pack decision → fetch item
     /// → the first move issued.
     fn reach_first_move(&mut self) -> Outputs {
@@ -447,4 +462,44 @@ fn shutdown_finishes_the_move_under_way_then_stops_the_program() {
     assert_eq!(o.command, None, "no new move after the one that finished");
     h.step();
     assert_eq!(h.c.phase, Phase::Finished);
+}
+
+#[test]
+fn holes_that_stay_after_the_operator_resumed_are_taken_for_shadows_but_a_blind_camera_still_stops()
+{
+    let start = || {
+        let mut h = Harness::new();
+        h.step();
+        h.answer(DecisionKind::BinStarted { items: 3 }, 0, BinSpot::default());
+        assert_eq!(h.c.phase, Phase::Observe);
+        h
+    };
+    let mut h = start();
+    // More than a quarter of the cells unseen stops the cell.
+    h.holey_frame(26);
+    assert_eq!(h.c.interlock, Some(Interlock::CameraHoles));
+    // The operator resumes; the camera shows holes again (the stacks' shadows, which stay as
+    // long as the stacks do): the frame is accepted now, up to half of the cells unseen.
+    h.step_with(|i| i.signals.resume = true);
+    assert_eq!(h.c.phase, Phase::Observe);
+    h.holey_frame(50);
+    assert_eq!(
+        h.c.interlock, None,
+        "the acknowledged holes do not stop again"
+    );
+    assert_eq!(h.c.phase, Phase::Decide);
+
+    // A camera more than half blind stops the cell, resumed or not.
+    let mut blind = start();
+    blind.holey_frame(51);
+    assert_eq!(blind.c.interlock, Some(Interlock::CameraHoles));
+    blind.step_with(|i| i.signals.resume = true);
+    assert_eq!(blind.c.phase, Phase::Observe);
+    blind.holey_frame(51);
+    assert_eq!(blind.c.interlock, Some(Interlock::CameraHoles));
+    // Up to a quarter is a frame to judge the bin by, without any stop.
+    let mut few = start();
+    few.holey_frame(25);
+    assert_eq!(few.c.interlock, None);
+    assert_eq!(few.c.phase, Phase::Decide);
 }
