@@ -83,8 +83,9 @@ pub struct DistillArgs {
     /// at zero so the student starts as the shipped network.
     #[arg(long, default_value_t = 0)]
     pub conv: usize,
-    /// A fresh student also sees the placement planes (`planner::pun::features`: landing
-    /// height, gap, support and contact of the current item at every cell).
+    /// The student also sees the placement planes (`planner::pun::features`: landing
+    /// height, gap, support and contact of the current item at every cell). Added to a
+    /// shipped network without them, they start with zero weights (it plays as shipped).
     #[arg(long)]
     pub placement_planes: bool,
     /// Trunk widths of a fresh student (comma-separated, five).
@@ -270,10 +271,10 @@ fn initial_net(
         w: env.dims.w as usize,
     });
     let net = match args.init.as_str() {
-        "shipped" if args.hidden.is_none() && !args.placement_planes => {
+        "shipped" if args.hidden.is_none() => {
             let bytes = pun_eval::model_bytes(&args.pun, Some(kind))?;
             let mlp = onnx::import_f32(&bytes).map_err(|e| anyhow!("the shipped model: {e}"))?;
-            if conv.is_some() && mlp.cfg.conv.is_none() {
+            let net = if conv.is_some() && mlp.cfg.conv.is_none() {
                 let mut cfg = mlp.cfg.clone();
                 cfg.conv = conv;
                 let mut net = Net::new(cfg, args.seed);
@@ -281,9 +282,18 @@ fn initial_net(
                 net
             } else {
                 mlp
+            };
+            // Placement planes added to a shipped network start with zero weights, so the
+            // student starts as the shipped network.
+            if args.placement_planes && net.cfg.derived == 0 {
+                let derived = planner::pun::features::PER_ORIENT * layout.orientations;
+                net.with_placement_planes(derived)
+                    .ok_or_else(|| anyhow!("--placement-planes: cannot widen the shipped model"))?
+            } else {
+                net
             }
         }
-        "shipped" => bail!("--hidden and --placement-planes need --init fresh"),
+        "shipped" => bail!("--hidden needs --init fresh"),
         "fresh" => {
             let derived = if args.placement_planes {
                 planner::pun::features::PER_ORIENT * layout.orientations

@@ -242,6 +242,49 @@ impl Net {
         Net { cfg, params }
     }
 
+    /// The same network given `derived` placement planes (`PER_ORIENT · n_orient`) more, all
+    /// read with zero weights, so it computes exactly what `self` computes until it is trained:
+    /// the dense trunk's first layer gains zero rows for the planes' cells (they sit after the
+    /// paper's four planes in the observation), the convolution's first layer zero rows for
+    /// the new input channels. `None` if `self` already has planes.
+    pub fn with_placement_planes(&self, derived: usize) -> Option<Net> {
+        if self.cfg.derived != 0 || derived == 0 {
+            return None;
+        }
+        let cells = self.cfg.unpack_actions;
+        let mut cfg = self.cfg.clone();
+        cfg.obs_len += derived * cells;
+        cfg.derived = derived;
+        let mut params = vec![0.0f32; cfg.n_params()];
+        let inserted_at = CONV_IN * cells;
+        let inserted = derived * cells;
+        for (k, (old, new)) in self.cfg.layers().iter().zip(cfg.layers()).enumerate() {
+            let rows = old.inputs * old.outputs;
+            if k == 0 {
+                // Rows before the planes, then the rows after them shifted past the new ones.
+                let head = inserted_at.min(old.inputs) * old.outputs;
+                params[new.w..new.w + head].copy_from_slice(&self.params[old.w..old.w + head]);
+                let tail = new.w + head + inserted * old.outputs;
+                params[tail..tail + rows - head]
+                    .copy_from_slice(&self.params[old.w + head..old.w + rows]);
+            } else {
+                params[new.w..new.w + rows].copy_from_slice(&self.params[old.w..old.w + rows]);
+            }
+            params[new.b..new.b + old.outputs]
+                .copy_from_slice(&self.params[old.b..old.b + old.outputs]);
+        }
+        if let (Some(old_c), Some(new_c)) = (self.cfg.conv_layers(), cfg.conv_layers()) {
+            for (old, new) in old_c.iter().zip(new_c) {
+                // im2col columns are `channel · 9 + tap`: the new channels' rows come last.
+                let rows = old.inputs * old.outputs;
+                params[new.w..new.w + rows].copy_from_slice(&self.params[old.w..old.w + rows]);
+                params[new.b..new.b + old.outputs]
+                    .copy_from_slice(&self.params[old.b..old.b + old.outputs]);
+            }
+        }
+        Some(Net { cfg, params })
+    }
+
     /// Forward pass over `n` observations (row-major `[n][obs_len]` in `x`); returns the fused
     /// head output `[n][head().width]` kept in `ws`.
     pub fn forward<'w>(&self, x: &[f32], n: usize, ws: &'w mut Workspace) -> &'w [f32] {
@@ -722,6 +765,64 @@ mod tests {
             for j in 0..w {
                 assert!((a[j] - got[r * w + j]).abs() < 1e-5, "row {r} col {j}");
             }
+        }
+    }
+
+    #[test]
+    fn placement_planes_added_at_zero_leave_the_outputs_as_they_were() {
+        // 3 × 2 cells, one orientation, three values after the planes (buffer etc.).
+        let cells = 6;
+        let cfg = NetConfig {
+            obs_len: CONV_IN * cells + 3,
+            hidden: [5, 4, 6, 4, 5],
+            pack_actions: cells,
+            unpack_actions: cells,
+            conv: Some(CellConv {
+                channels: 3,
+                l: 3,
+                w: 2,
+            }),
+            derived: 0,
+        };
+        let mut old = Net::new(cfg.clone(), 4);
+        // Every weight nonzero (the fresh 1×1 layer is zero), so each part is read.
+        for (i, p) in old.params.iter_mut().enumerate() {
+            *p = ((i as f32) * 0.731).sin() * 0.5;
+        }
+        let derived = 5;
+        let new = old.with_placement_planes(derived).expect("widened");
+        assert_eq!(new.cfg.obs_len, cfg.obs_len + derived * cells);
+        assert_eq!(new.cfg.planes(), CONV_IN + derived);
+        assert!(new.with_placement_planes(derived).is_none());
+        let n = 2;
+        let x_old: Vec<f32> = (0..n * cfg.obs_len)
+            .map(|i| (i as f32 * 0.37).cos())
+            .collect();
+        let mut x_new = Vec::new();
+        for r in 0..n {
+            let row = &x_old[r * cfg.obs_len..(r + 1) * cfg.obs_len];
+            x_new.extend_from_slice(&row[..CONV_IN * cells]);
+            x_new.extend((0..derived * cells).map(|i| 0.1 + (i + r) as f32 * 0.05));
+            x_new.extend_from_slice(&row[CONV_IN * cells..]);
+        }
+        let mut ws = Workspace::new();
+        let want = old.forward(&x_old, n, &mut ws).to_vec();
+        let got = new.forward(&x_new, n, &mut ws).to_vec();
+        assert_eq!(want.len(), got.len());
+        for (j, (a, b)) in want.iter().zip(&got).enumerate() {
+            assert!((a - b).abs() < 1e-5, "output {j}: {a} against {b}");
+        }
+        // The values after the planes are read by the weights they were read by before: moving
+        // one of them moves the outputs of both networks alike.
+        let mut x_old2 = x_old.clone();
+        let mut x_new2 = x_new.clone();
+        x_old2[cfg.obs_len - 1] += 1.0;
+        x_new2[new.cfg.obs_len - 1] += 1.0;
+        let want2 = old.forward(&x_old2, n, &mut ws).to_vec();
+        let got2 = new.forward(&x_new2, n, &mut ws).to_vec();
+        assert_ne!(want, want2);
+        for (a, b) in want2.iter().zip(&got2) {
+            assert!((a - b).abs() < 1e-5);
         }
     }
 
