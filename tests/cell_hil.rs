@@ -264,3 +264,33 @@ fn realsense_source_without_the_feature_is_refused_by_name() {
         "{e}"
     );
 }
+
+/// The real cell sends `ProgramParams::default()`: its heartbeat watchdog must stop the arm
+/// before it can travel more than a few centimetres at the example config's top speed (issue
+/// 25, item 9: at the old 10 Hz that was 10 cm), and it must be armed at all (0 Hz is refused).
+#[test]
+fn the_default_watchdog_bounds_travel_at_the_example_configs_top_speed() {
+    use drivers::urscript::ProgramParams;
+    let example = include_str!("../deploy/cell.toml");
+    let cfg = controller::cell_config::CellConfig::from_toml_str(example, "cell.toml")
+        .expect("the example config parses");
+    let params = ProgramParams::default();
+    params.validate().expect("the default program is valid");
+    let travel_m = cfg.controller.max_speed / params.watchdog_hz;
+    assert!(
+        travel_m <= 0.04 + 1e-12,
+        "{travel_m} m at {} m/s",
+        cfg.controller.max_speed
+    );
+    // The program text arms it with that frequency, and a disarmed one is refused.
+    let text = params.render();
+    assert_eq!(
+        drivers::urscript::program::parse_header(&text).map(|(_, hz)| hz),
+        Some(params.watchdog_hz)
+    );
+    let off = ProgramParams {
+        watchdog_hz: 0.0,
+        ..ProgramParams::default()
+    };
+    assert!(off.validate().is_err());
+}

@@ -84,9 +84,10 @@ fn check(python: &str, model: ControllerModel, ip: &str) {
         ..SimConfig::default()
     })
     .expect("sim binds the real ports on its own loopback address");
-    // Our program with the watchdog off, so the runtime state reads PLAYING.
+    // Our program with a watchdog it never reaches within the test (0.01 Hz: 100 s; ur-rtde
+    // writes no heartbeat), so the runtime state reads PLAYING.
     let params = ProgramParams {
-        watchdog_hz: 0.0,
+        watchdog_hz: 0.01,
         ..ProgramParams::default()
     };
     send_program(h.script_addr(), &params, Duration::from_secs(2)).expect("program sent");

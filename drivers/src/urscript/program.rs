@@ -11,7 +11,8 @@ pub struct ProgramParams {
     /// URScript function name; also what the dashboard shows while it plays.
     pub name: String,
     /// Minimum heartbeat frequency (Hz) for `rtde_set_watchdog`; the robot stops the program
-    /// when `input_int_register_26` is not updated that often.
+    /// when `input_int_register_26` is not updated that often. Must be above 0 (0 would arm
+    /// no deadline at all).
     pub watchdog_hz: f64,
 }
 
@@ -19,10 +20,16 @@ impl Default for ProgramParams {
     fn default() -> Self {
         ProgramParams {
             name: "cell_program".into(),
-            watchdog_hz: 10.0,
+            watchdog_hz: DEFAULT_WATCHDOG_HZ,
         }
     }
 }
+
+/// The default heartbeat watchdog: 25 Hz, so a controller that loses the host stops the
+/// program within 40 ms, in which the TCP travels at most 4 cm at 1 m/s (the cell's
+/// `max_speed`), 2 cm at its working speed of 0.5 m/s. (At 10 Hz it was 10 cm.) UR's RTDE
+/// runs at 125 Hz on a CB3 and 500 Hz on e-Series, so every input package feeds it in time.
+pub const DEFAULT_WATCHDOG_HZ: f64 = 25.0;
 
 /// The first line after `def`: identifies our program and its protocol version.
 ///
@@ -58,8 +65,8 @@ impl ProgramParams {
         if self.name == MOVER_THREAD {
             return Err("program name is taken by the mover thread");
         }
-        if !(self.watchdog_hz.is_finite() && self.watchdog_hz >= 0.0) {
-            return Err("watchdog frequency must be finite and non-negative");
+        if !(self.watchdog_hz.is_finite() && self.watchdog_hz > 0.0) {
+            return Err("watchdog frequency must be finite and above 0");
         }
         Ok(())
     }
@@ -220,7 +227,7 @@ fn fmt_float(x: f64) -> String {
 
 /// What a controller needs from a received program text: its name and watchdog frequency.
 /// `None` when the text is not our program, or its watchdog frequency is not one
-/// [`ProgramParams::validate`] accepts (NaN, infinite or negative would disarm the watchdog).
+/// [`ProgramParams::validate`] accepts (NaN, infinite, 0 or negative would disarm the watchdog).
 pub fn parse_header(text: &str) -> Option<(String, f64)> {
     let mut lines = text.lines();
     let first = lines.next()?.trim();
@@ -236,7 +243,7 @@ pub fn parse_header(text: &str) -> Option<(String, f64)> {
         let rest = l.trim().strip_prefix(wd_prefix.as_str())?;
         rest.split(',').next()?.trim().parse::<f64>().ok()
     })?;
-    (wd.is_finite() && wd >= 0.0).then_some((name, wd))
+    (wd.is_finite() && wd > 0.0).then_some((name, wd))
 }
 
 #[cfg(test)]
@@ -389,25 +396,30 @@ mod tests {
         }
         .validate()
         .is_err());
-        assert!(ProgramParams {
-            watchdog_hz: f64::NAN,
-            ..d()
+        for hz in [f64::NAN, 0.0, -1.0, f64::INFINITY] {
+            assert!(
+                ProgramParams {
+                    watchdog_hz: hz,
+                    ..d()
+                }
+                .validate()
+                .is_err(),
+                "{hz}"
+            );
         }
-        .validate()
-        .is_err());
         assert_eq!(parse_header("def other():\n  textmsg(1)\nend\n"), None);
         // `f64::from_str` takes "inf" and "NaN": a header with them must not disarm the
         // watchdog of a controller that trusts it.
         let good = ProgramParams::default().render();
-        for bad in ["inf", "NaN", "-1", "-0.5"] {
+        for bad in ["inf", "NaN", "-1", "-0.5", "0", "0.0"] {
             let text = good.replace(
-                "\"input_int_register_26\", 10,",
+                "\"input_int_register_26\", 25,",
                 &format!("\"input_int_register_26\", {bad},"),
             );
             assert_ne!(text, good);
             assert_eq!(parse_header(&text), None, "{bad}");
         }
-        assert_eq!(parse_header(&good), Some(("cell_program".into(), 10.0)));
+        assert_eq!(parse_header(&good), Some(("cell_program".into(), 25.0)));
         assert_eq!(fmt_float(2.0), "2.0");
         assert_eq!(fmt_float(0.25), "0.25");
     }

@@ -816,8 +816,12 @@ mod tests {
         // one of them moves the outputs of both networks alike.
         let mut x_old2 = x_old.clone();
         let mut x_new2 = x_new.clone();
-        x_old2[cfg.obs_len - 1] += 1.0;
-        x_new2[new.cfg.obs_len - 1] += 1.0;
+        for r in 0..n {
+            for k in 1..=3 {
+                x_old2[(r + 1) * cfg.obs_len - k] += 3.0 * k as f32;
+                x_new2[(r + 1) * new.cfg.obs_len - k] += 3.0 * k as f32;
+            }
+        }
         let want2 = old.forward(&x_old2, n, &mut ws).to_vec();
         let got2 = new.forward(&x_new2, n, &mut ws).to_vec();
         assert_ne!(want, want2);

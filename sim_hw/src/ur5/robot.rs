@@ -697,6 +697,10 @@ mod tests {
         r.inputs.double_registers[proto::IN_ACCEL] = 2.0;
     }
 
+    /// A watchdog these tests never feed and never reach: 0.01 Hz, a deadline of 100 s (the
+    /// program refuses 0, which would arm none).
+    const SLOW_WATCHDOG_HZ: f64 = 0.01;
+
     /// Our program, started and through its first frame (ready for a command).
     fn started(r: &mut Robot, watchdog_hz: f64) {
         r.start_program("cell", watchdog_hz).unwrap();
@@ -707,7 +711,7 @@ mod tests {
     #[test]
     fn movej_runs_to_target_and_reports_done() {
         let mut r = Robot::new(HOME, Limits::default(), true);
-        started(&mut r, 0.0);
+        started(&mut r, SLOW_WATCHDOG_HZ);
         let mut target = HOME;
         target[0] = 0.5;
         command(&mut r, Command::MoveJ, 1, target);
@@ -727,7 +731,7 @@ mod tests {
     #[test]
     fn target_outside_limits_protective_stops() {
         let mut r = Robot::new(HOME, Limits::default(), true);
-        started(&mut r, 0.0);
+        started(&mut r, SLOW_WATCHDOG_HZ);
         let mut target = HOME;
         target[0] = 7.0;
         command(&mut r, Command::MoveJ, 1, target);
@@ -765,7 +769,7 @@ mod tests {
 
     /// Starts a long joint move of joint 0 and runs it `ticks` ticks; returns the target.
     fn moving(r: &mut Robot, ticks: u32) -> [f64; 6] {
-        started(r, 0.0);
+        started(r, SLOW_WATCHDOG_HZ);
         let mut target = HOME;
         target[0] = 2.0;
         command(r, Command::MoveJ, 1, target);
@@ -865,7 +869,7 @@ mod tests {
             Err(LimitsError::TooSmall("max_joint_speed"))
         );
         let mut r = Robot::new(HOME, limits, true);
-        started(&mut r, 0.0);
+        started(&mut r, SLOW_WATCHDOG_HZ);
         let mut target = HOME;
         target[0] = 0.5;
         command(&mut r, Command::MoveJ, 1, target);
@@ -877,7 +881,7 @@ mod tests {
         assert!(r.motion.is_none());
         assert_eq!(r.q, HOME);
         let mut r = Robot::new(HOME, limits, true);
-        started(&mut r, 0.0);
+        started(&mut r, SLOW_WATCHDOG_HZ);
         let mut pose = r.tcp_pose;
         pose[2] -= 0.05;
         command(&mut r, Command::MoveL, 1, pose);
@@ -888,7 +892,7 @@ mod tests {
         // NaN speed or acceleration from the host: our program refuses it with its own error
         // code before it reaches movej, and the arm stays put.
         let mut r = Robot::new(HOME, Limits::default(), true);
-        started(&mut r, 0.0);
+        started(&mut r, SLOW_WATCHDOG_HZ);
         command(&mut r, Command::MoveJ, 1, target);
         r.inputs.double_registers[proto::IN_ACCEL] = f64::NAN;
         r.step(0.002);
@@ -981,7 +985,7 @@ mod tests {
         r.time += 5.0;
         assert!(r.unlock_protective_stop());
         r.stop_program();
-        started(&mut r, 0.0);
+        started(&mut r, SLOW_WATCHDOG_HZ);
         for _ in 0..200 {
             r.step(0.002);
         }
