@@ -1,7 +1,8 @@
 //! Generators and the loader.
 
 use planner::dataset::{self, cut_bin, generate, stacking_order, DatasetKind};
-use planner::{BinDims, Heightmap};
+use planner::{BinDims, Heightmap, Item};
+use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -85,13 +86,35 @@ fn cut1_order_is_by_bottom_z_and_cut2_respects_stacking() {
         }
         assert!(hm.as_slice().iter().all(|&h| h == 10));
     }
-    // The DATA-2 generator orders by bottom z: re-cut with the same seed path is internal, so
-    // check the released-style property on the sequence through a replay: every item must fit
-    // bottom-up. Weaker but checkable from the items: the volume below each prefix is full.
+    // The DATA-2 generator orders by bottom z, so its sequence opens with the pieces that stand
+    // on the floor: a prefix whose footprints tile the floor exactly (Σ l·w = L·W). That is
+    // checkable from the sizes alone; a shuffled order of the same pieces rarely has one (the
+    // same check on the shuffled sequences finds one in 9 of 50, bounded below, so the
+    // property is not a tautology of the cut).
+    let floor = D.l as u32 * D.w as u32;
+    let floor_prefix = |s: &[Item]| {
+        let mut area = 0;
+        s.iter().any(|i| {
+            area += i.l as u32 * i.w as u32;
+            area == floor
+        })
+    };
+    let mut shuffled_with_prefix = 0;
     for seed in 0..50 {
         let s = generate(DatasetKind::Data2, D, seed);
         assert_eq!(s.iter().map(|i| i.volume()).sum::<u32>(), 1000);
+        assert!(
+            floor_prefix(&s),
+            "seed {seed}: no prefix tiles the floor: {s:?}"
+        );
+        let mut t = s.clone();
+        t.shuffle(&mut ChaCha8Rng::seed_from_u64(seed + 1000));
+        shuffled_with_prefix += floor_prefix(&t) as u32;
     }
+    assert!(
+        shuffled_with_prefix < 25,
+        "{shuffled_with_prefix} of 50 shuffled sequences have a floor prefix"
+    );
 }
 
 fn write(name: &str, text: &str) -> std::path::PathBuf {
