@@ -16,7 +16,11 @@ pub enum DistortionModel {
     /// Forward Brown-Conrady: projection applies the distortion, deprojection inverts it
     /// iteratively.
     BrownConrady,
-    /// Inverse Brown-Conrady: deprojection applies the polynomial, projection inverts it.
+    /// Inverse Brown-Conrady as librealsense 2.56 computes it (`rs2_project_point_to_pixel`,
+    /// `rs2_deproject_pixel_to_point`): projection applies the radial factor first and the
+    /// tangential terms to the scaled point ([`Intrinsics::distort_modified`]), deprojection
+    /// inverts that iteratively. (Until the librealsense oracle test found it, this model was
+    /// taken the other way round: deprojection applying the polynomial.)
     InverseBrownConrady,
 }
 
@@ -65,6 +69,36 @@ impl Intrinsics {
         (dx, dy)
     }
 
+    /// The polynomial of librealsense's inverse (and modified) Brown-Conrady projection: the
+    /// radial factor `f(r²)` scales the point, then the tangential terms are those of the
+    /// scaled point (with `r²` of the unscaled one).
+    fn distort_modified(&self, x: f64, y: f64) -> (f64, f64) {
+        let [k1, k2, p1, p2, k3] = self.coeffs;
+        let r2 = x * x + y * y;
+        let f = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let (xm, ym) = (x * f, y * f);
+        (
+            xm + 2.0 * p1 * xm * ym + p2 * (r2 + 2.0 * xm * xm),
+            ym + 2.0 * p2 * xm * ym + p1 * (r2 + 2.0 * ym * ym),
+        )
+    }
+
+    /// Inverts [`Self::distort_modified`] by fixed-point iteration.
+    fn undistort_modified(&self, xd: f64, yd: f64) -> (f64, f64) {
+        let [k1, k2, p1, p2, k3] = self.coeffs;
+        let (mut x, mut y) = (xd, yd);
+        for _ in 0..UNDISTORT_ITERATIONS {
+            let r2 = x * x + y * y;
+            let f = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+            let (xm, ym) = (x * f, y * f);
+            let tx = 2.0 * p1 * xm * ym + p2 * (r2 + 2.0 * xm * xm);
+            let ty = 2.0 * p2 * xm * ym + p1 * (r2 + 2.0 * ym * ym);
+            x = (xd - tx) / f;
+            y = (yd - ty) / f;
+        }
+        (x, y)
+    }
+
     /// Inverts [`Self::distort`] by fixed-point iteration (converges for the mild distortion
     /// of RealSense lenses).
     fn undistort(&self, xd: f64, yd: f64) -> (f64, f64) {
@@ -94,7 +128,7 @@ impl Intrinsics {
         if self.has_distortion() {
             (x, y) = match self.model {
                 DistortionModel::BrownConrady => self.distort(x, y),
-                DistortionModel::InverseBrownConrady => self.undistort(x, y),
+                DistortionModel::InverseBrownConrady => self.distort_modified(x, y),
                 DistortionModel::None => (x, y),
             };
         }
@@ -108,7 +142,7 @@ impl Intrinsics {
         if self.has_distortion() {
             (x, y) = match self.model {
                 DistortionModel::BrownConrady => self.undistort(x, y),
-                DistortionModel::InverseBrownConrady => self.distort(x, y),
+                DistortionModel::InverseBrownConrady => self.undistort_modified(x, y),
                 DistortionModel::None => (x, y),
             };
         }
