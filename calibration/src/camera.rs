@@ -211,12 +211,7 @@ mod tests {
         assert!((a - b).norm() > 1.0);
     }
 
-    #[test]
-    fn d435_like_has_87_degree_hfov() {
-        let k = Intrinsics::d435_like(848, 480);
-        let left = k.ray(Point2::new(-0.5, k.ppy));
-        let right = k.ray(Point2::new(847.5, k.ppy));
-        let fov = left.x.atan().abs() + right.x.atan().abs();
-        assert!((fov.to_degrees() - 87.0).abs() < 1e-9);
-    }
+    // The 87° field of view of `d435_like` is checked against librealsense's own `rs2_fov`
+    // (`calibration/tests/librealsense_projection.rs`); the test here inverted the formula it
+    // tested.
 }

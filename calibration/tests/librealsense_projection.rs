@@ -214,3 +214,53 @@ fn projection_and_deprojection_agree_with_librealsense() {
     .norm();
     assert!(moved > 5.0, "{moved} px");
 }
+
+/// The D435-like intrinsics our simulated cameras use have the 87° horizontal field of view
+/// Intel's datasheet gives for the depth stream, as librealsense's own `rs2_fov` measures it
+/// (an independent formula: `atan2` of the principal point's pixel edges over `fx`).
+#[test]
+fn d435_like_intrinsics_have_the_datasheets_87_degrees_by_librealsense() {
+    let Some(py) = support::python("30-realsense.sh") else {
+        return;
+    };
+    for (w, h) in [(848u32, 480u32), (1280, 720), (640, 480)] {
+        let k = Intrinsics::d435_like(w, h);
+        let script = format!(
+            "import pyrealsense2 as rs\n\
+             i = rs.intrinsics()\n\
+             i.width, i.height = {w}, {h}\n\
+             i.fx, i.fy, i.ppx, i.ppy = {}, {}, {}, {}\n\
+             i.model = rs.distortion.brown_conrady\n\
+             i.coeffs = [0.0] * 5\n\
+             print(' '.join(repr(float(v)) for v in rs.rs2_fov(i)))\n",
+            k.fx, k.fy, k.ppx, k.ppy
+        );
+        let out = Command::new(&py)
+            .args(["-c", &script])
+            .output()
+            .expect("python runs");
+        assert!(
+            out.status.success(),
+            "pyrealsense2 failed (scripts/setup.d/30-realsense.sh installs it): {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        let fov: Vec<f64> = text
+            .split_whitespace()
+            .map(|x| x.parse().expect("a number"))
+            .collect();
+        assert_eq!(fov.len(), 2, "{text}");
+        assert!(
+            (fov[0] - 87.0).abs() < 1e-3,
+            "{w}×{h}: horizontal {}",
+            fov[0]
+        );
+        // Square pixels: the vertical field follows from the aspect ratio.
+        let v = 2.0 * (f64::from(h) / 2.0 / k.fy).atan().to_degrees();
+        assert!(
+            (fov[1] - v).abs() < 1e-3,
+            "{w}×{h}: vertical {} against {v}",
+            fov[1]
+        );
+    }
+}
