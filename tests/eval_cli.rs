@@ -235,24 +235,29 @@ fn quantize_makes_the_shipped_int8_model_again_and_refuses_an_int8_input() {
     std::fs::create_dir_all(&dir).expect("temp dir");
     let out = dir.join("q.onnx");
     let models = concat!(env!("CARGO_MANIFEST_DIR"), "/models");
-    let run = |model: &str, out: &std::path::Path| {
+    let run_on = |dataset: &str, model: &str, out: &std::path::Path| {
         Command::new(env!("CARGO_BIN_EXE_cell"))
-            .args(["quantize", "--model", model, "--dataset", "data3", "--out"])
+            .args(["quantize", "--model", model, "--dataset", dataset, "--out"])
             .arg(out)
             .env("RUST_LOG", "warn")
             .output()
             .expect("cell runs")
     };
-    let f32_model = format!("{models}/pun-data3.onnx");
-    let r = run(&f32_model, &out);
-    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    // The shipped int8 file is exactly what the command writes from the shipped f32 one.
-    let made = std::fs::read(&out).expect("written");
-    let shipped = std::fs::read(format!("{models}/pun-data3-int8.onnx")).expect("shipped");
-    assert!(
-        made == shipped,
-        "models/pun-data3-int8.onnx is not cell quantize's output"
-    );
+    let run = |model: &str, out: &std::path::Path| run_on("data3", model, out);
+    // Provenance, not correctness: the shipped int8 files are exactly what the command writes
+    // from the shipped f32 ones (the two placement-plane networks). That the int8 arithmetic is
+    // right is checked against an independent runtime, onnxruntime, on these files
+    // (`planner/tests/pun_onnxruntime.rs`: largest difference 0).
+    for d in ["data2", "data3"] {
+        let r = run_on(d, &format!("{models}/pun-{d}.onnx"), &out);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let made = std::fs::read(&out).expect("written");
+        let shipped = std::fs::read(format!("{models}/pun-{d}-int8.onnx")).expect("shipped");
+        assert!(
+            made == shipped,
+            "models/pun-{d}-int8.onnx is not cell quantize's output"
+        );
+    }
     // An int8 file is not an f32 export: a clear error, nothing written.
     let again = dir.join("again.onnx");
     let r = run(&format!("{models}/pun-data3-int8.onnx"), &again);
