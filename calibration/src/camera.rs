@@ -18,7 +18,7 @@ pub enum DistortionModel {
     BrownConrady,
     /// Inverse Brown-Conrady as librealsense 2.56 computes it (`rs2_project_point_to_pixel`,
     /// `rs2_deproject_pixel_to_point`): projection applies the radial factor first and the
-    /// tangential terms to the scaled point ([`Intrinsics::distort_modified`]), deprojection
+    /// tangential terms to the scaled point (`Intrinsics::distort`, modified), deprojection
     /// inverts that iteratively. (Until the librealsense oracle test found it, this model was
     /// taken the other way round: deprojection applying the polynomial.)
     InverseBrownConrady,
@@ -59,56 +59,49 @@ impl Intrinsics {
         }
     }
 
-    /// Applies the Brown-Conrady polynomial to normalised coordinates.
-    fn distort(&self, x: f64, y: f64) -> (f64, f64) {
-        let [k1, k2, p1, p2, k3] = self.coeffs;
-        let r2 = x * x + y * y;
-        let f = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        let dx = x * f + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-        let dy = y * f + 2.0 * p2 * x * y + p1 * (r2 + 2.0 * y * y);
-        (dx, dy)
+    /// The radial factor `1 + k1 r² + k2 r⁴ + k3 r⁶`.
+    fn radial(&self, r2: f64) -> f64 {
+        let [k1, k2, _, _, k3] = self.coeffs;
+        1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     }
 
-    /// The polynomial of librealsense's inverse (and modified) Brown-Conrady projection: the
-    /// radial factor `f(r²)` scales the point, then the tangential terms are those of the
-    /// scaled point (with `r²` of the unscaled one).
-    fn distort_modified(&self, x: f64, y: f64) -> (f64, f64) {
-        let [k1, k2, p1, p2, k3] = self.coeffs;
-        let r2 = x * x + y * y;
-        let f = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        let (xm, ym) = (x * f, y * f);
+    /// The tangential terms at `(x, y)`, with `r²` given (the modified form evaluates them at
+    /// the scaled point but with the unscaled `r²`).
+    fn tangential(&self, x: f64, y: f64, r2: f64) -> (f64, f64) {
+        let [_, _, p1, p2, _] = self.coeffs;
         (
-            xm + 2.0 * p1 * xm * ym + p2 * (r2 + 2.0 * xm * xm),
-            ym + 2.0 * p2 * xm * ym + p1 * (r2 + 2.0 * ym * ym),
+            2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            2.0 * p2 * x * y + p1 * (r2 + 2.0 * y * y),
         )
     }
 
-    /// Inverts [`Self::distort_modified`] by fixed-point iteration.
-    fn undistort_modified(&self, xd: f64, yd: f64) -> (f64, f64) {
-        let [k1, k2, p1, p2, k3] = self.coeffs;
-        let (mut x, mut y) = (xd, yd);
-        for _ in 0..UNDISTORT_ITERATIONS {
-            let r2 = x * x + y * y;
-            let f = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-            let (xm, ym) = (x * f, y * f);
-            let tx = 2.0 * p1 * xm * ym + p2 * (r2 + 2.0 * xm * xm);
-            let ty = 2.0 * p2 * xm * ym + p1 * (r2 + 2.0 * ym * ym);
-            x = (xd - tx) / f;
-            y = (yd - ty) / f;
-        }
-        (x, y)
+    /// Applies the Brown-Conrady polynomial to normalised coordinates; `modified`: the form of
+    /// librealsense's inverse (and modified) Brown-Conrady projection, where the radial factor
+    /// scales the point first and the tangential terms are those of the scaled point.
+    fn distort(&self, x: f64, y: f64, modified: bool) -> (f64, f64) {
+        let r2 = x * x + y * y;
+        let f = self.radial(r2);
+        let (xm, ym) = (x * f, y * f);
+        let (tx, ty) = if modified {
+            self.tangential(xm, ym, r2)
+        } else {
+            self.tangential(x, y, r2)
+        };
+        (xm + tx, ym + ty)
     }
 
     /// Inverts [`Self::distort`] by fixed-point iteration (converges for the mild distortion
     /// of RealSense lenses).
-    fn undistort(&self, xd: f64, yd: f64) -> (f64, f64) {
-        let [k1, k2, p1, p2, k3] = self.coeffs;
+    fn undistort(&self, xd: f64, yd: f64, modified: bool) -> (f64, f64) {
         let (mut x, mut y) = (xd, yd);
         for _ in 0..UNDISTORT_ITERATIONS {
             let r2 = x * x + y * y;
-            let f = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-            let tx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-            let ty = 2.0 * p2 * x * y + p1 * (r2 + 2.0 * y * y);
+            let f = self.radial(r2);
+            let (tx, ty) = if modified {
+                self.tangential(x * f, y * f, r2)
+            } else {
+                self.tangential(x, y, r2)
+            };
             x = (xd - tx) / f;
             y = (yd - ty) / f;
         }
@@ -127,8 +120,8 @@ impl Intrinsics {
         let (mut x, mut y) = (p.x / p.z, p.y / p.z);
         if self.has_distortion() {
             (x, y) = match self.model {
-                DistortionModel::BrownConrady => self.distort(x, y),
-                DistortionModel::InverseBrownConrady => self.distort_modified(x, y),
+                DistortionModel::BrownConrady => self.distort(x, y, false),
+                DistortionModel::InverseBrownConrady => self.distort(x, y, true),
                 DistortionModel::None => (x, y),
             };
         }
@@ -141,8 +134,8 @@ impl Intrinsics {
         let mut y = (pixel.y - self.ppy) / self.fy;
         if self.has_distortion() {
             (x, y) = match self.model {
-                DistortionModel::BrownConrady => self.undistort(x, y),
-                DistortionModel::InverseBrownConrady => self.undistort_modified(x, y),
+                DistortionModel::BrownConrady => self.undistort(x, y, false),
+                DistortionModel::InverseBrownConrady => self.undistort(x, y, true),
                 DistortionModel::None => (x, y),
             };
         }
