@@ -270,6 +270,12 @@ fn initial_net(
         l: env.dims.l as usize,
         w: env.dims.w as usize,
     });
+    // The placement planes the student sees (0: the paper's observation).
+    let derived = if args.placement_planes {
+        planner::pun::features::PER_ORIENT * layout.orientations
+    } else {
+        0
+    };
     let net = match args.init.as_str() {
         "shipped" if args.hidden.is_none() => {
             let bytes = pun_eval::model_bytes(&args.pun, Some(kind))?;
@@ -285,8 +291,7 @@ fn initial_net(
             };
             // Placement planes added to a shipped network start with zero weights, so the
             // student starts as the shipped network.
-            if args.placement_planes && net.cfg.derived == 0 {
-                let derived = planner::pun::features::PER_ORIENT * layout.orientations;
+            if derived > 0 && net.cfg.derived == 0 {
                 net.with_placement_planes(derived)
                     .ok_or_else(|| anyhow!("--placement-planes: cannot widen the shipped model"))?
             } else {
@@ -294,24 +299,17 @@ fn initial_net(
             }
         }
         "shipped" => bail!("--hidden needs --init fresh"),
-        "fresh" => {
-            let derived = if args.placement_planes {
-                planner::pun::features::PER_ORIENT * layout.orientations
-            } else {
-                0
-            };
-            Net::new(
-                planner::pun::NetConfig {
-                    obs_len: layout.obs_len_with(derived),
-                    hidden,
-                    pack_actions: layout.orientations * env.dims.cells(),
-                    unpack_actions: env.dims.cells(),
-                    conv,
-                    derived,
-                },
-                args.seed,
-            )
-        }
+        "fresh" => Net::new(
+            planner::pun::NetConfig {
+                obs_len: layout.obs_len_with(derived),
+                hidden,
+                pack_actions: layout.orientations * env.dims.cells(),
+                unpack_actions: env.dims.cells(),
+                conv,
+                derived,
+            },
+            args.seed,
+        ),
         other => bail!("--init {other}: shipped or fresh"),
     };
     Ok(net)
