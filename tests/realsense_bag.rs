@@ -199,5 +199,29 @@ fn bag_of_a_simulated_bin_fuses_to_the_scene_heightmap() {
             o.status
         );
     }
-    assert_eq!(v["heightmap"].as_array().map(|a| a.len()), Some(10), "{v}");
+    // The binary's heights (median over the recording's frames) are the scene's, cell by
+    // cell, and it sees as much of the bin as the fusion above did.
+    let rows = v["heightmap"].as_array().expect("heightmap rows");
+    let invalid = v["invalid"].as_array().expect("invalid rows");
+    assert_eq!(rows.len(), 10, "{v}");
+    let mut valid_bin = 0;
+    for (x, (row, inv)) in rows.iter().zip(invalid).enumerate() {
+        let row = row.as_array().expect("a row of heights");
+        let inv = inv.as_array().expect("a row of invalid flags");
+        assert_eq!((row.len(), inv.len()), (10, 10), "{v}");
+        for y in 0..10 {
+            if inv[y].as_bool() == Some(false) {
+                valid_bin += 1;
+                assert_eq!(
+                    row[y].as_u64(),
+                    Some(u64::from(truth[x * 10 + y])),
+                    "cell heightmap --bag: cell {x}, {y}"
+                );
+            }
+        }
+    }
+    assert!(
+        valid_bin >= valid,
+        "cell heightmap --bag: {valid_bin} valid cells, the fusion of one frame had {valid}"
+    );
 }
