@@ -49,6 +49,12 @@ fn heightmap_json_of_a_recording_matches_the_scene() {
     let rows = v["heightmap"].as_array().unwrap();
     let invalid = v["invalid"].as_array().unwrap();
     assert_eq!(rows.len(), 10);
+    let eye = default_calibration(848, 480)
+        .bin_camera_to_bin()
+        .unwrap()
+        .translation
+        .vector;
+    let seen = scene.cells_in_plain_view([eye.x, eye.y, eye.z]);
     for x in 0..10 {
         for y in 0..10 {
             if !invalid[x][y].as_bool().unwrap() {
@@ -56,6 +62,11 @@ fn heightmap_json_of_a_recording_matches_the_scene() {
                     rows[x][y].as_u64().unwrap(),
                     u64::from(truth[x * 10 + y]),
                     "cell {x},{y}"
+                );
+            } else {
+                assert!(
+                    !seen[x * 10 + y],
+                    "cell {x},{y}: in plain view, flagged unseen"
                 );
             }
         }

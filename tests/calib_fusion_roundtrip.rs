@@ -10,10 +10,14 @@ struct Tally {
     cells: usize,
     wrong: usize,
     invalid: usize,
+    /// Invalid cells whose top face the camera sees whole ([`BinScene::cells_in_plain_view`]).
+    invalid_in_view: usize,
 }
 
 fn round_trip(width: u32, height: u32, states: u64, seed0: u64) -> Tally {
     let cal = default_calibration(width, height);
+    let eye = cal.bin_camera_to_bin().unwrap().translation.vector;
+    let eye = [eye.x, eye.y, eye.z];
     (0..states)
         .into_par_iter()
         .map_init(
@@ -37,14 +41,17 @@ fn round_trip(width: u32, height: u32, states: u64, seed0: u64) -> Tally {
                     })
                     .unwrap();
                 let truth = scene.heightmap();
+                let seen = scene.cells_in_plain_view(eye);
                 let mut t = Tally {
                     cells: truth.len(),
                     wrong: 0,
                     invalid: 0,
+                    invalid_in_view: 0,
                 };
                 for (i, want) in truth.iter().enumerate() {
                     if hm.invalid[i] {
                         t.invalid += 1;
+                        t.invalid_in_view += usize::from(seen[i]);
                     } else if hm.heights[i] != *want {
                         t.wrong += 1;
                         eprintln!(
@@ -63,11 +70,13 @@ fn round_trip(width: u32, height: u32, states: u64, seed0: u64) -> Tally {
                 cells: 0,
                 wrong: 0,
                 invalid: 0,
+                invalid_in_view: 0,
             },
             |a, b| Tally {
                 cells: a.cells + b.cells,
                 wrong: a.wrong + b.wrong,
                 invalid: a.invalid + b.invalid,
+                invalid_in_view: a.invalid_in_view + b.invalid_in_view,
             },
         )
 }
@@ -90,5 +99,10 @@ fn thousand_random_bins_fuse_to_their_heightmaps() {
         assert!(wrong <= 1e-4, "{w}x{h}: share of wrong cells {wrong}");
         // Invalid cells are pits hidden behind taller stacks: flagged, never guessed.
         assert!(invalid <= 0.15, "{w}x{h}: share of invalid cells {invalid}");
+        // And only cells the camera cannot see whole: none in plain view is flagged.
+        assert_eq!(
+            t.invalid_in_view, 0,
+            "{w}x{h}: cells in plain view flagged unseen"
+        );
     }
 }

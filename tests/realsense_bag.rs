@@ -141,11 +141,20 @@ fn bag_of_a_simulated_bin_fuses_to_the_scene_heightmap() {
         })
         .unwrap();
     let truth = scene.heightmap();
+    let eye = cal.bin_camera_to_bin().unwrap().translation.vector;
+    let seen = scene.cells_in_plain_view([eye.x, eye.y, eye.z]);
     let mut valid = 0;
     for (i, want) in truth.iter().enumerate() {
         if !hm.invalid[i] {
             valid += 1;
             assert_eq!(hm.heights[i], *want, "cell {}, {}", i / 10, i % 10);
+        } else {
+            assert!(
+                !seen[i],
+                "cell {}, {}: in plain view, flagged",
+                i / 10,
+                i % 10
+            );
         }
     }
     println!(
@@ -210,6 +219,10 @@ fn bag_of_a_simulated_bin_fuses_to_the_scene_heightmap() {
         let inv = inv.as_array().expect("a row of invalid flags");
         assert_eq!((row.len(), inv.len()), (10, 10), "{v}");
         for y in 0..10 {
+            assert!(
+                inv[y].as_bool() == Some(false) || !seen[x * 10 + y],
+                "cell heightmap --bag: cell {x}, {y} in plain view, flagged"
+            );
             if inv[y].as_bool() == Some(false) {
                 valid_bin += 1;
                 assert_eq!(

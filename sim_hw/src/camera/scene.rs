@@ -174,6 +174,34 @@ impl BinScene {
         scene
     }
 
+    /// Cells whose top face a camera at `eye` (bin frame, metres) sees whole: rays from the
+    /// eye to nine points spread over the face (a 3 × 3 grid at 1/6, 1/2 and 5/6 of the cell)
+    /// all reach it before any other box or wall. Pure geometry, for tests: it bounds how many
+    /// cells a fusion of this view may flag as unseen (x major, like [`Self::heightmap`]).
+    pub fn cells_in_plain_view(&self, eye: [f64; 3]) -> Vec<bool> {
+        let [l, w, _] = self.size_cells.map(usize::from);
+        let u = self.grid_unit_m;
+        let hm = self.heightmap();
+        let prims = self.primitives();
+        let mut out = vec![false; l * w];
+        for x in 0..l {
+            for y in 0..w {
+                let z = f64::from(hm[x * w + y]) * u;
+                out[x * w + y] = [1.0, 3.0, 5.0].iter().all(|fx| {
+                    [1.0, 3.0, 5.0].iter().all(|fy| {
+                        let p = [(x as f64 + fx / 6.0) * u, (y as f64 + fy / 6.0) * u, z];
+                        let d = [p[0] - eye[0], p[1] - eye[1], p[2] - eye[2]];
+                        // The face itself is hit at t = 1; anything nearer hides the point.
+                        prims
+                            .iter()
+                            .all(|b| b.intersect(&eye, &d).is_none_or(|t| t >= 1.0 - 1e-9))
+                    })
+                });
+            }
+        }
+        out
+    }
+
     /// The packed boxes and the four walls, for rendering.
     pub fn primitives(&self) -> Vec<SceneBox> {
         let [l, w, h] = self.size_cells.map(|c| f64::from(c) * self.grid_unit_m);
@@ -218,6 +246,20 @@ mod tests {
         let t = b.intersect(&[0.0, 0.0, 1.0], &[0.0, 0.0, -1.0]).unwrap();
         assert!((t - 0.7).abs() < 1e-12);
         assert!(b.intersect(&[0.5, 0.0, 1.0], &[0.0, 0.0, -1.0]).is_none());
+    }
+
+    #[test]
+    fn a_tall_box_hides_the_floor_behind_it() {
+        // Eye 1 m above the middle of a 4 x 1 bin of 0.1 m cells, 1 m high walls.
+        let mut s = BinScene::empty([4, 1, 10], 0.1);
+        let eye = [0.2, 0.05, 1.0];
+        assert_eq!(s.cells_in_plain_view(eye), vec![true; 4]);
+        // A 0.9 m column on cell 1: the floor cell 0 beyond it is out of sight, the column's
+        // top and the cells on the eye's side are not.
+        s.add_cells([1, 0, 0], [1, 1, 9]);
+        assert_eq!(s.cells_in_plain_view(eye), vec![false, true, true, true]);
+        // Seen from straight above cell 0, it is in view again.
+        assert!(s.cells_in_plain_view([0.05, 0.05, 2.0])[0]);
     }
 
     #[test]

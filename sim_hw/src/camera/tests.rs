@@ -49,9 +49,17 @@ fn fused_noisy_render_matches_the_scene() {
                 })
                 .unwrap();
             let truth = scene.heightmap();
+            let eye = cal.bin_camera_to_bin().unwrap().translation.vector;
+            let seen = scene.cells_in_plain_view([eye.x, eye.y, eye.z]);
             for (i, want) in truth.iter().enumerate().take(100) {
                 if !hm.invalid[i] {
                     assert_eq!(hm.heights[i], *want, "{w}x{h} seed {seed} cell {i}");
+                } else {
+                    // Only a cell the camera cannot see whole may be flagged unseen.
+                    assert!(
+                        !seen[i],
+                        "{w}x{h} seed {seed} cell {i}: in plain view, flagged"
+                    );
                 }
             }
         }
