@@ -16,6 +16,8 @@ use crate::urscript::{send_program, HostEvent, HostProtocol, ProgramParams, Requ
 
 /// `runtime_state` of a program that is not running (neither playing nor paused).
 const RUNTIME_STOPPED: u32 = 1;
+/// `runtime_state` of a paused program (RTDE guide: 4, PAUSED).
+const RUNTIME_PAUSED: u32 = 4;
 
 /// A UR robot as the control loop sees it.
 pub struct UrLink {
@@ -38,6 +40,16 @@ pub struct UrLink {
     resend: bool,
     /// Times the program was sent again.
     pub resends: u32,
+    /// The dashboard that stops a paused program (see [`UrLink::stop_paused_program_via`]).
+    dashboard: Option<SocketAddr>,
+    /// Tick of the last try to stop a paused program (tries are a second apart).
+    dashboard_tried: Option<u64>,
+    /// Times a paused program was stopped from the dashboard.
+    pub paused_stops: u32,
+    /// Our program has been seen playing since it was last (re)sent.
+    was_playing: bool,
+    /// The cell asked the program to quit: it is not sent again.
+    quitting: bool,
 }
 
 fn open(
@@ -89,6 +101,11 @@ impl UrLink {
             program: None,
             resend: false,
             resends: 0,
+            dashboard: None,
+            dashboard_tried: None,
+            paused_stops: 0,
+            was_playing: false,
+            quitting: false,
         })
     }
 
@@ -100,6 +117,63 @@ impl UrLink {
     pub fn resend_program_to(mut self, script: SocketAddr, params: ProgramParams) -> Self {
         self.program = Some((script, params));
         self
+    }
+
+    /// A protective or safeguard stop pauses a UR program with its move unfinished, and `play`
+    /// (dashboard or pendant) goes on with that move, one the controller has abandoned (UR
+    /// Dashboard Server and URScript manuals; `sim_hw`'s robot does the same). With this, a
+    /// link that sees our program paused stops it through the dashboard at `dashboard`, so
+    /// that nothing can resume the old motion, and sends the program again (as after a
+    /// reconnect) once the robot is running with no stop active: the operator unlocks the
+    /// stop at the pendant and resumes the cell, and never presses play. Needs
+    /// [`UrLink::resend_program_to`]. Blocking (a dashboard round trip, bounded to 500 ms),
+    /// and only while the cell is in its safe stop: a paused program always trips it.
+    pub fn stop_paused_program_via(mut self, dashboard: SocketAddr) -> Self {
+        self.dashboard = Some(dashboard);
+        self
+    }
+
+    fn stop_if_paused(&mut self, tick: u64) {
+        let (Some(addr), Some((_, params))) = (self.dashboard, self.program.as_ref()) else {
+            return;
+        };
+        if self.state.runtime_state != RUNTIME_PAUSED {
+            return;
+        }
+        let every = self.frequency.max(1.0) as u64;
+        if self.dashboard_tried.is_some_and(|t| tick < t + every) {
+            return;
+        }
+        self.dashboard_tried = Some(tick);
+        let timeout = std::time::Duration::from_millis(500);
+        match crate::dashboard::DashboardClient::connect(addr, timeout).and_then(|mut d| d.stop()) {
+            Ok(()) => {
+                self.paused_stops += 1;
+                self.resend = true;
+                log::info!(
+                    "program {} paused (a safety stop left its move pending): stopped from the \
+                     dashboard; it is sent again once the robot is ready",
+                    params.name
+                );
+            }
+            Err(e) => log::warn!("stopping the paused program from the dashboard {addr}: {e}"),
+        }
+    }
+
+    /// A program that stopped after playing (an emergency stop, the heartbeat watchdog, a
+    /// runtime error) is sent again once the robot is ready, unless the cell asked it to quit.
+    fn note_program_stopped(&mut self) {
+        match self.state.runtime_state {
+            RUNTIME_PLAYING => self.was_playing = true,
+            RUNTIME_STOPPED if self.was_playing => {
+                self.was_playing = false;
+                if self.program.is_some() && !self.quitting && !self.resend {
+                    log::info!("our program stopped: it is sent again once the robot is ready");
+                    self.resend = true;
+                }
+            }
+            _ => {}
+        }
     }
 
     fn resend_if_stopped(&mut self) {
@@ -158,7 +232,7 @@ impl UrLink {
 }
 
 impl RobotLink for UrLink {
-    fn read_state(&mut self, _tick: u64, out: &mut RobotInputs) {
+    fn read_state(&mut self, tick: u64, out: &mut RobotInputs) {
         if self.client.is_none() {
             match open(self.addr, &self.cfg, self.frequency) {
                 Ok(c) => {
@@ -179,6 +253,8 @@ impl RobotLink for UrLink {
             match c.receive_state(&mut self.state) {
                 Ok(()) => {
                     out.fresh = true;
+                    self.stop_if_paused(tick);
+                    self.note_program_stopped();
                     if self.resend {
                         self.resend_if_stopped();
                     }
@@ -234,6 +310,7 @@ impl RobotLink for UrLink {
             HostEvent::Aborted(_) => LinkEvent::Aborted,
         };
         if out.stop_program {
+            self.quitting = true;
             self.host.write_quit(&self.state, &mut self.values);
         }
         if let Err(e) = c.send_inputs(recipe, &self.values) {

@@ -640,3 +640,122 @@ fn after_a_watchdog_stop_a_reconnecting_link_sends_the_program_again() {
     assert_eq!(link.resends, 1);
     assert!(running, "the program runs again");
 }
+
+#[test]
+fn after_a_protective_stop_the_link_stops_the_paused_program_and_sends_it_again() {
+    use controller::hw::RobotLink;
+    use controller::io::{Outputs, RobotInputs};
+    use drivers::cell_link::UrLink;
+
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let params = ProgramParams {
+        watchdog_hz: 5.0,
+        ..ProgramParams::default()
+    };
+    send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
+    assert!(program_after_send(&h).0);
+    let mut link = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
+        .unwrap()
+        .resend_program_to(h.script_addr(), params)
+        .stop_paused_program_via(h.dashboard_addr());
+    let mut inputs = RobotInputs::default();
+    let out = Outputs::none();
+    let mut tick = 0;
+    let mut cycle = |link: &mut UrLink, n: u32| {
+        for _ in 0..n {
+            link.read_state(tick, &mut inputs);
+            link.write_command(&out);
+            tick += 1;
+        }
+    };
+    cycle(&mut link, 20);
+    let target = [1.0, -1.0, 1.0, -1.0, -1.0, 1.0];
+    link.request_joint_move(target, 0.5, 1.0);
+    cycle(&mut link, 200);
+    assert!(h.state().moving);
+    h.protective_stop();
+    cycle(&mut link, 5);
+    // Paused with the move pending: the link stops the program from the dashboard at once.
+    assert_eq!(link.paused_stops, 1);
+    assert_eq!(h.state().runtime_state, 1, "stopped, not paused");
+    let at = h.state().q;
+    // The operator unlocks the stop after UR's 5 s; the link sends the program again.
+    cycle(&mut link, 5 * 500);
+    assert_eq!(link.resends, 0, "not while the protective stop is active");
+    assert!(h.with_robot(|r| r.unlock_protective_stop()));
+    let mut running = false;
+    for _ in 0..400 {
+        cycle(&mut link, 1);
+        std::thread::sleep(Duration::from_millis(2));
+        if h.state().program_running {
+            running = true;
+            break;
+        }
+    }
+    assert!(running, "the program runs again");
+    assert_eq!(link.resends, 1);
+    // The abandoned move never continues: the arm stays where the stop left it.
+    cycle(&mut link, 500);
+    assert_eq!(h.state().q, at);
+    assert!(!h.state().moving);
+    assert_eq!(link.paused_stops, 1);
+}
+
+#[test]
+fn after_an_emergency_stop_the_link_sends_the_program_again_but_not_after_a_quit() {
+    use controller::hw::RobotLink;
+    use controller::io::{Outputs, RobotInputs};
+    use drivers::cell_link::UrLink;
+    use drivers::dashboard::DashboardClient;
+
+    let h = sim(Clock::Lockstep, ControllerModel::ESeries);
+    let params = ProgramParams {
+        watchdog_hz: 5.0,
+        ..ProgramParams::default()
+    };
+    send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
+    assert!(program_after_send(&h).0);
+    let mut link = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
+        .unwrap()
+        .resend_program_to(h.script_addr(), params);
+    let mut inputs = RobotInputs::default();
+    let mut out = Outputs::none();
+    let mut tick = 0;
+    let mut cycle = |link: &mut UrLink, out: &Outputs, n: u32| {
+        for _ in 0..n {
+            link.read_state(tick, &mut inputs);
+            link.write_command(out);
+            tick += 1;
+        }
+    };
+    cycle(&mut link, &out, 20);
+    h.with_robot(|r| r.emergency_stop());
+    cycle(&mut link, &out, 50);
+    assert_eq!(link.resends, 0, "not while the emergency stop is active");
+    // The operator releases the button, powers on and releases the brakes.
+    h.with_robot(|r| r.release_emergency_stop());
+    let mut d = DashboardClient::connect(h.dashboard_addr(), Duration::from_secs(2)).unwrap();
+    d.power_on().unwrap();
+    d.brake_release().unwrap();
+    let mut running = false;
+    for _ in 0..400 {
+        cycle(&mut link, &out, 1);
+        std::thread::sleep(Duration::from_millis(2));
+        if h.state().program_running {
+            running = true;
+            break;
+        }
+    }
+    assert!(running, "the program runs again");
+    assert_eq!(link.resends, 1);
+    // A program the cell told to quit stays stopped.
+    out.stop_program = true;
+    cycle(&mut link, &out, 5);
+    out.stop_program = false;
+    for _ in 0..100 {
+        cycle(&mut link, &out, 1);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(!h.state().program_running);
+    assert_eq!(link.resends, 1);
+}

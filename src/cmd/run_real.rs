@@ -124,7 +124,10 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         )
         .with_context(|| format!("RTDE {host}:{rtde_port}"))?
         // After a lost link the heartbeat watchdog has stopped the program: send it again.
-        .resend_program_to(SocketAddr::new(host, script_port), ProgramParams::default());
+        .resend_program_to(SocketAddr::new(host, script_port), ProgramParams::default())
+        // A safety stop pauses the program with its move pending, and `play` would finish
+        // that move: stop the paused program from the dashboard, then send it again.
+        .stop_paused_program_via(SocketAddr::new(host, dashboard_port));
         // e-Series refuses scripts from the network in Local mode, silently for the sender.
         let dash = SocketAddr::new(host, dashboard_port);
         match drivers::dashboard::DashboardClient::connect(dash, Duration::from_secs(2))
