@@ -26,9 +26,14 @@ fn dir() -> std::path::PathBuf {
 
 /// Starts `cell sim-ur5` on free ports; returns it and (rtde, dashboard, script).
 fn sim_ur5() -> (Killer, [u16; 3]) {
+    sim_ur5_version("5.11.1")
+}
+
+/// The same, reporting controller software `version` (3.x: a CB3).
+fn sim_ur5_version(version: &str) -> (Killer, [u16; 3]) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args(["sim-ur5", "--version", version])
         .args([
-            "sim-ur5",
             "--rtde-port",
             "0",
             "--dashboard-port",
@@ -293,4 +298,68 @@ fn the_default_watchdog_bounds_travel_at_the_example_configs_top_speed() {
         ..ProgramParams::default()
     };
     assert!(off.validate().is_err());
+}
+
+/// On a CB3 (125 Hz at most) a config written for 2 ms is refused by name, unless it leaves the
+/// period to the controller: then the cell runs at 8 ms with every tick count rescaled to keep
+/// its duration (the cycle log's header records the settings it ran with).
+#[test]
+fn on_a_cb3_the_period_comes_from_the_controller_with_durations_kept() {
+    let (_sim, ports) = sim_ur5_version("3.15");
+    let d = dir().join("cb3");
+    std::fs::create_dir_all(&d).unwrap();
+    let cfg = write_config(&d, ports, "sim", "policy = \"floor\"\nunpack = \"greedy\"");
+    let e = refusal(&cfg);
+    assert!(e.contains("125 Hz"), "{e}");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(
+        &cfg,
+        text.replace("[robot]\n", "[robot]\nperiod_from_controller = true\n"),
+    )
+    .unwrap();
+    let mut cell = Killer(
+        Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args(["run", "--config"])
+            .arg(&cfg)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let log = d.join("cycle.log");
+    let started = Instant::now();
+    while logged(&log).0 < 1 {
+        if let Some(status) = cell.0.try_wait().unwrap() {
+            let mut err = String::new();
+            std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut err).unwrap();
+            panic!("cell run ended: {status}: {err}");
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(40),
+            "no move within 40 s"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let pid = cell.0.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let out = std::mem::replace(&mut cell.0, Command::new("true").spawn().unwrap())
+        .wait_with_output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    assert!(stdout.contains("control period 8 ms"), "{stdout}");
+    let bytes = std::fs::read(&log).unwrap();
+    let r = controller::record::LogReader::open(std::io::Cursor::new(&bytes)).unwrap();
+    let header: serde_json::Value = serde_json::from_str(&r.header).unwrap();
+    let c: ControllerConfig = serde_json::from_value(header["config"].clone()).unwrap();
+    let written = hil_controller();
+    assert_eq!(c.period_s, 0.008);
+    assert_eq!(c.move_timeout_ticks, written.move_timeout_ticks / 4);
+    assert_eq!(c.planner_timeout_ticks, written.planner_timeout_ticks / 4);
+    assert_eq!(c.watchdog_packets, written.watchdog_packets);
 }

@@ -18,6 +18,12 @@ pub struct RobotSection {
     /// The dashboard server (used to stop the program at shutdown).
     #[serde(default = "default_dashboard_port")]
     pub dashboard_port: u16,
+    /// `true`: the control period is the fastest the controller serves, read from its version
+    /// at start (CB3 8 ms, e-Series 2 ms), and `[controller]`'s tick counts, written for its
+    /// `period_s`, are rescaled to keep their durations. `false` (default): `period_s` as
+    /// written, refused at connect if the controller cannot serve it.
+    #[serde(default)]
+    pub period_from_controller: bool,
 }
 
 fn default_rtde_port() -> u16 {

@@ -158,6 +158,27 @@ pub struct ControllerConfig {
 }
 
 impl ControllerConfig {
+    /// The same settings at another control period: every duration counted in ticks keeps
+    /// its length in seconds (rounded up, at least one tick), so a configuration written for
+    /// an e-Series at 2 ms means the same on a CB3 at 8 ms. `watchdog_packets` stays a count
+    /// of packets (the missed-packet watchdog's tolerance of jitter, not a duration), and so
+    /// does `heartbeat_ticks` (the heartbeat goes with the ticks).
+    pub fn at_period(&self, period_s: f64) -> ControllerConfig {
+        let ratio = self.period_s / period_s;
+        let scale = |ticks: u32| ((f64::from(ticks) * ratio).ceil() as u32).max(1);
+        ControllerConfig {
+            period_s,
+            move_timeout_ticks: scale(self.move_timeout_ticks),
+            grip_timeout_ticks: scale(self.grip_timeout_ticks),
+            release_ticks: scale(self.release_ticks),
+            camera_max_age_ticks: scale(self.camera_max_age_ticks),
+            camera_timeout_ticks: scale(self.camera_timeout_ticks),
+            planner_timeout_ticks: scale(self.planner_timeout_ticks),
+            conveyor_timeout_ticks: scale(self.conveyor_timeout_ticks),
+            ..self.clone()
+        }
+    }
+
     pub fn sim_default(bin: BinDims, buffer: usize) -> ControllerConfig {
         ControllerConfig {
             geometry: CellGeometry::sim_default(bin),

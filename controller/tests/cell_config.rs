@@ -123,3 +123,35 @@ fn swaps_are_on_unless_the_config_says_no() {
     )
     .is_err());
 }
+
+#[test]
+fn a_config_at_another_period_keeps_its_durations() {
+    use controller::config::ControllerConfig;
+    let c = ControllerConfig::sim_default(planner::geometry::BinDims { l: 10, w: 10, h: 10 }, 2);
+    assert_eq!(c.period_s, 0.002);
+    let cb3 = c.at_period(0.008);
+    assert_eq!(cb3.period_s, 0.008);
+    // 2500 ticks of 2 ms are 625 of 8 ms; 10 ticks (20 ms) round up to 3 (24 ms), never down.
+    assert_eq!(
+        (cb3.move_timeout_ticks, cb3.planner_timeout_ticks, cb3.release_ticks),
+        (625, 625, 3)
+    );
+    assert_eq!(cb3.grip_timeout_ticks, 25);
+    assert_eq!(cb3.camera_max_age_ticks, 13);
+    assert_eq!(cb3.camera_timeout_ticks, 63);
+    assert_eq!(cb3.conveyor_timeout_ticks, 1250);
+    // Counts that are not durations stay as written.
+    assert_eq!(cb3.watchdog_packets, c.watchdog_packets);
+    assert_eq!(cb3.heartbeat_ticks, c.heartbeat_ticks);
+    assert_eq!(cb3.geometry, c.geometry);
+    assert!(cb3.validate().is_ok());
+    // And back: at least the original durations.
+    let back = cb3.at_period(0.002);
+    assert_eq!(back.move_timeout_ticks, 2500);
+    assert!(back.release_ticks >= c.release_ticks);
+    // A one-tick setting stays at least one tick however fast the period.
+    let mut one = c.clone();
+    one.grip_timeout_ticks = 1;
+    assert_eq!(one.at_period(0.0001).grip_timeout_ticks, 20);
+    assert_eq!(one.at_period(1.0).grip_timeout_ticks, 1);
+}

@@ -62,7 +62,7 @@ fn open(
     let v = c.controller_version()?;
     // UR's RTDE guide: CB-series controllers serve 1-125 Hz, e-Series up to 500 Hz. A CB3
     // refuses more at setup without saying why; say it here.
-    let max = if v.major >= 5 { 500.0 } else { 125.0 };
+    let max = v.max_frequency();
     if !(frequency > 0.0 && frequency <= max) {
         return Err(RtdeError::FrequencyTooHigh {
             asked: frequency,
@@ -74,6 +74,20 @@ fn open(
     let inputs = c.setup_inputs(&HOST_INPUT_RECIPE)?;
     c.start()?;
     Ok((c, inputs))
+}
+
+/// Asks the controller at `addr` its software version over RTDE (and closes): what
+/// [`ControllerVersion::max_frequency`] says it serves decides the control period when the
+/// configuration leaves it to the controller.
+pub fn probe_controller_version(
+    addr: SocketAddr,
+    cfg: &ClientConfig,
+) -> Result<crate::rtde::ControllerVersion, RtdeError> {
+    let mut c = RtdeClient::connect(addr, cfg)?;
+    c.negotiate_protocol_version()?;
+    let v = c.controller_version()?;
+    c.shutdown();
+    Ok(v)
 }
 
 impl UrLink {

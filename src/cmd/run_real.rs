@@ -108,6 +108,25 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
 
     let host: IpAddr = cfg.robot.host.parse().context("robot.host")?;
     let (rtde_port, script_port) = (cfg.robot.rtde_port, cfg.robot.script_port);
+    let mut c = c.clone();
+    if cfg.robot.period_from_controller {
+        // CB3 serves RTDE at up to 125 Hz, e-Series at 500: run as fast as this one serves.
+        let v = drivers::cell_link::probe_controller_version(
+            SocketAddr::new(host, rtde_port),
+            &ClientConfig::default(),
+        )
+        .with_context(|| format!("RTDE {host}:{rtde_port}: reading the controller version"))?;
+        let period = 1.0 / v.max_frequency();
+        if period != c.period_s {
+            c = c.at_period(period);
+        }
+        println!(
+            "cell: controller software {}.{}: control period {} ms (robot.period_from_controller)",
+            v.major,
+            v.minor,
+            period * 1000.0
+        );
+    }
     let dashboard_port = cfg.robot.dashboard_port;
     let (period_s, move_timeout) = (c.period_s, c.move_timeout_ticks);
     // Called last, right before the loop: the robot's data stream must not queue up unread,

@@ -71,6 +71,18 @@ pub struct ControllerVersion {
     pub build: u32,
 }
 
+impl ControllerVersion {
+    /// The fastest RTDE output rate this controller serves (UR's RTDE guide: CB-series 1-125
+    /// Hz, e-Series, software 5.x and later, up to 500 Hz).
+    pub fn max_frequency(&self) -> f64 {
+        if self.major >= 5 {
+            500.0
+        } else {
+            125.0
+        }
+    }
+}
+
 /// One RTDE package, borrowing its strings and data payload.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Package<'a> {
