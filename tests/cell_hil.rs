@@ -31,8 +31,14 @@ fn sim_ur5() -> (Killer, [u16; 3]) {
 
 /// The same, reporting controller software `version` (3.x: a CB3).
 fn sim_ur5_version(version: &str) -> (Killer, [u16; 3]) {
+    sim_ur5_with(&["--version", version])
+}
+
+/// The same, with further `cell sim-ur5` arguments.
+fn sim_ur5_with(extra: &[&str]) -> (Killer, [u16; 3]) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args(["sim-ur5", "--version", version])
+        .arg("sim-ur5")
+        .args(extra)
         .args([
             "--rtde-port",
             "0",
@@ -362,4 +368,22 @@ fn on_a_cb3_the_period_comes_from_the_controller_with_durations_kept() {
     assert_eq!(c.move_timeout_ticks, written.move_timeout_ticks / 4);
     assert_eq!(c.planner_timeout_ticks, written.planner_timeout_ticks / 4);
     assert_eq!(c.watchdog_packets, written.watchdog_packets);
+}
+
+/// An e-Series whose pendant is in Local mode would silently drop our program: `cell run`
+/// asks first and refuses, naming the switch, before anything moves.
+#[test]
+fn an_e_series_in_local_mode_is_refused_by_name() {
+    let (_sim, ports) = sim_ur5_with(&["--local-mode"]);
+    let d = dir().join("local");
+    std::fs::create_dir_all(&d).unwrap();
+    let e = refusal(&write_config(&d, ports, "sim", "policy = \"floor\""));
+    assert!(
+        e.contains("Local mode") && e.contains("Remote Control"),
+        "{e}"
+    );
+    assert!(
+        !d.join("cycle.log").exists(),
+        "refused before the loop: {e}"
+    );
 }

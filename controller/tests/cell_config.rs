@@ -127,13 +127,24 @@ fn swaps_are_on_unless_the_config_says_no() {
 #[test]
 fn a_config_at_another_period_keeps_its_durations() {
     use controller::config::ControllerConfig;
-    let c = ControllerConfig::sim_default(planner::geometry::BinDims { l: 10, w: 10, h: 10 }, 2);
+    let c = ControllerConfig::sim_default(
+        planner::geometry::BinDims {
+            l: 10,
+            w: 10,
+            h: 10,
+        },
+        2,
+    );
     assert_eq!(c.period_s, 0.002);
     let cb3 = c.at_period(0.008);
     assert_eq!(cb3.period_s, 0.008);
     // 2500 ticks of 2 ms are 625 of 8 ms; 10 ticks (20 ms) round up to 3 (24 ms), never down.
     assert_eq!(
-        (cb3.move_timeout_ticks, cb3.planner_timeout_ticks, cb3.release_ticks),
+        (
+            cb3.move_timeout_ticks,
+            cb3.planner_timeout_ticks,
+            cb3.release_ticks
+        ),
         (625, 625, 3)
     );
     assert_eq!(cb3.grip_timeout_ticks, 25);

@@ -26,6 +26,10 @@ pub struct SimUr5Args {
     /// Start powered on with brakes released instead of POWER_OFF.
     #[arg(long)]
     pub powered: bool,
+    /// The teach pendant switched to Local mode (e-Series): scripts from the network, `play`
+    /// and `load` are refused until it is switched back to Remote Control.
+    #[arg(long)]
+    pub local_mode: bool,
     /// Address to bind (loopback by default).
     #[arg(long, default_value = "127.0.0.1")]
     pub bind: std::net::IpAddr,
@@ -53,6 +57,9 @@ pub fn run(args: SimUr5Args) -> anyhow::Result<()> {
         ..SimConfig::default()
     };
     let sim = spawn(cfg).context("starting the simulated UR5")?;
+    if args.local_mode {
+        sim.set_remote_control(false);
+    }
     // Machine-readable line for scripts that start the simulator on port 0.
     println!(
         "sim-ur5 ready rtde={} dashboard={} script={}",
