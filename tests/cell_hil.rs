@@ -382,8 +382,5 @@ fn an_e_series_in_local_mode_is_refused_by_name() {
         e.contains("Local mode") && e.contains("Remote Control"),
         "{e}"
     );
-    assert!(
-        !d.join("cycle.log").exists(),
-        "refused before the loop: {e}"
-    );
+    assert_eq!(dashboard(ports[1], "running"), "Program running: false");
 }
