@@ -38,6 +38,23 @@ pub enum Request {
 }
 
 impl Request {
+    /// Arguments a controller would fault on: a target, speed or acceleration that is not a
+    /// finite number, or a speed or acceleration that is not positive. The program refuses
+    /// them as well ([`p::error_code::BAD_ARGUMENT`]); the host does not even send them.
+    fn args_ok(&self) -> bool {
+        match *self {
+            Request::MoveJ { q: t, v, a } | Request::MoveL { pose: t, v, a } => {
+                t.iter().all(|x| x.is_finite())
+                    && v.is_finite()
+                    && v > 0.0
+                    && a.is_finite()
+                    && a > 0.0
+            }
+            // Any deceleration is replaced by a valid one (see `Stop`).
+            Request::Stop { .. } => true,
+        }
+    }
+
     fn command(&self) -> Command {
         match self {
             Request::MoveJ { .. } => Command::MoveJ,
@@ -223,6 +240,11 @@ impl HostProtocol {
         let ack = state.output_int_register(p::OUT_ACK);
         match self.phase {
             Phase::Idle => HostEvent::Idle,
+            Phase::WaitReady(r) if !r.args_ok() => {
+                out.int_registers[p::IN_COMMAND] = Command::Idle.code();
+                self.set_phase(Phase::Idle);
+                HostEvent::Error(p::error_code::BAD_ARGUMENT)
+            }
             Phase::WaitReady(r) => {
                 // The program takes a Stop while busy with a move; anything else waits.
                 let takes = script == ScriptState::Ready
@@ -313,6 +335,56 @@ mod tests {
         s.output_int_registers[p::OUT_STATE - 24] = script.code();
         s.output_int_registers[p::OUT_ACK - 24] = ack;
         s
+    }
+
+    #[test]
+    fn bad_move_arguments_are_refused_without_being_sent() {
+        let bad = [
+            Request::MoveL {
+                pose: [0.1, f64::NAN, 0.3, 0.0, 0.0, 0.0],
+                v: 0.5,
+                a: 1.0,
+            },
+            Request::MoveJ {
+                q: [0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0],
+                v: 0.5,
+                a: 1.0,
+            },
+            Request::MoveJ {
+                q: [0.0; 6],
+                v: 0.0,
+                a: 1.0,
+            },
+            Request::MoveL {
+                pose: [0.0; 6],
+                v: 0.5,
+                a: -1.0,
+            },
+            Request::MoveL {
+                pose: [0.0; 6],
+                v: f64::NAN,
+                a: 1.0,
+            },
+        ];
+        for r in bad {
+            let mut h = HostProtocol::new(0, 0);
+            let mut out = InputValues::default();
+            h.request(r).unwrap();
+            assert_eq!(
+                h.tick(&running(ScriptState::Ready, 0), &mut out),
+                HostEvent::Error(p::error_code::BAD_ARGUMENT),
+                "{r:?}"
+            );
+            assert_eq!(out.int_registers[p::IN_COMMAND], Command::Idle.code());
+            assert_eq!(out.int_registers[p::IN_SEQUENCE], 0, "no number spent");
+            assert!(!h.is_busy(), "free for the next command");
+        }
+        // A good one goes out as before.
+        let mut h = HostProtocol::new(0, 0);
+        let mut out = InputValues::default();
+        h.request(quick()).unwrap();
+        h.tick(&running(ScriptState::Ready, 0), &mut out);
+        assert_eq!(out.int_registers[p::IN_COMMAND], Command::MoveJ.code());
     }
 
     #[test]
