@@ -128,8 +128,14 @@ fn dashboard(port: u16, cmd: &str) -> String {
 fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     let (_sim, ports) = sim_ur5();
     let d = dir();
-    // The planner plays PUN (the embedded model, through tract on the planner thread).
-    let cfg = write_config(&d, ports, "sim", "policy = \"pun\"");
+    // The planner plays PUN (the embedded model, through tract on the planner thread); the
+    // control thread asks for SCHED_FIFO and locked memory (granted or refused, it runs on).
+    let cfg = write_config(
+        &d,
+        ports,
+        "sim",
+        "policy = \"pun\"\n\n[realtime]\npriority = 10\nlock_memory = true",
+    );
     let mut cell = Killer(
         Command::new(env!("CARGO_BIN_EXE_cell"))
             .args(["run", "--config"])
@@ -184,6 +190,11 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut stderr).unwrap();
     println!("{stdout}");
     assert!(status.success(), "exit {status:?}\n{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("cell: control thread real-time as configured")
+            || stdout.contains("cell: control thread at normal priority: SCHED_FIFO refused"),
+        "{stdout}"
+    );
     // SIGTERM is the operator's stop: the run ends through the shutdown interlock, nothing else.
     assert!(stdout.contains("cell: stopped (shutdown), "), "{stdout}");
     // The robot program is stopped.

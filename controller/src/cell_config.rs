@@ -170,7 +170,54 @@ pub struct CellConfig {
     pub orders: OrdersSection,
     #[serde(default)]
     pub sim: SimSection,
+    #[serde(default)]
+    pub realtime: RealtimeSection,
     pub controller: ControllerConfig,
+}
+
+/// `[realtime]`: how the control thread is scheduled on the cell PC (applied by
+/// `drivers::realtime`). Absent: nothing is changed. A setting the process is not allowed is
+/// reported once and the cell runs on without it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// SCHED_FIFO priority of the control thread, 1-99 (none: the normal policy).
+    #[serde(default)]
+    pub priority: Option<u8>,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)`: no page of the process is paged out.
+    #[serde(default)]
+    pub lock_memory: bool,
+    /// Pin the control thread to this CPU.
+    #[serde(default)]
+    pub cpu: Option<usize>,
+}
+
+impl RealtimeSection {
+    /// The field that is wrong and why.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if let Some(p) = self.priority {
+            if !(1..=99).contains(&p) {
+                return Err((
+                    "realtime.priority",
+                    format!("{p}: SCHED_FIFO priorities are 1 to 99"),
+                ));
+            }
+        }
+        if let Some(cpu) = self.cpu {
+            let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if cpu >= n {
+                return Err((
+                    "realtime.cpu",
+                    format!("{cpu}: this machine has CPUs 0 to {}", n - 1),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.priority.is_none() && !self.lock_memory && self.cpu.is_none()
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -216,6 +263,13 @@ impl CellConfig {
                 path: path.to_string(),
                 source,
             })?;
+        if let Err((name, why)) = cfg.realtime.validate() {
+            return Err(CellConfigError::Field {
+                path: path.to_string(),
+                field: name,
+                why,
+            });
+        }
         if cfg.robot.host.parse::<std::net::IpAddr>().is_err() {
             return Err(field("robot.host", "must be an IP address"));
         }

@@ -166,3 +166,27 @@ fn a_config_at_another_period_keeps_its_durations() {
     assert_eq!(one.at_period(0.0001).grip_timeout_ticks, 20);
     assert_eq!(one.at_period(1.0).grip_timeout_ticks, 1);
 }
+
+#[test]
+fn realtime_settings_are_checked_by_name() {
+    let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
+    assert_eq!(c.realtime.priority, Some(80));
+    assert!(c.realtime.lock_memory);
+    let e = error_of("priority = 80", "priority = 0");
+    assert!(
+        e.contains("realtime.priority") && e.contains("1 to 99"),
+        "{e}"
+    );
+    let e = error_of("priority = 80", "priority = 100");
+    assert!(e.contains("realtime.priority"), "{e}");
+    let e = error_of("lock_memory = true", "lock_memory = true\ncpu = 100000");
+    assert!(e.contains("realtime.cpu"), "{e}");
+    let e = error_of("lock_memory = true", "lock_memory = true\nniceness = 3");
+    assert!(e.contains("niceness"), "{e}");
+    // No section: nothing is changed.
+    let start = EXAMPLE.find("[realtime]").unwrap();
+    let end = start + EXAMPLE[start..].find("\n\n").unwrap();
+    let without = format!("{}{}", &EXAMPLE[..start], &EXAMPLE[end..]);
+    let c = CellConfig::from_toml_str(&without, "cell.toml").unwrap();
+    assert!(c.realtime.is_empty());
+}

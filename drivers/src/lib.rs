@@ -5,5 +5,6 @@ pub mod dashboard;
 pub mod io;
 #[cfg(feature = "realsense")]
 pub mod realsense;
+pub mod realtime;
 pub mod rtde;
 pub mod urscript;

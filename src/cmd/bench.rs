@@ -38,11 +38,28 @@ pub struct BenchArgs {
     /// With `--net`: timed runs per model.
     #[arg(long, default_value_t = 4000)]
     pub runs: usize,
+    /// Instead of the simulated cell: the control loop's wake-up latency (absolute deadlines
+    /// on CLOCK_MONOTONIC at `--hz`), with and without SCHED_FIFO, with and without a
+    /// competing load on every core, side by side (p50 / p99 / p99.9 / max).
+    #[arg(long)]
+    pub jitter: bool,
+    /// With `--jitter`: seconds per variant.
+    #[arg(long, default_value_t = 30.0)]
+    pub seconds: f64,
+    /// With `--jitter`: loop rate.
+    #[arg(long, default_value_t = 500.0)]
+    pub hz: f64,
+    /// With `--jitter`: SCHED_FIFO priority of the measuring thread.
+    #[arg(long, default_value_t = 80)]
+    pub priority: u8,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     if args.net {
         return net_bench(&args);
+    }
+    if args.jitter {
+        return jitter_bench(&args);
     }
     let run_args = super::run::RunArgs {
         sim: true,
@@ -175,6 +192,98 @@ fn kernels(net: &TractNet) -> String {
 fn percentile(t: &mut [u64], q: f64) -> f64 {
     t.sort_unstable();
     t[((t.len() - 1) as f64 * q) as usize] as f64 / 1000.0
+}
+
+/// Wake-up latencies (ns) of `n` periods of a loop at `period_ns` on a thread of its own,
+/// under SCHED_FIFO at `fifo` if given; `Err` when the policy is refused.
+fn wakeups(n: usize, period_ns: u64, fifo: Option<u8>) -> anyhow::Result<Vec<u64>> {
+    use drivers::realtime::{monotonic_ns, set_fifo, sleep_until_ns};
+    std::thread::spawn(move || -> anyhow::Result<Vec<u64>> {
+        if let Some(p) = fifo {
+            set_fifo(i32::from(p)).context("SCHED_FIFO")?;
+        }
+        let mut lat = Vec::with_capacity(n);
+        let t0 = monotonic_ns() + period_ns;
+        for k in 0..n as u64 {
+            let deadline = t0 + k * period_ns;
+            sleep_until_ns(deadline);
+            lat.push(monotonic_ns().saturating_sub(deadline));
+        }
+        Ok(lat)
+    })
+    .join()
+    .map_err(|_| anyhow!("the measuring thread panicked"))?
+}
+
+/// `cell bench --jitter`.
+fn jitter_bench(args: &BenchArgs) -> anyhow::Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    if !(args.hz.is_finite() && args.hz > 0.0 && args.hz <= 10_000.0) {
+        anyhow::bail!("--hz {}: 0 to 10 000", args.hz);
+    }
+    if !(1..=99).contains(&args.priority) {
+        anyhow::bail!("--priority {}: 1 to 99", args.priority);
+    }
+    let period_ns = (1e9 / args.hz) as u64;
+    let n = ((args.seconds * args.hz) as usize).max(10);
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    println!(
+        "wake-up latency at {} Hz, {n} periods ({:.0} s) a variant, {cores} cores; load: one \
+         busy thread per core (memory traffic over 8 MiB each)",
+        args.hz, args.seconds
+    );
+    println!(
+        "{:<28} {:>9} {:>9} {:>9} {:>9}",
+        "variant", "p50 µs", "p99 µs", "p99.9 µs", "max µs"
+    );
+    for load in [false, true] {
+        let stop = Arc::new(AtomicBool::new(false));
+        let hogs: Vec<_> = (0..if load { cores } else { 0 })
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut v = vec![1u64; 1 << 20];
+                    let mut i = 0usize;
+                    while !stop.load(Ordering::Relaxed) {
+                        for _ in 0..4096 {
+                            i = (i + 4099) & ((1 << 20) - 1);
+                            v[i] = v[i].wrapping_mul(6364136223846793005).wrapping_add(1);
+                        }
+                    }
+                    std::hint::black_box(v);
+                })
+            })
+            .collect();
+        for fifo in [None, Some(args.priority)] {
+            let name = format!(
+                "{}, {}",
+                if fifo.is_some() {
+                    format!("SCHED_FIFO {}", args.priority)
+                } else {
+                    "normal policy".into()
+                },
+                if load { "under load" } else { "idle" }
+            );
+            match wakeups(n, period_ns, fifo) {
+                Ok(mut lat) => println!(
+                    "{name:<28} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+                    percentile(&mut lat, 0.5),
+                    percentile(&mut lat, 0.99),
+                    percentile(&mut lat, 0.999),
+                    percentile(&mut lat, 1.0)
+                ),
+                Err(e) => {
+                    println!("{name:<28} not measured: {e:#} (needs CAP_SYS_NICE or RLIMIT_RTPRIO)")
+                }
+            }
+        }
+        stop.store(true, Ordering::Relaxed);
+        for h in hogs {
+            let _ = h.join();
+        }
+    }
+    Ok(())
 }
 
 /// `cell bench --net`.

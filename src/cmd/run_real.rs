@@ -212,7 +212,12 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         Some(m) => {
             let cameras = Cameras::start(&c.geometry, CameraNoise::none())?;
             let hw = HilCell::new(connect()?, c.geometry.clone(), m, flags.clone(), cameras)?;
-            drive(Runner::new(hw, ctrl, planner, log), c.period_s, dashboard)
+            drive(
+                Runner::new(hw, ctrl, planner, log),
+                c.period_s,
+                dashboard,
+                &cfg.realtime,
+            )
         }
         None => real_cameras::run(&cfg, &cal, connect, ctrl, planner, log, flags, dashboard),
     }
@@ -224,7 +229,21 @@ fn drive<H: Hardware>(
     mut r: Runner<H>,
     period_s: f64,
     dashboard: SocketAddr,
+    realtime: &drivers::realtime::RealtimeConfig,
 ) -> anyhow::Result<()> {
+    // Every other thread (planner, logger, cameras, signals) exists by now and keeps the
+    // normal policy: threads inherit the policy of the thread that creates them.
+    if !realtime.is_empty() {
+        let applied = drivers::realtime::apply(realtime);
+        println!(
+            "cell: control thread {}",
+            if applied.all_ok() {
+                format!("real-time as configured ({realtime:?})")
+            } else {
+                format!("at normal priority: {}", applied.refusals().join("; "))
+            }
+        );
+    }
     let mut reported = 0;
     while r.ctrl.phase != Phase::Finished {
         r.cycle();
@@ -474,10 +493,12 @@ mod real_cameras {
             flags,
             exchange: false,
         };
+        let period_s = ctrl.config().period_s;
         let r = drive(
             Runner::new(hw, ctrl, planner, log),
-            cfg.controller.period_s,
+            period_s,
             dashboard,
+            &cfg.realtime,
         );
         stop.store(true, Ordering::Relaxed);
         for t in threads {
