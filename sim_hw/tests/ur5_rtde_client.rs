@@ -266,8 +266,21 @@ fn protective_stop_mid_move_is_seen_by_the_host() {
     let (ev, ticks) = s.run(&mut host, 10);
     assert_eq!(ev, HostEvent::Aborted(AbortReason::ProtectiveStop));
     assert!(ticks <= 1);
-    assert!(!h.state().moving);
     assert_eq!(s.state.safety_mode, 3);
+    // A category 2 stop: the arm brakes to rest along its path within a few cycles (0.5
+    // rad/s at the 15 rad/s² limit: 33 ms), then stays.
+    let mut braking = 0;
+    while h.state().moving {
+        s.cycle(&mut host);
+        braking += 1;
+        assert!(braking <= 50, "still moving after {braking} cycles");
+    }
+    assert!(braking >= 5, "halted on the spot ({braking} cycles)");
+    let at = h.state().q;
+    for _ in 0..100 {
+        s.cycle(&mut host);
+    }
+    assert_eq!(h.state().q, at);
 }
 
 #[test]
@@ -678,9 +691,11 @@ fn after_a_protective_stop_the_link_stops_the_paused_program_and_sends_it_again(
     // Paused with the move pending: the link stops the program from the dashboard at once.
     assert_eq!(link.paused_stops, 1);
     assert_eq!(h.state().runtime_state, 1, "stopped, not paused");
-    let at = h.state().q;
-    // The operator unlocks the stop after UR's 5 s; the link sends the program again.
+    // The operator unlocks the stop after UR's 5 s (the arm braked to rest meanwhile); the
+    // link sends the program again.
     cycle(&mut link, 5 * 500);
+    let at = h.state().q;
+    assert!(!h.state().moving);
     assert_eq!(link.resends, 0, "not while the protective stop is active");
     assert!(h.with_robot(|r| r.unlock_protective_stop()));
     let mut running = false;

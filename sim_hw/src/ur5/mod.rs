@@ -341,7 +341,7 @@ impl SimHandle {
             digital_outputs: r.digital_outputs,
             digital_inputs: r.digital_inputs,
             program_running: r.program.is_some(),
-            moving: r.motion.is_some(),
+            moving: r.motion.is_some() || r.coast.is_some(),
             watchdog_trips: r.watchdog_trips,
             packages_sent: c.rtde.packages_sent,
             packages_withheld: c.withheld,

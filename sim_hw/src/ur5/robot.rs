@@ -213,6 +213,11 @@ pub struct Robot {
     /// refuses scripts on its script ports and the dashboard's `play` and `load`.
     pub remote_control: bool,
     pub motion: Option<Motion>,
+    /// The arm braking to rest after a stop that ended or paused the program (UR's stop
+    /// categories: a protective stop is a category 2 stop, an emergency stop category 1, and
+    /// a program stop or the heartbeat watchdog's "stop" brakes like `stopj`/`stopl`: the
+    /// arm decelerates along its path, it does not halt on the spot). Nothing waits on it.
+    pub coast: Option<Motion>,
     pub item_under_cup: bool,
     pub vacuum_lost: bool,
     pub photo_eye: bool,
@@ -257,6 +262,7 @@ impl Robot {
             loaded_program: None,
             remote_control: true,
             motion: None,
+            coast: None,
             item_under_cup: false,
             vacuum_lost: false,
             photo_eye: false,
@@ -341,8 +347,25 @@ impl Robot {
     pub fn stop_program(&mut self) {
         self.program = None;
         self.watchdog = None;
+        self.coast_to_rest();
         self.end_move();
         self.runtime_state = runtime_state::STOPPED;
+    }
+
+    /// The motion in progress brakes to rest along its path at the robot's limit deceleration
+    /// for its kind (a move already braking at least as hard keeps its rate), as [`Self::coast`].
+    fn coast_to_rest(&mut self) {
+        let Some(mut m) = self.motion.take() else {
+            return;
+        };
+        let l = self.limits;
+        let max = match m.path() {
+            Path::Joint { .. } => l.max_joint_accel,
+            Path::Linear { .. } => l.max_tcp_accel,
+        };
+        let rate = m.brake(bounded(max, MIN_RATE, max));
+        log::debug!("sim UR5: stopping, braking at {rate:.3}");
+        self.coast = Some(m);
     }
 
     /// The motion in progress ends here (halted): nothing waits on it or resumes it.
@@ -361,12 +384,12 @@ impl Robot {
         self.safety_mode = safety_mode::PROTECTIVE_STOP;
         self.protective_stop_at = Some(self.time);
         // A move that was braking (stopj/stopl) has ended; one that was running stays
-        // pending in `current_move`, and `play` resumes it from where the arm stopped.
-        if self.motion.as_ref().is_some_and(Motion::is_braking) {
+        // pending in `current_move`, and `play` resumes it from where the arm came to rest.
+        let braking = self.motion.as_ref().is_some_and(Motion::is_braking);
+        self.coast_to_rest();
+        if braking {
             self.end_move();
         }
-        self.motion = None;
-        self.qd = [0.0; 6];
         if self.runtime_state == runtime_state::PLAYING {
             self.runtime_state = runtime_state::PAUSED;
         }
@@ -378,7 +401,6 @@ impl Robot {
         self.safety_mode = safety_mode::ROBOT_EMERGENCY_STOP;
         self.stop_program();
         self.robot_mode = robot_mode::IDLE;
-        self.qd = [0.0; 6];
     }
 
     /// Releases an emergency stop (the button pulled out): the arm needs power-on again.
@@ -531,15 +553,31 @@ impl Robot {
                 self.motion = None;
             }
         }
+        // A program (re)started while the arm still brakes from a stop waits for rest.
         if self.program.is_some()
             && self.runtime_state == runtime_state::PLAYING
             && self.safety_mode == safety_mode::NORMAL
+            && self.coast.is_none()
         {
             self.run_program();
         }
         let prev_q = self.q;
         let prev_pose = self.tcp_pose;
-        if self.robot_mode == robot_mode::RUNNING && self.safety_mode == safety_mode::NORMAL {
+        // Braking after a stop goes on whatever the modes (it is the stop itself); a move
+        // starts only once the arm is at rest.
+        if let Some(mut m) = self.coast.take() {
+            match m.step(&self.q, dt) {
+                Ok((q, done)) => {
+                    self.q = q;
+                    if !done {
+                        self.coast = Some(m);
+                    }
+                }
+                // No joint solution further along a linear path: at rest where it is.
+                Err(_) => {}
+            }
+        } else if self.robot_mode == robot_mode::RUNNING && self.safety_mode == safety_mode::NORMAL
+        {
             if let Some(mut m) = self.motion.take() {
                 match m.step(&self.q, dt * self.speed_slider.max(0.0)) {
                     Ok((q, done)) => {
@@ -781,6 +819,40 @@ mod tests {
     }
 
     #[test]
+    fn an_emergency_stop_or_a_program_stop_brakes_the_arm_to_rest_instead_of_halting_it() {
+        for how in ["emergency stop", "program stop"] {
+            let mut r = Robot::new(HOME, Limits::default(), true);
+            moving(&mut r, 400);
+            let (v0, q0) = (r.qd[0], r.q[0]);
+            assert!(v0 > 0.5, "{how}: moving at {v0}");
+            if how == "emergency stop" {
+                r.emergency_stop();
+            } else {
+                r.stop_program();
+            }
+            assert!(r.program.is_none() && r.motion.is_none(), "{how}");
+            r.step(0.002);
+            assert!(r.q[0] > q0, "{how}: halted on the spot");
+            let mut ticks = 1;
+            while r.coast.is_some() {
+                r.step(0.002);
+                ticks += 1;
+            }
+            // At the 15 rad/s² limit: v0 / a seconds, v0² / 2a radians.
+            let a = Limits::default().max_joint_accel;
+            assert!(
+                (f64::from(ticks) * 0.002 - v0 / a).abs() < 0.01,
+                "{how}: {ticks}"
+            );
+            assert!((r.q[0] - q0 - v0 * v0 / (2.0 * a)).abs() < 0.005, "{how}");
+            let at = r.q;
+            r.step(0.002);
+            assert_eq!(r.q, at, "{how}: at rest");
+            assert_eq!(r.qd, [0.0; 6], "{how}");
+        }
+    }
+
+    #[test]
     fn stop_mid_move_brakes_within_the_acceleration_limit() {
         let mut r = Robot::new(HOME, Limits::default(), true);
         // 1 rad/s reached after 0.5 s at 2 rad/s²; cruise a while.
@@ -951,10 +1023,28 @@ mod tests {
     fn a_protective_stop_pauses_the_program_with_its_move_pending_and_play_resumes_it() {
         let mut r = Robot::new(HOME, Limits::default(), true);
         let target = moving(&mut r, 400);
+        let speed = r.qd[0];
+        let at_stop = r.q[0];
         r.protective_stop();
         assert_eq!(r.runtime_state, runtime_state::PAUSED);
-        assert!(r.motion.is_none(), "the arm stopped");
+        assert!(r.motion.is_none(), "the move is off the arm");
+        // A category 2 stop: the arm brakes along its path at the joint limit's deceleration
+        // (v² / 2a further on), it does not halt on the spot.
+        assert!(r.coast.is_some());
+        let mut ticks = 0;
+        while r.coast.is_some() {
+            r.step(0.002);
+            ticks += 1;
+            assert!(ticks < 500, "never came to rest");
+        }
         let at = r.q[0];
+        let a = Limits::default().max_joint_accel;
+        let want = speed * speed / (2.0 * a);
+        assert!(
+            ((at - at_stop) - want).abs() < 0.01 + want * 0.1,
+            "braked {} rad, v²/2a = {want}",
+            at - at_stop
+        );
         assert!(at < target[0] - 0.3);
         for _ in 0..100 {
             r.step(0.002);
@@ -981,6 +1071,9 @@ mod tests {
         let mut r = Robot::new(HOME, Limits::default(), true);
         moving(&mut r, 400);
         r.protective_stop();
+        while r.coast.is_some() {
+            r.step(0.002);
+        }
         let at = r.q[0];
         r.time += 5.0;
         assert!(r.unlock_protective_stop());
