@@ -566,15 +566,12 @@ impl Robot {
         // Braking after a stop goes on whatever the modes (it is the stop itself); a move
         // starts only once the arm is at rest.
         if let Some(mut m) = self.coast.take() {
-            match m.step(&self.q, dt) {
-                Ok((q, done)) => {
-                    self.q = q;
-                    if !done {
-                        self.coast = Some(m);
-                    }
+            // No joint solution further along a linear path: at rest where it is.
+            if let Ok((q, done)) = m.step(&self.q, dt) {
+                self.q = q;
+                if !done {
+                    self.coast = Some(m);
                 }
-                // No joint solution further along a linear path: at rest where it is.
-                Err(_) => {}
             }
         } else if self.robot_mode == robot_mode::RUNNING && self.safety_mode == safety_mode::NORMAL
         {
