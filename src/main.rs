@@ -4,6 +4,7 @@
 //! line and dispatches.
 
 mod cmd;
+mod pictures;
 
 use clap::{Parser, Subcommand};
 

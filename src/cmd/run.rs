@@ -176,9 +176,11 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     let render_ms = perception.render_us as f64 / perception.frames.max(1) as f64 / 1000.0;
     let (records, dropped) = session.finish_log()?;
     if let Some(dir) = &args.out {
+        let title = format!("{}  POLICY {}", args.dataset, args.policy);
         for b in &finished {
             let path = dir.join(format!("bin-{:03}.png", b.index));
-            write_bin_png(&path, b, BinDims::STANDARD)?;
+            let report = reports.iter().find(|r| r.bin as usize == b.index);
+            write_bin_png(&path, b, BinDims::STANDARD, report, &title)?;
         }
     }
     let n = reports.len().max(1) as f64;
@@ -239,113 +241,43 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A top-down picture of a bin: each cell coloured by height, item outlines dark.
-fn write_bin_png(path: &Path, b: &FinishedBin, dims: BinDims) -> anyhow::Result<()> {
-    let px = 24usize;
-    let (l, w) = (dims.l as usize, dims.w as usize);
-    let (width, height) = (w * px, l * px);
-    let mut rgb = vec![40u8; width * height * 3];
-    let mut owner = vec![usize::MAX; l * w];
-    for (k, bx) in b.boxes.iter().enumerate() {
-        for x in bx.x as usize..(bx.x + bx.size.l) as usize {
-            for y in bx.y as usize..(bx.y + bx.size.w) as usize {
-                if x < l && y < w && b.heights[x * w + y] == bx.z + bx.size.h {
-                    owner[x * w + y] = k;
-                }
-            }
-        }
+/// A 3-D picture of a finished bin: boxes coloured by arrival order, the re-packed ones
+/// outlined in white, with its figures as the caption.
+fn write_bin_png(
+    path: &Path,
+    b: &FinishedBin,
+    dims: BinDims,
+    report: Option<&BinReport>,
+    title: &str,
+) -> anyhow::Result<()> {
+    use crate::pictures::{png, ramp, Box3, Picture};
+    let last = b.boxes.iter().map(|x| x.arrival).max().unwrap_or(0).max(1);
+    let boxes: Vec<Box3> = b
+        .boxes
+        .iter()
+        .map(|x| Box3 {
+            at: [x.x, x.y, x.z],
+            size: [x.size.l, x.size.w, x.size.h],
+            colour: ramp(f64::from(x.arrival) / f64::from(last)),
+            outline: x.repacked.then_some([255, 255, 255]),
+        })
+        .collect();
+    let mut caption = vec![format!("BIN {}  {title}", b.index)];
+    if let Some(r) = report {
+        caption.push(format!(
+            "UTI {:.3}  ITEMS {}  UNPACKS {}",
+            r.uti, r.items, r.unpacks
+        ));
     }
-    for row in 0..height {
-        for col in 0..width {
-            let (x, y) = (row / px, col / px);
-            let h = b.heights[x * w + y] as f64 / dims.h.max(1) as f64;
-            let o = owner[x * w + y];
-            let edge = |dx: i64, dy: i64| {
-                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                nx < 0 || ny < 0 || nx >= l as i64 || ny >= w as i64 || {
-                    owner[nx as usize * w + ny as usize] != o
-                }
-            };
-            let (r, c) = (row % px, col % px);
-            let border = (r == 0 && edge(-1, 0))
-                || (r == px - 1 && edge(1, 0))
-                || (c == 0 && edge(0, -1))
-                || (c == px - 1 && edge(0, 1));
-            let colour = if o == usize::MAX {
-                [40, 40, 40]
-            } else if border {
-                [20, 20, 20]
-            } else {
-                // Blue (low) to yellow (high).
-                [
-                    (60.0 + 195.0 * h) as u8,
-                    (80.0 + 160.0 * h) as u8,
-                    (200.0 - 170.0 * h) as u8,
-                ]
-            };
-            let i = (row * width + col) * 3;
-            rgb[i..i + 3].copy_from_slice(&colour);
-        }
-    }
-    std::fs::write(path, png::encode_rgb(width as u32, height as u32, &rgb))
-        .with_context(|| format!("writing {}", path.display()))
-}
-
-/// A minimal PNG writer (8-bit RGB, stored deflate blocks): pictures need no codec crate.
-mod png {
-    fn crc32(data: &[u8]) -> u32 {
-        let mut c = 0xffff_ffffu32;
-        for &b in data {
-            c ^= b as u32;
-            for _ in 0..8 {
-                c = if c & 1 != 0 {
-                    0xedb8_8320 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-            }
-        }
-        !c
-    }
-
-    fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
-        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-        let start = out.len();
-        out.extend_from_slice(kind);
-        out.extend_from_slice(data);
-        let crc = crc32(&out[start..]);
-        out.extend_from_slice(&crc.to_be_bytes());
-    }
-
-    pub fn encode_rgb(width: u32, height: u32, rgb: &[u8]) -> Vec<u8> {
-        let mut raw = Vec::with_capacity((width as usize * 3 + 1) * height as usize);
-        for row in rgb.chunks(width as usize * 3) {
-            raw.push(0);
-            raw.extend_from_slice(row);
-        }
-        let mut z = vec![0x78, 0x01];
-        let blocks: Vec<&[u8]> = raw.chunks(65535).collect();
-        for (i, b) in blocks.iter().enumerate() {
-            z.push(u8::from(i + 1 == blocks.len()));
-            let n = b.len() as u16;
-            z.extend_from_slice(&n.to_le_bytes());
-            z.extend_from_slice(&(!n).to_le_bytes());
-            z.extend_from_slice(b);
-        }
-        let (mut a, mut bb) = (1u32, 0u32);
-        for &x in &raw {
-            a = (a + x as u32) % 65521;
-            bb = (bb + a) % 65521;
-        }
-        z.extend_from_slice(&((bb << 16) | a).to_be_bytes());
-        let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
-        let mut ihdr = Vec::new();
-        ihdr.extend_from_slice(&width.to_be_bytes());
-        ihdr.extend_from_slice(&height.to_be_bytes());
-        ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
-        chunk(&mut out, b"IHDR", &ihdr);
-        chunk(&mut out, b"IDAT", &z);
-        chunk(&mut out, b"IEND", &[]);
-        out
-    }
+    let hi = format!("{}", last + 1);
+    let pic = Picture {
+        dims,
+        boxes: &boxes,
+        buffer: &[],
+        caption: &caption,
+        key: Some(("ARRIVAL", "1", &hi)),
+        swatches: &[([255, 255, 255], "OUTLINED: UNPACKED, PACKED AGAIN")],
+        alert: None,
+    };
+    std::fs::write(path, png(&pic)?).with_context(|| format!("writing {}", path.display()))
 }

@@ -252,7 +252,8 @@ pub fn deflate_fixed(data: &[u8]) -> Vec<u8> {
     w.out
 }
 
-fn glyph(c: char) -> [u8; 5] {
+/// The 3×5 bitmap of `c` (rows top to bottom, bit 2 the left column); unknown characters blank.
+pub fn glyph(c: char) -> [u8; 5] {
     match c {
         '0' => [7, 5, 5, 5, 7],
         '1' => [2, 6, 2, 2, 7],

@@ -151,6 +151,8 @@ impl BinCamera for HilCell {
                 y: 0,
                 z: 0,
                 size: controller::io::NO_ITEM,
+                arrival: 0,
+                repacked: false,
             }; MAX_BOXES],
             len: boxes.len().min(MAX_BOXES) as u16,
             blind: false,

@@ -330,6 +330,8 @@ impl SimCell {
                         y: 0,
                         z: 0,
                         size: controller::io::NO_ITEM,
+                        arrival: 0,
+                        repacked: false,
                     }; MAX_BOXES],
                     len: boxes.len().min(MAX_BOXES) as u16,
                     blind,

@@ -375,6 +375,8 @@ mod tests {
                 y: 0,
                 z: 0,
                 size: controller::io::NO_ITEM,
+                arrival: 0,
+                repacked: false,
             }; MAX_BOXES],
             len: scene.boxes.len() as u16,
             blind,
@@ -387,6 +389,8 @@ mod tests {
                 y: c(min[1]),
                 z: c(min[2]),
                 size: Item::new(c(max[0] - min[0]), c(max[1] - min[1]), c(max[2] - min[2])),
+                arrival: 0,
+                repacked: false,
             };
         }
         j

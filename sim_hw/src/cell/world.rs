@@ -12,6 +12,10 @@ pub struct BinBox {
     pub y: u8,
     pub z: u8,
     pub size: Item,
+    /// Its place in the bin's order (0: the first item that arrived).
+    pub arrival: u16,
+    /// It was unpacked (to the buffer) and packed again.
+    pub repacked: bool,
 }
 
 /// A bin that left the cell.
@@ -27,6 +31,9 @@ struct Held {
     /// Sides as it lay where it was picked (l along x).
     item: Item,
     yaw: f64,
+    /// See [`BinBox::arrival`] and [`BinBox::repacked`].
+    arrival: u16,
+    unpacked: bool,
 }
 
 /// Everything physical in the cell apart from the robot.
@@ -40,6 +47,10 @@ pub struct World {
     bin: Vec<BinBox>,
     heights: Vec<u8>,
     buffer: Vec<Option<Item>>,
+    /// Arrival order of the item in each buffer slot.
+    buffer_arrival: Vec<u16>,
+    /// Arrival order of the item at the pick position.
+    pick_arrival: u16,
     held: Option<Held>,
     dropped: Option<Item>,
     pub rejected: u32,
@@ -82,6 +93,8 @@ impl World {
             bin: Vec::with_capacity(MAX_CELLS),
             heights: vec![0; cells],
             buffer: vec![None; slots],
+            buffer_arrival: vec![0; slots],
+            pick_arrival: 0,
             held: None,
             dropped: None,
             rejected: 0,
@@ -219,6 +232,7 @@ impl World {
                     self.conveyor_progress += 1;
                     if self.conveyor_progress >= conveyor_ticks {
                         self.at_pick = Some(seq[self.next]);
+                        self.pick_arrival = self.next as u16;
                         self.arrivals += 1;
                         self.next += 1;
                         self.conveyor_progress = 0;
@@ -247,13 +261,23 @@ impl World {
         if let Some(it) = self.at_pick {
             if Self::near(&g.conveyor_pick, tcp) {
                 self.at_pick = None;
-                self.held = Some(Held { item: it, yaw });
+                self.held = Some(Held {
+                    item: it,
+                    yaw,
+                    arrival: self.pick_arrival,
+                    unpacked: false,
+                });
                 return;
             }
         }
         if let Some(k) = self.slot_near(tcp) {
             if let Some(it) = self.buffer[k].take() {
-                self.held = Some(Held { item: it, yaw });
+                self.held = Some(Held {
+                    item: it,
+                    yaw,
+                    arrival: self.buffer_arrival[k],
+                    unpacked: true,
+                });
                 return;
             }
         }
@@ -267,7 +291,12 @@ impl World {
             if let Some(i) = found {
                 let b = self.bin.swap_remove(i);
                 self.recompute();
-                self.held = Some(Held { item: b.size, yaw });
+                self.held = Some(Held {
+                    item: b.size,
+                    yaw,
+                    arrival: b.arrival,
+                    unpacked: true,
+                });
             }
         }
     }
@@ -288,6 +317,7 @@ impl World {
         if let Some(k) = self.slot_near(tcp) {
             if self.buffer[k].is_none() {
                 self.buffer[k] = Some(item);
+                self.buffer_arrival[k] = h.arrival;
                 return;
             }
         }
@@ -323,6 +353,8 @@ impl World {
                 y,
                 z,
                 size: item,
+                arrival: h.arrival,
+                repacked: h.unpacked,
             });
             self.recompute();
             return;
@@ -331,6 +363,7 @@ impl World {
             // Let go over the pick position (a stop between grip and lift, then the suction
             // off): the item stays on the conveyor where it was picked.
             self.at_pick = Some(item);
+            self.pick_arrival = h.arrival;
             return;
         }
         self.misplaced += 1;
