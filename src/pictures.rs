@@ -389,15 +389,54 @@ pub fn gif(frames: &[Pixmap], delay_cs: u16) -> anyhow::Result<Vec<u8>> {
     {
         let mut enc = gif::Encoder::new(&mut out, w16, h16, &[])?;
         enc.set_repeat(gif::Repeat::Infinite)?;
+        let mut prev: Option<&[u8]> = None;
         for (k, f) in frames.iter().enumerate() {
             anyhow::ensure!(f.width() == w && f.height() == h, "frames differ in size");
-            let mut rgba = f.data().to_vec();
-            let mut frame = gif::Frame::from_rgba_speed(w16, h16, &mut rgba, 10);
+            let data = f.data();
+            // After the first frame only the rectangle that changed is stored (it is drawn
+            // over the previous frame, which stays).
+            let (x0, y0, x1, y1) = match prev {
+                None => (0, 0, w as usize, h as usize),
+                Some(p) => changed(p, data, w as usize, h as usize),
+            };
+            let (cw, ch) = (x1 - x0, y1 - y0);
+            let mut rgba = Vec::with_capacity(cw * ch * 4);
+            for y in y0..y1 {
+                let row = (y * w as usize + x0) * 4;
+                rgba.extend_from_slice(&data[row..row + cw * 4]);
+            }
+            let mut frame = gif::Frame::from_rgba_speed(cw as u16, ch as u16, &mut rgba, 10);
+            frame.left = x0 as u16;
+            frame.top = y0 as u16;
+            frame.dispose = gif::DisposalMethod::Keep;
             frame.delay = if k + 1 == frames.len() { 300 } else { delay_cs };
             enc.write_frame(&frame)?;
+            prev = Some(data);
         }
     }
     Ok(out)
+}
+
+/// The smallest rectangle `(x0, y0, x1, y1)` (ends exclusive) outside which RGBA images `a`
+/// and `b` of `w` × `h` agree; one pixel when they are equal.
+fn changed(a: &[u8], b: &[u8], w: usize, h: usize) -> (usize, usize, usize, usize) {
+    let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) * 4;
+            if a[i..i + 4] != b[i..i + 4] {
+                x0 = x0.min(x);
+                y0 = y0.min(y);
+                x1 = x1.max(x + 1);
+                y1 = y1.max(y + 1);
+            }
+        }
+    }
+    if x1 == 0 {
+        (0, 0, 1, 1)
+    } else {
+        (x0, y0, x1, y1)
+    }
 }
 
 #[cfg(test)]
@@ -493,9 +532,40 @@ mod tests {
         let a = Pixmap::new(30, 20).unwrap();
         let mut b = Pixmap::new(30, 20).unwrap();
         b.fill(Color::from_rgba8(200, 0, 0, 255));
-        let g = gif(&[a, b], 50).unwrap();
+        let mut c = b.clone();
+        c.fill_rect(
+            Rect::from_xywh(5.0, 6.0, 3.0, 2.0).unwrap(),
+            &paint([0, 0, 200], 255),
+            Transform::identity(),
+            None,
+        );
+        let g = gif(&[a, b.clone(), c.clone(), c.clone()], 50).unwrap();
         assert_eq!(&g[..6], b"GIF89a");
         assert_eq!(u16::from_le_bytes([g[6], g[7]]), 30);
         assert!(gif(&[], 50).is_err());
+        // Decoded, each frame is the picture it was made from (only changes were stored).
+        let mut opts = ::gif::DecodeOptions::new();
+        opts.set_color_output(::gif::ColorOutput::RGBA);
+        let mut dec = opts.read_info(&g[..]).unwrap();
+        let mut canvas = vec![0u8; 30 * 20 * 4];
+        let mut rects = Vec::new();
+        for want in [&Pixmap::new(30, 20).unwrap(), &b, &c, &c] {
+            let f = dec.read_next_frame().unwrap().unwrap();
+            rects.push((f.left, f.top, f.width, f.height));
+            for y in 0..f.height as usize {
+                for x in 0..f.width as usize {
+                    let (cx, cy) = (x + f.left as usize, y + f.top as usize);
+                    let src = (y * f.width as usize + x) * 4;
+                    canvas[(cy * 30 + cx) * 4..(cy * 30 + cx) * 4 + 4]
+                        .copy_from_slice(&f.buffer[src..src + 4]);
+                }
+            }
+            for (got, px) in canvas.chunks(4).zip(want.pixels()) {
+                let px = px.demultiply();
+                assert_eq!(got[..3], [px.red(), px.green(), px.blue()]);
+            }
+        }
+        assert_eq!(rects[2], (5, 6, 3, 2), "only the change");
+        assert_eq!((rects[3].2, rects[3].3), (1, 1), "nothing changed");
     }
 }

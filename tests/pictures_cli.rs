@@ -84,7 +84,8 @@ fn a_run_draws_its_bins_and_its_log_animates() {
     ]);
     let want = moves + transitions;
     assert!(said.contains(&format!("{want} frames")), "{said}");
-    // The GIF decodes to that many frames of one size, looping.
+    // The GIF decodes to that many frames within its screen (after the first, each stores
+    // only the rectangle that changed).
     let mut opts = gif::DecodeOptions::new();
     opts.set_color_output(gif::ColorOutput::RGBA);
     let mut dec = opts
@@ -93,7 +94,10 @@ fn a_run_draws_its_bins_and_its_log_animates() {
     let (w, h) = (dec.width(), dec.height());
     let mut n = 0;
     while let Some(f) = dec.read_next_frame().unwrap() {
-        assert_eq!((f.width, f.height), (w, h));
+        assert!(f.left + f.width <= w && f.top + f.height <= h);
+        if n == 0 {
+            assert_eq!((f.width, f.height), (w, h));
+        }
         n += 1;
     }
     assert_eq!(n, want);
