@@ -5,6 +5,7 @@
 
 mod cmd;
 mod pictures;
+mod status;
 
 use clap::{Parser, Subcommand};
 

@@ -5,6 +5,7 @@
 //! view direction being (1, 1, 1)); a voxel face is drawn only where nothing is in front of it,
 //! and outlined only where it borders another box, so each box reads as one solid.
 
+use controller::io::{BinSpot, Decision, DecisionKind};
 use planner::geometry::BinDims;
 use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
 
@@ -436,6 +437,139 @@ fn changed(a: &[u8], b: &[u8], w: usize, h: usize) -> (usize, usize, usize, usiz
         (0, 0, 1, 1)
     } else {
         (x0, y0, x1, y1)
+    }
+}
+
+/// The bin as the decisions of a log built it (the planner's model, which the controller
+/// checks against the bin camera), with the buffer.
+#[derive(Default)]
+pub struct BinModel {
+    /// Bins started before this one.
+    pub bin: u32,
+    /// Items of this bin's order.
+    pub items: u16,
+    /// (item, where, packed again after an unpack).
+    pub boxes: Vec<(u32, BinSpot, bool)>,
+    /// The buffer, first in first (the last is taken first).
+    pub buffer: Vec<(u32, BinSpot)>,
+    pub packed: u32,
+    pub unpacked: u32,
+}
+
+impl BinModel {
+    /// Applies a decision; what it did, for a caption, if it moved an item.
+    pub fn apply(&mut self, d: &Decision) -> Option<String> {
+        match d.kind {
+            DecisionKind::BinStarted { items } => {
+                *self = BinModel {
+                    bin: self.bin + u32::from(self.items > 0 || !self.boxes.is_empty()),
+                    items,
+                    ..BinModel::default()
+                };
+                None
+            }
+            DecisionKind::Pack => {
+                let from_buffer = self.buffer.iter().position(|(s, _)| *s == d.seq);
+                let again = from_buffer.is_some();
+                if let Some(k) = from_buffer {
+                    self.buffer.remove(k);
+                }
+                self.boxes.push((d.seq, d.spot, again));
+                self.packed += 1;
+                Some(format!(
+                    "PACK ITEM {}{} AT {},{},{}",
+                    d.seq + 1,
+                    if again { " FROM THE BUFFER" } else { "" },
+                    d.spot.x,
+                    d.spot.y,
+                    d.spot.z
+                ))
+            }
+            DecisionKind::Unpack => {
+                if let Some(k) = self.boxes.iter().position(|(s, _, _)| *s == d.seq) {
+                    let (s, spot, _) = self.boxes.remove(k);
+                    self.buffer.push((s, spot));
+                }
+                self.unpacked += 1;
+                Some(format!("UNPACK ITEM {} TO THE BUFFER", d.seq + 1))
+            }
+            DecisionKind::Reconciled { moved: true } => {
+                if let Some(b) = self.boxes.iter_mut().find(|(s, _, _)| *s == d.seq) {
+                    b.1 = d.spot;
+                }
+                Some(format!("ITEM {} FOUND MOVED: MODEL CORRECTED", d.seq + 1))
+            }
+            _ => None,
+        }
+    }
+
+    /// The bin and buffer drawn, with `moved` outlined in red.
+    pub fn frame(
+        &self,
+        dims: BinDims,
+        moved: Option<u32>,
+        what: &str,
+        alert: Option<&str>,
+        tick: u64,
+        period_s: f64,
+    ) -> anyhow::Result<tiny_skia::Pixmap> {
+        let last = f64::from(self.items.saturating_sub(1).max(1));
+        let to_box = |seq: u32, s: &BinSpot, again: bool| Box3 {
+            at: [s.x, s.y, s.z],
+            size: [s.size.l, s.size.w, s.size.h],
+            colour: ramp(f64::from(seq) / last),
+            outline: if moved == Some(seq) {
+                Some([230, 30, 30])
+            } else {
+                again.then_some([255, 255, 255])
+            },
+        };
+        let boxes: Vec<Box3> = self
+            .boxes
+            .iter()
+            .map(|(q, s, a)| to_box(*q, s, *a))
+            .collect();
+        let buffer: Vec<Box3> = self
+            .buffer
+            .iter()
+            .rev()
+            .map(|(q, s)| to_box(*q, s, false))
+            .collect();
+        let caption = [
+            format!(
+                "BIN {}  T {:.1} S  PACKED {}  UNPACKED {}",
+                self.bin,
+                tick as f64 * period_s,
+                self.packed,
+                self.unpacked
+            ),
+            what.to_string(),
+        ];
+        let hi = format!("{}", self.items.max(1));
+        render(&Picture {
+            dims,
+            boxes: &boxes,
+            buffer: &buffer,
+            caption: &caption,
+            key: Some(("ARRIVAL", "1", &hi)),
+            swatches: &[
+                ([230, 30, 30], "MOVED NOW"),
+                ([255, 255, 255], "PACKED AGAIN"),
+            ],
+            alert,
+        })
+    }
+}
+
+impl BinModel {
+    /// Packed volume over the bin's.
+    pub fn utilization(&self, dims: BinDims) -> f64 {
+        let v: u32 = self
+            .boxes
+            .iter()
+            .map(|(_, s, _)| u32::from(s.size.l) * u32::from(s.size.w) * u32::from(s.size.h))
+            .sum();
+        f64::from(v) / f64::from(u32::from(dims.l) * u32::from(dims.w) * u32::from(dims.h)).max(1.0)
     }
 }
 

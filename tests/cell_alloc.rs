@@ -65,7 +65,16 @@ static GLOBAL: Counting = Counting;
 fn the_control_thread_allocates_nothing_after_warm_up() {
     use sim_hw::cell::session::SimSession;
     let spec = cell_support::spec(3, 2, 2, 60);
-    let mut s = SimSession::start(spec, None).unwrap();
+    // With the log on (to nowhere) and a tap on the logger thread, as `--status` runs it: the
+    // records cross to the logger without an allocation on this thread.
+    let seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let tap = {
+        let seen = seen.clone();
+        Box::new(move |_: &controller::record::LogRecord| {
+            seen.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        })
+    };
+    let mut s = SimSession::start_tapped(spec, None, Some(tap)).unwrap();
     let warm_up = 3_000;
     let steps = 100_000;
     for _ in 0..warm_up {
@@ -92,4 +101,9 @@ fn the_control_thread_allocates_nothing_after_warm_up() {
     assert!(unpack_ticks > 0, "the window unpacks");
     assert!(repack_ticks > 0, "the window repacks from the buffer");
     assert_eq!(n, 0, "allocations on the control thread");
+    s.finish_log().unwrap();
+    assert!(
+        seen.load(std::sync::atomic::Ordering::Relaxed) > steps,
+        "the tap saw the records"
+    );
 }

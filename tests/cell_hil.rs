@@ -10,6 +10,14 @@ use std::time::{Duration, Instant};
 use controller::config::ControllerConfig;
 use planner::geometry::BinDims;
 
+/// The tests that run a simulated UR5 in real time take turns: run side by side on two cores
+/// (beside other work), a 2 ms control loop starves and misses its packets.
+static REAL_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn real_time_turn() -> std::sync::MutexGuard<'static, ()> {
+    REAL_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 struct Killer(Child);
 impl Drop for Killer {
     fn drop(&mut self) {
@@ -126,6 +134,7 @@ fn dashboard(port: u16, cmd: &str) -> String {
 
 #[test]
 fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
+    let _turn = real_time_turn();
     let (_sim, ports) = sim_ur5();
     let d = dir();
     // The planner plays PUN (the embedded model, through tract on the planner thread); the
@@ -134,7 +143,7 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
         &d,
         ports,
         "sim",
-        "policy = \"pun\"\n\n[realtime]\npriority = 10\nlock_memory = true",
+        "policy = \"pun\"\n\n[realtime]\npriority = 10\nlock_memory = true\n\n[status]\nlisten = \"127.0.0.1:0\"",
     );
     let mut cell = Killer(
         Command::new(env!("CARGO_BIN_EXE_cell"))
@@ -151,7 +160,11 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     let log = d.join("cycle.log");
     let started = Instant::now();
     let seen_cycles = loop {
-        assert!(cell.0.try_wait().unwrap().is_none(), "still running");
+        if let Some(status) = cell.0.try_wait().unwrap() {
+            let mut err = String::new();
+            std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut err).unwrap();
+            panic!("cell run ended early: {status}: {err}");
+        }
         let (moves, cycles) = logged(&log);
         if moves >= 2 {
             break cycles;
@@ -190,6 +203,10 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
     std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut stderr).unwrap();
     println!("{stdout}");
     assert!(status.success(), "exit {status:?}\n{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("cell: status page on http://127.0.0.1:"),
+        "{stdout}"
+    );
     assert!(
         stdout.contains("cell: control thread real-time as configured")
             || stdout.contains("cell: control thread at normal priority: SCHED_FIFO refused"),
@@ -322,6 +339,7 @@ fn the_default_watchdog_bounds_travel_at_the_example_configs_top_speed() {
 /// its duration (the cycle log's header records the settings it ran with).
 #[test]
 fn on_a_cb3_the_period_comes_from_the_controller_with_durations_kept() {
+    let _turn = real_time_turn();
     let (_sim, ports) = sim_ur5_version("3.15");
     let d = dir().join("cb3");
     std::fs::create_dir_all(&d).unwrap();
@@ -385,6 +403,7 @@ fn on_a_cb3_the_period_comes_from_the_controller_with_durations_kept() {
 /// asks first and refuses, naming the switch, before anything moves.
 #[test]
 fn an_e_series_in_local_mode_is_refused_by_name() {
+    let _turn = real_time_turn();
     let (_sim, ports) = sim_ur5_with(&["--local-mode"]);
     let d = dir().join("local");
     std::fs::create_dir_all(&d).unwrap();

@@ -172,7 +172,19 @@ pub struct CellConfig {
     pub sim: SimSection,
     #[serde(default)]
     pub realtime: RealtimeSection,
+    #[serde(default)]
+    pub status: StatusSection,
     pub controller: ControllerConfig,
+}
+
+/// `[status]`: the read-only status page and metrics (`cell run`'s `--status`). Absent or
+/// without `listen`: nothing listens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct StatusSection {
+    /// Address to serve on, e.g. "127.0.0.1:8080" (another interface only when named here).
+    #[serde(default)]
+    pub listen: Option<std::net::SocketAddr>,
 }
 
 /// `[realtime]`: how the control thread is scheduled on the cell PC (applied by

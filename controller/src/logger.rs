@@ -7,6 +7,10 @@ use std::io::{BufWriter, Write};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
+/// Called on the logger thread with every record before it is written (a status page's
+/// figures, for one): the control thread never runs it and never waits for it.
+pub type Tap = Box<dyn FnMut(&LogRecord) + Send>;
+
 /// The control thread's end of the log.
 pub struct LogSender {
     tx: Option<Sender<LogRecord>>,
@@ -22,10 +26,20 @@ impl LogSender {
         header: String,
         capacity: usize,
     ) -> std::io::Result<LogSender> {
+        Self::spawn_tapped(w, header, capacity, None)
+    }
+
+    /// [`LogSender::spawn`], with `tap` shown every record on the logger thread.
+    pub fn spawn_tapped<W: Write + Send + 'static>(
+        w: W,
+        header: String,
+        capacity: usize,
+        tap: Option<Tap>,
+    ) -> std::io::Result<LogSender> {
         let (tx, rx) = bounded::<LogRecord>(capacity.max(1));
         let handle = std::thread::Builder::new()
             .name("logger".into())
-            .spawn(move || write_all(w, &header, rx))?;
+            .spawn(move || write_all(w, &header, rx, tap))?;
         Ok(LogSender {
             tx: Some(tx),
             dropped: Arc::new(AtomicU64::new(0)),
@@ -68,11 +82,19 @@ impl Drop for LogSender {
     }
 }
 
-fn write_all<W: Write>(w: W, header: &str, rx: Receiver<LogRecord>) -> std::io::Result<u64> {
+fn write_all<W: Write>(
+    w: W,
+    header: &str,
+    rx: Receiver<LogRecord>,
+    mut tap: Option<Tap>,
+) -> std::io::Result<u64> {
     let mut w = BufWriter::with_capacity(1 << 16, w);
     write_header(&mut w, header)?;
     let mut n = 0;
     for r in rx {
+        if let Some(t) = tap.as_mut() {
+            t(&r);
+        }
         write_record(&mut w, &r)?;
         n += 1;
     }

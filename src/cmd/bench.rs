@@ -77,6 +77,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         camera_holes: None,
         pun: Default::default(),
         max_sim_seconds: 3600.0,
+        status: None,
+        status_linger: 0.0,
     };
     let spec = super::run::sim_spec(&run_args)?;
     let period = spec.controller.period_s;

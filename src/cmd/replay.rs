@@ -6,9 +6,11 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::Args;
 use controller::interlock::Interlock;
-use controller::io::{BinSpot, Decision, DecisionKind};
+use controller::io::DecisionKind;
 use controller::replay::{replay, ReplayOutcome};
 use planner::geometry::BinDims;
+
+use crate::pictures::BinModel;
 
 #[derive(Args, Debug)]
 pub struct ReplayArgs {
@@ -61,122 +63,6 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     }
 }
 
-/// The bin as the decisions of a log built it (the planner's model, which the controller
-/// checks against the bin camera), with the buffer.
-#[derive(Default)]
-struct Scene {
-    bin: u32,
-    items: u16,
-    boxes: Vec<(u32, BinSpot, bool)>,
-    buffer: Vec<(u32, BinSpot)>,
-    packed: u32,
-    unpacked: u32,
-}
-
-impl Scene {
-    fn apply(&mut self, d: &Decision) -> Option<String> {
-        match d.kind {
-            DecisionKind::BinStarted { items } => {
-                *self = Scene {
-                    bin: self.bin + u32::from(self.items > 0 || !self.boxes.is_empty()),
-                    items,
-                    ..Scene::default()
-                };
-                None
-            }
-            DecisionKind::Pack => {
-                let from_buffer = self.buffer.iter().position(|(s, _)| *s == d.seq);
-                let again = from_buffer.is_some();
-                if let Some(k) = from_buffer {
-                    self.buffer.remove(k);
-                }
-                self.boxes.push((d.seq, d.spot, again));
-                self.packed += 1;
-                Some(format!(
-                    "PACK ITEM {}{} AT {},{},{}",
-                    d.seq + 1,
-                    if again { " FROM THE BUFFER" } else { "" },
-                    d.spot.x,
-                    d.spot.y,
-                    d.spot.z
-                ))
-            }
-            DecisionKind::Unpack => {
-                if let Some(k) = self.boxes.iter().position(|(s, _, _)| *s == d.seq) {
-                    let (s, spot, _) = self.boxes.remove(k);
-                    self.buffer.push((s, spot));
-                }
-                self.unpacked += 1;
-                Some(format!("UNPACK ITEM {} TO THE BUFFER", d.seq + 1))
-            }
-            DecisionKind::Reconciled { moved: true } => {
-                if let Some(b) = self.boxes.iter_mut().find(|(s, _, _)| *s == d.seq) {
-                    b.1 = d.spot;
-                }
-                Some(format!("ITEM {} FOUND MOVED: MODEL CORRECTED", d.seq + 1))
-            }
-            _ => None,
-        }
-    }
-
-    fn frame(
-        &self,
-        dims: BinDims,
-        moved: Option<u32>,
-        what: &str,
-        alert: Option<&str>,
-        tick: u64,
-        period_s: f64,
-    ) -> anyhow::Result<tiny_skia::Pixmap> {
-        use crate::pictures::{ramp, render, Box3, Picture};
-        let last = f64::from(self.items.saturating_sub(1).max(1));
-        let to_box = |seq: u32, s: &BinSpot, again: bool| Box3 {
-            at: [s.x, s.y, s.z],
-            size: [s.size.l, s.size.w, s.size.h],
-            colour: ramp(f64::from(seq) / last),
-            outline: if moved == Some(seq) {
-                Some([230, 30, 30])
-            } else {
-                again.then_some([255, 255, 255])
-            },
-        };
-        let boxes: Vec<Box3> = self
-            .boxes
-            .iter()
-            .map(|(q, s, a)| to_box(*q, s, *a))
-            .collect();
-        let buffer: Vec<Box3> = self
-            .buffer
-            .iter()
-            .rev()
-            .map(|(q, s)| to_box(*q, s, false))
-            .collect();
-        let caption = [
-            format!(
-                "BIN {}  T {:.1} S  PACKED {}  UNPACKED {}",
-                self.bin,
-                tick as f64 * period_s,
-                self.packed,
-                self.unpacked
-            ),
-            what.to_string(),
-        ];
-        let hi = format!("{}", self.items.max(1));
-        render(&Picture {
-            dims,
-            boxes: &boxes,
-            buffer: &buffer,
-            caption: &caption,
-            key: Some(("ARRIVAL", "1", &hi)),
-            swatches: &[
-                ([230, 30, 30], "MOVED NOW"),
-                ([255, 255, 255], "PACKED AGAIN"),
-            ],
-            alert,
-        })
-    }
-}
-
 fn animate(args: &ReplayArgs, out: &std::path::Path) -> anyhow::Result<()> {
     use controller::record::{LogReader, LogRecord};
     let f = std::fs::File::open(&args.log)
@@ -194,7 +80,7 @@ fn animate(args: &ReplayArgs, out: &std::path::Path) -> anyhow::Result<()> {
         w: g.w,
         h: g.h,
     };
-    let mut scene = Scene::default();
+    let mut scene = BinModel::default();
     let mut frames = Vec::new();
     let mut stopped: Option<u8> = None;
     let mut stops = 0;

@@ -62,6 +62,14 @@ pub struct RunArgs {
     /// Give up after this many simulated seconds.
     #[arg(long, default_value_t = 3600.0)]
     pub max_sim_seconds: f64,
+    /// Serve a live status page, `/metrics` (Prometheus) and `/healthz` here (read-only; off
+    /// unless given; port 0 picks one, printed at start). A non-loopback address is served
+    /// with a warning.
+    #[arg(long, value_name = "ADDR")]
+    pub status: Option<std::net::SocketAddr>,
+    /// With --status: keep serving this many seconds after the run ends.
+    #[arg(long, default_value_t = 0.0)]
+    pub status_linger: f64,
 }
 
 /// The spec of a simulated run from the command line (public for the tests' use of the same
@@ -133,8 +141,19 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
+    let (server, tap) = match args.status {
+        Some(addr) => {
+            let title = format!("{} {}", args.dataset, args.policy);
+            let (server, tap) = crate::status::start(addr, BinDims::STANDARD, period, title)?;
+            println!("status: http://{}/", server.addr);
+            use std::io::Write as _;
+            let _ = std::io::stdout().flush();
+            (Some(server), Some(tap))
+        }
+        None => (None, None),
+    };
     let started = std::time::Instant::now();
-    let mut session = SimSession::start(spec, args.record.as_deref())?;
+    let mut session = SimSession::start_tapped(spec, args.record.as_deref(), tap)?;
     let mut reports: Vec<BinReport> = Vec::new();
     let json = args.json;
     session.run(|r| {
@@ -235,6 +254,14 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
             perception.reused
         );
     }
+    if server.is_some() && args.status_linger > 0.0 {
+        use std::io::Write as _;
+        let _ = std::io::stdout().flush();
+        std::thread::sleep(std::time::Duration::from_secs_f64(
+            args.status_linger.min(3600.0),
+        ));
+    }
+    drop(server);
     if let Some(i) = interlock {
         bail!("the cell stopped safely: {i}");
     }

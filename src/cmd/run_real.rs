@@ -185,26 +185,45 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         None,
     )?;
     let log_path = record.map(Path::to_path_buf).or_else(|| cfg.log_path(path));
-    let log = match &log_path {
-        Some(p) => {
-            let header = LogHeader {
-                config: c.clone(),
-                run: serde_json::json!({
-                    "policy": cfg.planner.policy,
-                    "seed": cfg.planner.seed,
-                    "bins": cfg.orders.bins,
-                    "cameras": format!("{:?}", cfg.cameras.source),
-                }),
+    let (_status_server, tap) = match cfg.status.listen {
+        Some(addr) => {
+            let g = c.geometry.bin;
+            let dims = planner::geometry::BinDims {
+                l: g.l,
+                w: g.w,
+                h: g.h,
             };
-            let f =
-                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
-            Some(LogSender::spawn(
-                f,
-                serde_json::to_string(&header)?,
-                1 << 16,
-            )?)
+            let (server, tap) =
+                crate::status::start(addr, dims, c.period_s, cfg.planner.policy.clone())?;
+            println!("cell: status page on http://{}/", server.addr);
+            (Some(server), Some(tap))
         }
-        None => None,
+        None => (None, None),
+    };
+    let log = if log_path.is_some() || tap.is_some() {
+        let header = LogHeader {
+            config: c.clone(),
+            run: serde_json::json!({
+                "policy": cfg.planner.policy,
+                "seed": cfg.planner.seed,
+                "bins": cfg.orders.bins,
+                "cameras": format!("{:?}", cfg.cameras.source),
+            }),
+        };
+        let w: Box<dyn std::io::Write + Send> = match &log_path {
+            Some(p) => Box::new(
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+            ),
+            None => Box::new(std::io::sink()),
+        };
+        Some(LogSender::spawn_tapped(
+            w,
+            serde_json::to_string(&header)?,
+            1 << 16,
+            tap,
+        )?)
+    } else {
+        None
     };
     let ctrl = Controller::new(c.clone());
     let dashboard = SocketAddr::new(host, cfg.robot.dashboard_port);

@@ -89,6 +89,8 @@ fn plans(args: &SoakArgs) -> anyhow::Result<Vec<BinPlan>> {
         camera_holes: None,
         pun: args.pun.clone(),
         max_sim_seconds: args.max_sim_seconds,
+        status: None,
+        status_linger: 0.0,
     };
     let template = super::run::sim_spec(&run)?;
     let manifests = template.cell.manifests.clone();

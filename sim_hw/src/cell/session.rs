@@ -55,6 +55,16 @@ pub struct SimSession {
 
 impl SimSession {
     pub fn start(spec: SimRunSpec, record: Option<&Path>) -> Result<SimSession, SessionError> {
+        Self::start_tapped(spec, record, None)
+    }
+
+    /// [`SimSession::start`], with `tap` shown every log record on the logger thread (a log
+    /// is kept, to `record` or to nowhere, whenever either is given).
+    pub fn start_tapped(
+        spec: SimRunSpec,
+        record: Option<&Path>,
+        tap: Option<controller::logger::Tap>,
+    ) -> Result<SimSession, SessionError> {
         spec.controller.validate()?;
         let cell = SimCell::start(spec.cell.clone(), spec.controller.move_timeout_ticks)?;
         let planner = PlannerLink::spawn(
@@ -70,21 +80,23 @@ impl SimSession {
             },
             Some(2),
         )?;
-        let log = match record {
-            Some(path) => {
-                let header = LogHeader {
-                    config: spec.controller.clone(),
-                    run: serde_json::json!({
-                        "policy": spec.policy,
-                        "seed": spec.seed,
-                        "bins": spec.cell.manifests.len(),
-                    }),
-                };
-                let text = serde_json::to_string(&header).map_err(std::io::Error::other)?;
-                let f = std::fs::File::create(path)?;
-                Some(LogSender::spawn(f, text, 1 << 16)?)
-            }
-            None => None,
+        let log = if record.is_some() || tap.is_some() {
+            let header = LogHeader {
+                config: spec.controller.clone(),
+                run: serde_json::json!({
+                    "policy": spec.policy,
+                    "seed": spec.seed,
+                    "bins": spec.cell.manifests.len(),
+                }),
+            };
+            let text = serde_json::to_string(&header).map_err(std::io::Error::other)?;
+            let w: Box<dyn std::io::Write + Send> = match record {
+                Some(path) => Box::new(std::fs::File::create(path)?),
+                None => Box::new(std::io::sink()),
+            };
+            Some(LogSender::spawn_tapped(w, text, 1 << 16, tap)?)
+        } else {
+            None
         };
         let mut faults = spec.faults;
         faults.sort_by_key(|f| f.0);
