@@ -5,6 +5,7 @@
 
 mod cmd;
 mod pictures;
+mod plotting;
 mod status;
 
 use clap::{Parser, Subcommand};

@@ -70,11 +70,11 @@ fn shade(c: [u8; 3], f: f32) -> [u8; 3] {
     c.map(|v| (f32::from(v) * f).round().clamp(0.0, 255.0) as u8)
 }
 
-/// Text in the 3×5 font of `planner::pun::curve`, each font pixel `TEXT`² screen pixels.
+/// Text in the 3×5 font of `crate::plotting`, each font pixel `TEXT`² screen pixels.
 fn text(pm: &mut Pixmap, x: f32, y: f32, s: &str, c: [u8; 3]) {
     let p = paint(c, 255);
     for (k, ch) in s.chars().enumerate() {
-        let g = planner::pun::curve::glyph(ch);
+        let g = crate::plotting::glyph(ch);
         for (row, bits) in g.iter().enumerate() {
             for col in 0..3 {
                 if bits >> (2 - col) & 1 == 1 {

@@ -214,8 +214,8 @@ fn save_net(path: &Path, net: &Net, adam: &Adam, rounds: usize) -> anyhow::Resul
     ck.save(path).map_err(|e| anyhow!("{e}"))
 }
 
-fn curve_png(history: &[RoundRecord], start: f64, teacher: Option<f64>) -> Vec<u8> {
-    use planner::pun::curve::{plot_xy, Labels, PALETTE};
+fn curve_png(history: &[RoundRecord], start: f64, teacher: Option<f64>) -> anyhow::Result<Vec<u8>> {
+    use crate::plotting::{plot_xy, Labels, PALETTE};
     let mut alone = vec![(0.0, start)];
     alone.extend(history.iter().map(|r| (r.round as f64, r.held_uti)));
     let agree: Vec<(f64, f64)> = history
@@ -567,7 +567,7 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         std::fs::write(args.out.join("curve.csv"), csv)?;
         std::fs::write(
             args.out.join("curve.png"),
-            curve_png(&state.history, state.start_uti, None),
+            curve_png(&state.history, state.start_uti, None)?,
         )?;
     }
     println!(

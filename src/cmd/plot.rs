@@ -2,13 +2,13 @@
 //! `--learning-curve` the plot of a training run's `curve.csv`.
 //!
 //! The first column is x; every further column is a series, coloured in order by
-//! [`planner::pun::curve::PALETTE`] (blue, orange, green, red, purple, brown, grey). Empty cells
+//! [`crate::plotting::PALETTE`] (blue, orange, green, red, purple, brown, grey). Empty cells
 //! are gaps. The header names the x axis and the series (the legend); `--title` and `--y-label`
 //! name the rest.
 
+use crate::plotting::{plot_xy, Labels, XySeries, PALETTE};
 use anyhow::{bail, Context};
 use clap::Args;
-use planner::pun::curve::{plot_xy, Labels, XySeries, PALETTE};
 use std::path::PathBuf;
 
 #[derive(Args, Debug)]
@@ -119,7 +119,7 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
             y: &args.y_label,
             legend: &legend,
         },
-    );
+    )?;
     std::fs::write(&args.out, png).with_context(|| format!("writing {}", args.out.display()))?;
     let names = ["blue", "orange", "green", "red", "purple", "brown", "grey"];
     for (k, h) in header.iter().skip(1).enumerate() {
@@ -143,7 +143,7 @@ mod tests {
         let e = parse_table("B,a\n2,zero\n").unwrap_err().to_string();
         assert!(e.contains("row 2"), "{e}");
         assert!(parse_table("B\n2\n").is_err());
-        let png = plot_xy(&s, &xs, (0.4, 0.8), &Labels::default());
+        let png = plot_xy(&s, &xs, (0.4, 0.8), &Labels::default()).unwrap();
         assert_eq!(&png[1..4], b"PNG");
     }
 }
