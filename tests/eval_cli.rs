@@ -245,10 +245,10 @@ fn quantize_makes_the_shipped_int8_model_again_and_refuses_an_int8_input() {
     };
     let run = |model: &str, out: &std::path::Path| run_on("data3", model, out);
     // Provenance, not correctness: the shipped int8 files are exactly what the command writes
-    // from the shipped f32 ones (the two placement-plane networks). That the int8 arithmetic is
+    // from the shipped f32 ones (the three placement-plane networks). That the int8 arithmetic is
     // right is checked against an independent runtime, onnxruntime, on these files
     // (`planner/tests/pun_onnxruntime.rs`: largest difference 0).
-    for d in ["data2", "data3"] {
+    for d in ["data1", "data2", "data3"] {
         let r = run_on(d, &format!("{models}/pun-{d}.onnx"), &out);
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
         let made = std::fs::read(&out).expect("written");
