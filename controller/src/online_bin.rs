@@ -219,12 +219,18 @@ impl OnlineBin {
             // The last item moved; else a few misread cells (occlusion edges, sparse depth:
             // every item's top is mostly as expected) and the model stands; else the last item
             // is smaller than measured.
+            // Before calling it misreadings: an earlier item that shows low on part of its
+            // top may be the one that moved (released a cell off, its top read as expected
+            // when it was confirmed and shown up by what came after).
             let found = match self.relocation(seen, last, reach, false) {
                 Some(r) => Some(r),
-                None if self.only_misreadings(seen) => None,
-                None => match self.relocation(seen, last, reach, true) {
+                None => match self.relocate_another(seen, last, reach) {
                     Some(r) => Some(r),
-                    None => return Reconciled::Unexplained,
+                    None if self.only_misreadings(seen) => None,
+                    None => match self.relocation(seen, last, reach, true) {
+                        Some(r) => Some(r),
+                        None => return Reconciled::Unexplained,
+                    },
                 },
             };
             if let Some((seq, item, p0, p)) = found {
@@ -237,6 +243,54 @@ impl OnlineBin {
             }
         }
         self.enter_obstacles(seen, moved, dropped)
+    }
+
+    /// Items other than `last` that could have moved: packed items (not obstacles) with
+    /// nothing on them whose visible top the frame shows lower than the model on some cell,
+    /// most such cells first (at most [`OTHER_CANDIDATES`] are tried), each at its measured
+    /// size within `reach` ([`Self::relocation`]); the first that explains the frame.
+    fn relocate_another(
+        &mut self,
+        seen: &[u8],
+        last: Option<u32>,
+        reach: u8,
+    ) -> Option<(u32, Item, Placement, Placement)> {
+        let d = self.env.config().dims;
+        let hm = self.work.heightmap();
+        let mut candidates: heapless::Vec<(u32, usize, u32), OTHER_CANDIDATES> =
+            heapless::Vec::new();
+        for (i, it) in self.work.items().iter().enumerate() {
+            if it.seq >= OBSTACLE_SEQ || Some(it.seq) == last || !self.work.is_uncovered(i) {
+                continue;
+            }
+            let p = it.placement;
+            let mut low = 0u32;
+            for x in p.x..p.x + p.size.l {
+                for y in p.y..p.y + p.size.w {
+                    let s = seen[d.index(x as usize, y as usize)];
+                    let exposed = hm.get(x as usize, y as usize) == p.top();
+                    low += u32::from(s != HOLE && s < p.top() && exposed);
+                }
+            }
+            if low == 0 {
+                continue;
+            }
+            // Keep the items with the most low cells (the latest placed first among equals).
+            let c = (low, i, it.seq);
+            if candidates.push(c).is_err() {
+                let weakest =
+                    (0..candidates.len()).min_by_key(|&k| (candidates[k].0, candidates[k].1));
+                if let Some(k) = weakest {
+                    if (candidates[k].0, candidates[k].1) < (c.0, c.1) {
+                        candidates[k] = c;
+                    }
+                }
+            }
+        }
+        candidates.sort_unstable_by(|a, b| (b.0, b.1).cmp(&(a.0, a.1)));
+        candidates
+            .iter()
+            .find_map(|&(_, _, seq)| self.relocation(seen, Some(seq), reach, false))
     }
 
     /// Whether no item's visible top is lower than the model says on more than a third of its
@@ -396,6 +450,9 @@ impl OnlineBin {
 }
 
 /// The cell heights of a model, for comparisons.
+/// Items besides the last that a reconciliation tries to relocate.
+const OTHER_CANDIDATES: usize = 8;
+
 pub fn heights_of(bin: &Bin, out: &mut [u8; MAX_CELLS]) {
     let n = bin.dims().cells();
     out[..n].copy_from_slice(&bin.heightmap().as_slice()[..n]);

@@ -395,3 +395,74 @@ fn a_lost_item_is_forgotten_and_packing_goes_on() {
     assert!(!m.forget(0), "covered by item 1");
     assert!(m.forget(1));
 }
+
+/// An earlier item found a cell off (released displaced; the frame that confirmed it could not
+/// tell): the frame shows one row of its 3 × 3 top low and the row beside it high. The last
+/// item has not moved, and a third of the earlier item's top low passes for misreadings, so
+/// before the earlier item was tried the model kept it where it was meant to be: higher than
+/// the camera on the low row (soak bins 139, 259 of seed 5). Now it is relocated.
+#[test]
+fn an_earlier_item_found_a_cell_off_is_relocated() {
+    let p = heuristics::by_name("floor", 0, 1).unwrap();
+    let mut m = OnlineBin::heuristic(env_cfg(2, false), 5, p, UnpackRule::Greedy, 0);
+    let mut seqs = Vec::new();
+    for item in [Item::new(3, 3, 1), Item::new(1, 1, 3)] {
+        assert_eq!(m.next_action(), Next::Fetch);
+        m.arrive(item).unwrap();
+        match m.next_action() {
+            Next::Act(Action::Pack { .. }, it, _) => seqs.push(it.seq),
+            o => panic!("{o:?}"),
+        }
+    }
+    let (first, last) = (seqs[0], seqs[1]);
+    let a = placement_of(&m, first);
+    let b = placement_of(&m, last);
+    assert!(a.z == 0 && b.z == 0, "both on the floor: {a:?} {b:?}");
+    let w = 10i32;
+    let covers = |p: &Placement, x: i32, y: i32| {
+        (p.x as i32..(p.x + p.size.l) as i32).contains(&x)
+            && (p.y as i32..(p.y + p.size.w) as i32).contains(&y)
+    };
+    // Floor building keeps the post on the floor beside the square. A shift of one cell that
+    // stays in the bin and off the post.
+    let (dx, dy) = [(1, 0), (0, 1), (-1, 0), (0, -1)]
+        .into_iter()
+        .find(|&(dx, dy)| {
+            (a.x as i32 + dx..(a.x + a.size.l) as i32 + dx).all(|x| {
+                (a.y as i32 + dy..(a.y + a.size.w) as i32 + dy)
+                    .all(|y| (0..10).contains(&x) && (0..10).contains(&y) && !covers(&b, x, y))
+            })
+        })
+        .expect("room to shift");
+    let mut seen = heights(&m);
+    for x in 0..10 {
+        for y in 0..10 {
+            if covers(&a, x, y) {
+                seen[(x * w + y) as usize] = 0;
+            }
+        }
+    }
+    for x in 0..10 {
+        for y in 0..10 {
+            if covers(&a, x - dx, y - dy) {
+                seen[(x * w + y) as usize] = 1;
+            }
+        }
+    }
+    match m.reconcile(&seen, Some(last), 2) {
+        Reconciled::Explained {
+            moved: Some((seq, p)),
+            obstacles: 0,
+        } => {
+            assert_eq!(seq, first);
+            assert_eq!(
+                (p.x as i32, p.y as i32, p.z),
+                (a.x as i32 + dx, a.y as i32 + dy, 0)
+            );
+        }
+        o => panic!("{o:?}"),
+    }
+    let now = heights(&m);
+    assert_eq!(now[..100], seen[..100], "the model is what the camera sees");
+    assert_eq!(placement_of(&m, last), b, "the last item stays");
+}
