@@ -287,7 +287,7 @@ impl OnlineBin {
                 }
             }
         }
-        candidates.sort_unstable_by(|a, b| (b.0, b.1).cmp(&(a.0, a.1)));
+        candidates.sort_unstable_by_key(|c| std::cmp::Reverse((c.0, c.1)));
         candidates
             .iter()
             .find_map(|&(_, _, seq)| self.relocation(seen, Some(seq), reach, false))
