@@ -582,9 +582,25 @@ mod tests {
         [c.red(), c.green(), c.blue()]
     }
 
+    /// `boxes` in a 4 × 4 × 4 bin, nothing else; its origin projects to `ORIGIN`.
+    fn bare(boxes: &[Box3]) -> Pixmap {
+        render(&Picture {
+            dims: BinDims { l: 4, w: 4, h: 4 },
+            boxes,
+            buffer: &[],
+            caption: &[],
+            key: None,
+            swatches: &[],
+            alert: None,
+        })
+        .unwrap()
+    }
+
+    /// Where [`bare`]'s bin origin lands: no caption lines, only the reserved alert line.
+    const ORIGIN: (f32, f32) = (20.0 + 4.0 * U * COS30, 28.0 + 4.0 * U + 6.0);
+
     #[test]
     fn a_box_is_drawn_where_it_projects_with_its_top_lighter_than_its_sides() {
-        let dims = BinDims { l: 4, w: 4, h: 4 };
         let red = [200, 40, 40];
         let b = [Box3 {
             at: [1, 1, 0],
@@ -592,18 +608,8 @@ mod tests {
             colour: red,
             outline: None,
         }];
-        let pic = Picture {
-            dims,
-            boxes: &b,
-            buffer: &[],
-            caption: &[],
-            key: None,
-            swatches: &[],
-            alert: None,
-        };
-        let pm = render(&pic).unwrap();
-        let top = 28.0;
-        let o = (20.0 + 4.0 * U * COS30, top + 4.0 * U + 6.0);
+        let pm = bare(&b);
+        let o = ORIGIN;
         // Points inside the top face, the +x face and the +y face (off the screen's centre
         // line, where the bin's front edge is drawn over everything).
         let (tx, ty) = project(o, [1.5, 2.5, 2.0]);
@@ -620,7 +626,6 @@ mod tests {
 
     #[test]
     fn a_box_in_front_hides_the_one_behind() {
-        let dims = BinDims { l: 4, w: 4, h: 4 };
         let (back, front) = ([40, 40, 200], [40, 200, 40]);
         let b = [
             Box3 {
@@ -636,17 +641,8 @@ mod tests {
                 outline: None,
             },
         ];
-        let pic = Picture {
-            dims,
-            boxes: &b,
-            buffer: &[],
-            caption: &[],
-            key: None,
-            swatches: &[],
-            alert: None,
-        };
-        let pm = render(&pic).unwrap();
-        let o = (20.0 + 4.0 * U * COS30, 28.0 + 4.0 * U + 6.0);
+        let pm = bare(&b);
+        let o = ORIGIN;
         // (1, 1, 1) is where the back box's top-front corner and the front box's bottom
         // corner project alike; just above-left of it the front box's +y face shows.
         let (x, y) = project(o, [1.5, 2.0, 1.5]);

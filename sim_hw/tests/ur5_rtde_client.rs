@@ -611,166 +611,135 @@ fn a_cb3_is_not_asked_for_500_hz_and_the_error_says_so() {
     UrLink::connect(h.rtde_addr(), ClientConfig::default(), 125.0, 0).expect("125 Hz is served");
 }
 
+/// A `UrLink` driven cycle by cycle, as the control loop drives it.
+struct Driven {
+    link: drivers::cell_link::UrLink,
+    inputs: controller::io::RobotInputs,
+    tick: u64,
+}
+
+impl Driven {
+    /// Our program sent (its watchdog at `watchdog_hz`) and running, and a link to the
+    /// simulator that sends it again when it finds it stopped.
+    fn start(h: &SimHandle, watchdog_hz: f64) -> Driven {
+        let params = ProgramParams {
+            watchdog_hz,
+            ..ProgramParams::default()
+        };
+        send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
+        assert!(program_after_send(h).0);
+        let link =
+            drivers::cell_link::UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
+                .unwrap()
+                .resend_program_to(h.script_addr(), params);
+        Driven {
+            link,
+            inputs: controller::io::RobotInputs::default(),
+            tick: 0,
+        }
+    }
+
+    fn cycle(&mut self, out: &controller::io::Outputs, n: u32) {
+        use controller::hw::RobotLink;
+        for _ in 0..n {
+            self.link.read_state(self.tick, &mut self.inputs);
+            self.link.write_command(out);
+            self.tick += 1;
+        }
+    }
+
+    /// Cycles (with wall time for the script port) until the program runs; whether it did
+    /// within 400 cycles.
+    fn until_running(&mut self, h: &SimHandle, out: &controller::io::Outputs) -> bool {
+        for _ in 0..400 {
+            self.cycle(out, 1);
+            std::thread::sleep(Duration::from_millis(2));
+            if h.state().program_running {
+                return true;
+            }
+        }
+        false
+    }
+}
+
 #[test]
 fn after_a_watchdog_stop_a_reconnecting_link_sends_the_program_again() {
-    use controller::hw::RobotLink;
-    use controller::io::{Outputs, RobotInputs};
-    use drivers::cell_link::UrLink;
-
     let h = sim(Clock::Lockstep, ControllerModel::ESeries);
-    let params = ProgramParams::default();
-    send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
-    assert!(program_after_send(&h).0);
-    let mut link = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
-        .unwrap()
-        .resend_program_to(h.script_addr(), params);
-    let mut inputs = RobotInputs::default();
-    let out = Outputs::none();
-    let mut tick = 0;
-    let mut cycle = |link: &mut UrLink, n: u32| {
-        for _ in 0..n {
-            link.read_state(tick, &mut inputs);
-            link.write_command(&out);
-            tick += 1;
-        }
-    };
-    cycle(&mut link, 20);
+    let mut d = Driven::start(&h, ProgramParams::default().watchdog_hz);
+    let out = controller::io::Outputs::none();
+    d.cycle(&out, 20);
     assert!(h.state().program_running);
-    assert_eq!(link.resends, 0, "nothing to resend while the program plays");
+    assert_eq!(
+        d.link.resends, 0,
+        "nothing to resend while the program plays"
+    );
     // The network drops; the heartbeat watchdog stops the program meanwhile.
     h.drop_rtde_connections();
     h.with_robot(|r| r.stop_program());
-    let mut running = false;
-    for _ in 0..400 {
-        cycle(&mut link, 1);
-        std::thread::sleep(Duration::from_millis(2));
-        if h.state().program_running {
-            running = true;
-            break;
-        }
-    }
-    assert!(link.reconnects >= 1);
-    assert_eq!(link.resends, 1);
+    let running = d.until_running(&h, &out);
+    assert!(d.link.reconnects >= 1);
+    assert_eq!(d.link.resends, 1);
     assert!(running, "the program runs again");
 }
 
 #[test]
 fn after_a_protective_stop_the_link_stops_the_paused_program_and_sends_it_again() {
-    use controller::hw::RobotLink;
-    use controller::io::{Outputs, RobotInputs};
-    use drivers::cell_link::UrLink;
-
     let h = sim(Clock::Lockstep, ControllerModel::ESeries);
-    let params = ProgramParams {
-        watchdog_hz: 5.0,
-        ..ProgramParams::default()
-    };
-    send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
-    assert!(program_after_send(&h).0);
-    let mut link = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
-        .unwrap()
-        .resend_program_to(h.script_addr(), params)
-        .stop_paused_program_via(h.dashboard_addr());
-    let mut inputs = RobotInputs::default();
-    let out = Outputs::none();
-    let mut tick = 0;
-    let mut cycle = |link: &mut UrLink, n: u32| {
-        for _ in 0..n {
-            link.read_state(tick, &mut inputs);
-            link.write_command(&out);
-            tick += 1;
-        }
-    };
-    cycle(&mut link, 20);
+    let mut d = Driven::start(&h, 5.0);
+    d.link = d.link.stop_paused_program_via(h.dashboard_addr());
+    let out = controller::io::Outputs::none();
+    d.cycle(&out, 20);
     let target = [1.0, -1.0, 1.0, -1.0, -1.0, 1.0];
-    link.request_joint_move(target, 0.5, 1.0);
-    cycle(&mut link, 200);
+    d.link.request_joint_move(target, 0.5, 1.0);
+    d.cycle(&out, 200);
     assert!(h.state().moving);
     h.protective_stop();
-    cycle(&mut link, 5);
+    d.cycle(&out, 5);
     // Paused with the move pending: the link stops the program from the dashboard at once.
-    assert_eq!(link.paused_stops, 1);
+    assert_eq!(d.link.paused_stops, 1);
     assert_eq!(h.state().runtime_state, 1, "stopped, not paused");
     // The operator unlocks the stop after UR's 5 s (the arm braked to rest meanwhile); the
     // link sends the program again.
-    cycle(&mut link, 5 * 500);
+    d.cycle(&out, 5 * 500);
     let at = h.state().q;
     assert!(!h.state().moving);
-    assert_eq!(link.resends, 0, "not while the protective stop is active");
+    assert_eq!(d.link.resends, 0, "not while the protective stop is active");
     assert!(h.with_robot(|r| r.unlock_protective_stop()));
-    let mut running = false;
-    for _ in 0..400 {
-        cycle(&mut link, 1);
-        std::thread::sleep(Duration::from_millis(2));
-        if h.state().program_running {
-            running = true;
-            break;
-        }
-    }
-    assert!(running, "the program runs again");
-    assert_eq!(link.resends, 1);
+    assert!(d.until_running(&h, &out), "the program runs again");
+    assert_eq!(d.link.resends, 1);
     // The abandoned move never continues: the arm stays where the stop left it.
-    cycle(&mut link, 500);
+    d.cycle(&out, 500);
     assert_eq!(h.state().q, at);
     assert!(!h.state().moving);
-    assert_eq!(link.paused_stops, 1);
+    assert_eq!(d.link.paused_stops, 1);
 }
 
 #[test]
 fn after_an_emergency_stop_the_link_sends_the_program_again_but_not_after_a_quit() {
-    use controller::hw::RobotLink;
-    use controller::io::{Outputs, RobotInputs};
-    use drivers::cell_link::UrLink;
     use drivers::dashboard::DashboardClient;
 
     let h = sim(Clock::Lockstep, ControllerModel::ESeries);
-    let params = ProgramParams {
-        watchdog_hz: 5.0,
-        ..ProgramParams::default()
-    };
-    send_program(h.script_addr(), &params, Duration::from_secs(2)).unwrap();
-    assert!(program_after_send(&h).0);
-    let mut link = UrLink::connect(h.rtde_addr(), ClientConfig::default(), 500.0, 0)
-        .unwrap()
-        .resend_program_to(h.script_addr(), params);
-    let mut inputs = RobotInputs::default();
-    let mut out = Outputs::none();
-    let mut tick = 0;
-    let mut cycle = |link: &mut UrLink, out: &Outputs, n: u32| {
-        for _ in 0..n {
-            link.read_state(tick, &mut inputs);
-            link.write_command(out);
-            tick += 1;
-        }
-    };
-    cycle(&mut link, &out, 20);
+    let mut d = Driven::start(&h, 5.0);
+    let mut out = controller::io::Outputs::none();
+    d.cycle(&out, 20);
     h.with_robot(|r| r.emergency_stop());
-    cycle(&mut link, &out, 50);
-    assert_eq!(link.resends, 0, "not while the emergency stop is active");
+    d.cycle(&out, 50);
+    assert_eq!(d.link.resends, 0, "not while the emergency stop is active");
     // The operator releases the button, powers on and releases the brakes.
     h.with_robot(|r| r.release_emergency_stop());
-    let mut d = DashboardClient::connect(h.dashboard_addr(), Duration::from_secs(2)).unwrap();
-    d.power_on().unwrap();
-    d.brake_release().unwrap();
-    let mut running = false;
-    for _ in 0..400 {
-        cycle(&mut link, &out, 1);
-        std::thread::sleep(Duration::from_millis(2));
-        if h.state().program_running {
-            running = true;
-            break;
-        }
-    }
-    assert!(running, "the program runs again");
-    assert_eq!(link.resends, 1);
+    let mut dash = DashboardClient::connect(h.dashboard_addr(), Duration::from_secs(2)).unwrap();
+    dash.power_on().unwrap();
+    dash.brake_release().unwrap();
+    assert!(d.until_running(&h, &out), "the program runs again");
+    assert_eq!(d.link.resends, 1);
     // A program the cell told to quit stays stopped.
     out.stop_program = true;
-    cycle(&mut link, &out, 5);
+    d.cycle(&out, 5);
     out.stop_program = false;
     for _ in 0..100 {
-        cycle(&mut link, &out, 1);
+        d.cycle(&out, 1);
         std::thread::sleep(Duration::from_millis(2));
     }
     assert!(!h.state().program_running);
-    assert_eq!(link.resends, 1);
+    assert_eq!(d.link.resends, 1);
 }
