@@ -23,8 +23,8 @@ pub struct Box3 {
 pub struct Picture<'a> {
     pub dims: BinDims,
     pub boxes: &'a [Box3],
-    /// Items in the buffer (drawn beside the bin, one slot each).
-    pub buffer: &'a [Box3],
+    /// Items in the buffer (drawn beside the bin, one slot each); `None`: not known, not drawn.
+    pub buffer: Option<&'a [Box3]>,
     /// Lines above the picture.
     pub caption: &'a [String],
     /// Colour key below it: a gradient with its two end labels, and extra swatches.
@@ -232,7 +232,7 @@ pub fn render(p: &Picture) -> anyhow::Result<Pixmap> {
     let top = 28.0 + p.caption.len() as f32 * 14.0;
     let bin_w = (lf + wf) * U * COS30;
     let bin_h = (lf + wf) * U * 0.5 + hf * U;
-    let slots = p.buffer.len().max(1);
+    let slots = p.buffer.map_or(1, |b| b.len().max(1));
     let side = 5.0 * U;
     let width = (bin_w + 60.0 + side + 20.0).max(420.0);
     let height = top + bin_h + 30.0 + 60.0;
@@ -314,23 +314,24 @@ pub fn render(p: &Picture) -> anyhow::Result<Pixmap> {
         line(&mut pm, o, a, b, rim, 1.0);
     }
     // The buffer: one slot per item, stacked down the right side.
-    let bx = 20.0 + bin_w + 40.0;
-    text(&mut pm, bx, top, "BUFFER", [30, 30, 30]);
-    let slot_h = (bin_h - 20.0) / slots as f32;
-    for (k, b) in p.buffer.iter().enumerate() {
-        let s = b.size.map(|v| v.max(1) as usize);
-        let scale_room = [s[0], s[1], s[2]];
-        // The box's leftmost corner is w·cos30 left of its origin, its top h above it.
-        let o = (
-            bx + s[1] as f32 * U * COS30,
-            top + 20.0 + slot_h * k as f32 + s[2] as f32 * U,
-        );
-        let mut one = *b;
-        one.at = [0, 0, 0];
-        draw_scaled(&mut pm, o, scale_room, &one);
-    }
-    if p.buffer.is_empty() {
-        text(&mut pm, bx, top + 16.0, "EMPTY", [120, 120, 120]);
+    if let Some(buffer) = p.buffer {
+        let bx = 20.0 + bin_w + 40.0;
+        text(&mut pm, bx, top, "BUFFER", [30, 30, 30]);
+        let slot_h = (bin_h - 20.0) / slots as f32;
+        for (k, b) in buffer.iter().enumerate() {
+            let s = b.size.map(|v| v.max(1) as usize);
+            // The box's leftmost corner is w·cos30 left of its origin, its top h above it.
+            let o = (
+                bx + s[1] as f32 * U * COS30,
+                top + 20.0 + slot_h * k as f32 + s[2] as f32 * U,
+            );
+            let mut one = *b;
+            one.at = [0, 0, 0];
+            draw_scaled(&mut pm, o, s, &one);
+        }
+        if buffer.is_empty() {
+            text(&mut pm, bx, top + 16.0, "EMPTY", [120, 120, 120]);
+        }
     }
     // Key.
     let ky = top + bin_h + 24.0;
@@ -549,7 +550,7 @@ impl BinModel {
         render(&Picture {
             dims,
             boxes: &boxes,
-            buffer: &buffer,
+            buffer: Some(&buffer),
             caption: &caption,
             key: Some(("ARRIVAL", "1", &hi)),
             swatches: &[
@@ -587,7 +588,7 @@ mod tests {
         render(&Picture {
             dims: BinDims { l: 4, w: 4, h: 4 },
             boxes,
-            buffer: &[],
+            buffer: None,
             caption: &[],
             key: None,
             swatches: &[],

@@ -267,3 +267,51 @@ fn quantize_makes_the_shipped_int8_model_again_and_refuses_an_int8_input() {
     assert!(!again.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn eval_draws_the_final_bins_of_the_first_sequences() {
+    let dir = std::env::temp_dir().join(format!("cell-eval-pictures-{}", std::process::id()));
+    let o = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args([
+            "eval",
+            "--policy",
+            "floor,pun",
+            "--dataset",
+            "data2",
+            "--generated",
+        ])
+        .args([
+            "--limit",
+            "3",
+            "--buffer",
+            "12",
+            "--unpack",
+            "greedy",
+            "--pictures",
+        ])
+        .arg(&dir)
+        .args(["--pictures-n", "2"])
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("cell runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("pictures written")
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "floor-000.png",
+            "floor-001.png",
+            "pun-000.png",
+            "pun-001.png"
+        ]
+    );
+    let a = std::fs::read(dir.join("floor-000.png")).unwrap();
+    let b = std::fs::read(dir.join("pun-000.png")).unwrap();
+    assert_eq!(&a[..8], b"\x89PNG\r\n\x1a\n");
+    assert_ne!(a, b, "two policies pack the same sequence differently");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -46,6 +46,12 @@ pub struct EvalArgs {
     pub unpack: String,
     #[command(flatten)]
     pub pun: super::pun_eval::PunArgs,
+    /// Write a 3-D picture of the final bin of the first `--pictures-n` sequences of each
+    /// policy here (`POLICY-K.png`).
+    #[arg(long, value_name = "DIR")]
+    pub pictures: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 4)]
+    pub pictures_n: usize,
 }
 
 /// The sequences a `--dataset` value names, and the dataset's display name.
@@ -136,6 +142,58 @@ pub struct EvalSettings {
     pub unpack_depth: u8,
 }
 
+/// Sequence `k` played by heuristic `name` (checked by the caller): its result and final bin.
+fn play_heuristic(
+    name: &str,
+    env: &mut PackUnpackEnv,
+    k: usize,
+    seq: &Sequence,
+    s: &EvalSettings,
+) -> (EpisodeResult, planner::bin::Bin) {
+    let seed = s.seed.wrapping_add(k as u64);
+    let policy = heuristics::by_name(name, seed, s.min_side).expect("policy name checked above");
+    if s.buffer == 0 && s.unpack == UnpackRule::None {
+        let mut policy = policy;
+        run_pack_only(policy.as_mut(), seq, s.pack)
+    } else {
+        env.reset(seq.clone());
+        let mut agent = HeuristicAgent::new(policy, s.unpack, seed);
+        let r = run_episode(env, &mut agent);
+        (r, env.bin().clone())
+    }
+}
+
+/// The first sequences played again one at a time by heuristic `name`, for pictures.
+pub fn final_bins(
+    name: &str,
+    seqs: &[Sequence],
+    s: EvalSettings,
+) -> anyhow::Result<Vec<(EpisodeResult, planner::bin::Bin)>> {
+    if heuristics::by_name(name, 0, 1).is_none() {
+        bail!("unknown policy {name:?}");
+    }
+    let cfg = heuristic_env(
+        EnvConfig {
+            dims: s.pack.dims,
+            rule: s.pack.rule,
+            rotation: s.pack.rotation,
+            buffer: s.buffer,
+            heuristic_masks: false,
+            min_item_side: s.min_side,
+            max_unpacks_per_item: s.max_unpacks_per_item,
+            unpack_depth: s.unpack_depth,
+            ..EnvConfig::default()
+        },
+        s.unpack,
+    );
+    let mut env = PackUnpackEnv::new(cfg);
+    Ok(seqs
+        .iter()
+        .enumerate()
+        .map(|(k, seq)| play_heuristic(name, &mut env, k, seq, &s))
+        .collect())
+}
+
 /// Runs `policy` over every sequence on all cores; results are in sequence order whatever the
 /// thread count, and random choices are seeded per sequence.
 ///
@@ -173,17 +231,7 @@ pub fn evaluate(
         .map_init(
             || PackUnpackEnv::new(cfg),
             |env, (k, seq)| {
-                let seed = s.seed.wrapping_add(k as u64);
-                let policy =
-                    heuristics::by_name(name, seed, s.min_side).expect("policy name checked above");
-                let r = if s.buffer == 0 && s.unpack == UnpackRule::None {
-                    let mut policy = policy;
-                    run_pack_only(policy.as_mut(), seq, s.pack).0
-                } else {
-                    env.reset(seq.clone());
-                    let mut agent = HeuristicAgent::new(policy, s.unpack, seed);
-                    run_episode(env, &mut agent)
-                };
+                let r = play_heuristic(name, env, k, seq, &s).0;
                 let done = progress.fetch_add(1, Ordering::Relaxed) + 1;
                 if total >= 1000 && done.is_multiple_of((total / 4).max(1)) {
                     eprintln!("  {name}: {done}/{total} sequences");
@@ -250,6 +298,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         } else {
             evaluate(name, &seqs, es, &progress)?
         };
+        if let Some(dir) = &args.pictures {
+            let first = &seqs[..args.pictures_n.min(seqs.len())];
+            let bins = if super::pun_eval::is_pun(name) {
+                super::pun_eval::final_bins(name, first, &es, kind, &args.pun)?
+            } else {
+                final_bins(name, first, es)?
+            };
+            write_pictures(dir, &ds_name, name, first, &bins)?;
+        }
         let s = Summary::of(&results);
         if args.json {
             let obj = serde_json::json!({
@@ -267,6 +324,57 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 name, s.uti, s.num, s.sta, s.unpacks, paper
             );
         }
+    }
+    Ok(())
+}
+
+/// `POLICY-K.png` for each final bin: boxes coloured by their place in the sequence.
+fn write_pictures(
+    dir: &std::path::Path,
+    dataset: &str,
+    policy: &str,
+    seqs: &[Sequence],
+    bins: &[(EpisodeResult, planner::bin::Bin)],
+) -> anyhow::Result<()> {
+    use crate::pictures::{png, ramp, Box3, Picture};
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    for (k, ((r, bin), seq)) in bins.iter().zip(seqs).enumerate() {
+        let last = seq.len().saturating_sub(1).max(1) as f64;
+        let boxes: Vec<Box3> = bin
+            .items()
+            .iter()
+            .map(|it| {
+                let p = it.placement;
+                Box3 {
+                    at: [p.x, p.y, p.z],
+                    size: [p.size.l, p.size.w, p.size.h],
+                    colour: ramp(f64::from(it.seq) / last),
+                    outline: None,
+                }
+            })
+            .collect();
+        let caption = [
+            format!("{dataset}  SEQUENCE {k}  POLICY {policy}"),
+            format!(
+                "UTI {:.3}  ITEMS {} OF {}  UNPACKS {}",
+                r.uti,
+                r.num,
+                seq.len(),
+                r.unpacks
+            ),
+        ];
+        let hi = seq.len().to_string();
+        let pic = Picture {
+            dims: bin.dims(),
+            boxes: &boxes,
+            buffer: None,
+            caption: &caption,
+            key: Some(("SEQUENCE", "1", &hi)),
+            swatches: &[],
+            alert: None,
+        };
+        let path = dir.join(format!("{policy}-{k:03}.png"));
+        std::fs::write(&path, png(&pic)?).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

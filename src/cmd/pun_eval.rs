@@ -428,6 +428,57 @@ pub fn evaluate(
         .collect()
 }
 
+/// The first sequences played again one at a time by PUN variant `name` (as [`evaluate`]
+/// plays them), for pictures: each result and final bin.
+pub fn final_bins(
+    name: &str,
+    seqs: &[Sequence],
+    s: &super::eval::EvalSettings,
+    kind: Option<DatasetKind>,
+    args: &PunArgs,
+) -> anyhow::Result<Vec<(EpisodeResult, planner::bin::Bin)>> {
+    let search = name == planner::pun::SEARCH_POLICY;
+    let mode = match UnpackMode::of_policy(name) {
+        Some(m) => m,
+        None if search => UnpackMode::Learned,
+        None => bail!("unknown PUN variant {name:?}"),
+    };
+    let base = EnvConfig {
+        dims: s.pack.dims,
+        rule: s.pack.rule,
+        rotation: s.pack.rotation,
+        buffer: s.buffer,
+        min_item_side: s.min_side,
+        ..EnvConfig::default()
+    };
+    let env = match model_bytes(args, kind) {
+        Ok(b) => env_for_model(&b, args, base),
+        Err(_) => base,
+    };
+    let mut out = Vec::with_capacity(seqs.len());
+    if search {
+        let env = search_env(args, env);
+        for seq in seqs {
+            // A fresh agent per sequence, as each worker of `evaluate` starts one.
+            let mut agent = search_agent(args, kind, &env, s.seed)?;
+            let mut e = PackUnpackEnv::new(env);
+            e.reset(seq.clone());
+            let r = run_episode(&mut e, &mut agent);
+            out.push((r, e.bin().clone()));
+        }
+        return Ok(out);
+    }
+    let mut agent = load_agent(args, kind, &env)?;
+    let mut e = PackUnpackEnv::new(env);
+    for (k, seq) in seqs.iter().enumerate() {
+        agent.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));
+        e.reset(seq.clone());
+        let r = run_episode(&mut e, &mut agent);
+        out.push((r, e.bin().clone()));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -300,7 +300,7 @@ fn write_bin_png(
     let pic = Picture {
         dims,
         boxes: &boxes,
-        buffer: &[],
+        buffer: Some(&[]),
         caption: &caption,
         key: Some(("ARRIVAL", "1", &hi)),
         swatches: &[([255, 255, 255], "OUTLINED: UNPACKED, PACKED AGAIN")],
