@@ -142,6 +142,22 @@ pub struct EvalSettings {
     pub unpack_depth: u8,
 }
 
+/// The environment a heuristic plays every sequence of an evaluation in.
+fn settings_env(s: &EvalSettings) -> EnvConfig {
+    let cfg = EnvConfig {
+        dims: s.pack.dims,
+        rule: s.pack.rule,
+        rotation: s.pack.rotation,
+        buffer: s.buffer,
+        heuristic_masks: false,
+        min_item_side: s.min_side,
+        max_unpacks_per_item: s.max_unpacks_per_item,
+        unpack_depth: s.unpack_depth,
+        ..EnvConfig::default()
+    };
+    heuristic_env(cfg, s.unpack)
+}
+
 /// Sequence `k` played by heuristic `name` (checked by the caller): its result and final bin.
 fn play_heuristic(
     name: &str,
@@ -172,21 +188,7 @@ pub fn final_bins(
     if heuristics::by_name(name, 0, 1).is_none() {
         bail!("unknown policy {name:?}");
     }
-    let cfg = heuristic_env(
-        EnvConfig {
-            dims: s.pack.dims,
-            rule: s.pack.rule,
-            rotation: s.pack.rotation,
-            buffer: s.buffer,
-            heuristic_masks: false,
-            min_item_side: s.min_side,
-            max_unpacks_per_item: s.max_unpacks_per_item,
-            unpack_depth: s.unpack_depth,
-            ..EnvConfig::default()
-        },
-        s.unpack,
-    );
-    let mut env = PackUnpackEnv::new(cfg);
+    let mut env = PackUnpackEnv::new(settings_env(&s));
     Ok(seqs
         .iter()
         .enumerate()
@@ -213,18 +215,7 @@ pub fn evaluate(
         );
     }
     let total = seqs.len();
-    let cfg = EnvConfig {
-        dims: s.pack.dims,
-        rule: s.pack.rule,
-        rotation: s.pack.rotation,
-        buffer: s.buffer,
-        heuristic_masks: false,
-        min_item_side: s.min_side,
-        max_unpacks_per_item: s.max_unpacks_per_item,
-        unpack_depth: s.unpack_depth,
-        ..EnvConfig::default()
-    };
-    let cfg = heuristic_env(cfg, s.unpack);
+    let cfg = settings_env(&s);
     Ok(seqs
         .par_iter()
         .enumerate()

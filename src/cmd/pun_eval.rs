@@ -379,24 +379,7 @@ pub fn evaluate(
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
-    let search = name == planner::pun::SEARCH_POLICY;
-    let mode = match UnpackMode::of_policy(name) {
-        Some(m) => m,
-        None if search => UnpackMode::Learned,
-        None => bail!("unknown PUN variant {name:?}"),
-    };
-    let base = EnvConfig {
-        dims: s.pack.dims,
-        rule: s.pack.rule,
-        rotation: s.pack.rotation,
-        buffer: s.buffer,
-        min_item_side: s.min_side,
-        ..EnvConfig::default()
-    };
-    let env = match model_bytes(args, kind) {
-        Ok(b) => env_for_model(&b, args, base),
-        Err(_) => base,
-    };
+    let (search, mode, env) = variant_env(name, s, kind, args)?;
     // Fail early on a bad model, before spawning workers.
     load_agent(args, kind, &env)?;
     if search {
@@ -428,15 +411,14 @@ pub fn evaluate(
         .collect()
 }
 
-/// The first sequences played again one at a time by PUN variant `name` (as [`evaluate`]
-/// plays them), for pictures: each result and final bin.
-pub fn final_bins(
+/// PUN variant `name`: whether it searches, its unpack mode, and the environment it plays in
+/// (under the masks its model records).
+fn variant_env(
     name: &str,
-    seqs: &[Sequence],
     s: &super::eval::EvalSettings,
     kind: Option<DatasetKind>,
     args: &PunArgs,
-) -> anyhow::Result<Vec<(EpisodeResult, planner::bin::Bin)>> {
+) -> anyhow::Result<(bool, UnpackMode, EnvConfig)> {
     let search = name == planner::pun::SEARCH_POLICY;
     let mode = match UnpackMode::of_policy(name) {
         Some(m) => m,
@@ -455,6 +437,19 @@ pub fn final_bins(
         Ok(b) => env_for_model(&b, args, base),
         Err(_) => base,
     };
+    Ok((search, mode, env))
+}
+
+/// The first sequences played again one at a time by PUN variant `name` (as [`evaluate`]
+/// plays them), for pictures: each result and final bin.
+pub fn final_bins(
+    name: &str,
+    seqs: &[Sequence],
+    s: &super::eval::EvalSettings,
+    kind: Option<DatasetKind>,
+    args: &PunArgs,
+) -> anyhow::Result<Vec<(EpisodeResult, planner::bin::Bin)>> {
+    let (search, mode, env) = variant_env(name, s, kind, args)?;
     let mut out = Vec::with_capacity(seqs.len());
     if search {
         let env = search_env(args, env);
