@@ -327,7 +327,7 @@ pub fn render(p: &Picture) -> anyhow::Result<Pixmap> {
             );
             let mut one = *b;
             one.at = [0, 0, 0];
-            draw_scaled(&mut pm, o, s, &one);
+            draw_boxes(&mut pm, o, s, std::slice::from_ref(&one));
         }
         if buffer.is_empty() {
             text(&mut pm, bx, top + 16.0, "EMPTY", [120, 120, 120]);
@@ -363,10 +363,6 @@ pub fn render(p: &Picture) -> anyhow::Result<Pixmap> {
         sx += 20.0 + text_width(label) + 24.0;
     }
     Ok(pm)
-}
-
-fn draw_scaled(pm: &mut Pixmap, o: (f32, f32), dims: [usize; 3], b: &Box3) {
-    draw_boxes(pm, o, dims, std::slice::from_ref(b));
 }
 
 /// The picture as a PNG file.
@@ -443,7 +439,7 @@ fn changed(a: &[u8], b: &[u8], w: usize, h: usize) -> (usize, usize, usize, usiz
 
 /// The bin as the decisions of a log built it (the planner's model, which the controller
 /// checks against the bin camera), with the buffer.
-#[derive(Default)]
+#[derive(Clone, Default)]
 pub struct BinModel {
     /// Bins started before this one.
     pub bin: u32,

@@ -260,16 +260,12 @@ fn answer(
             "text/plain; version=0.0.4; charset=utf-8",
             metrics(&s, dims, period_s).into_bytes(),
         ),
-        "/bin.png" => match s
-            .model
-            .frame(dims, None, "", None, s.tick, period_s)
-            .and_then(|p| {
-                p.encode_png()
-                    .map_err(|e| anyhow::anyhow!("encoding a PNG: {e}"))
-            }) {
-            Ok(png) => reply(200, "image/png", png),
-            Err(e) => reply(500, TEXT, format!("{e}\n").into_bytes()),
-        },
+        "/bin.png" => {
+            // Drawn after the lock is let go: the logger thread waits on it for every record.
+            let (model, tick) = (s.model.clone(), s.tick);
+            drop(s);
+            png_answer(&model, dims, tick, period_s)
+        }
         "/" => reply(
             200,
             "text/html; charset=utf-8",
@@ -280,6 +276,19 @@ fn answer(
             TEXT,
             b"not found: / /metrics /healthz /bin.png\n".to_vec(),
         ),
+    }
+}
+
+fn png_answer(model: &BinModel, dims: BinDims, tick: u64, period_s: f64) -> Answer {
+    const TEXT: &str = "text/plain; charset=utf-8";
+    match model
+        .frame(dims, None, "", None, tick, period_s)
+        .and_then(|p| {
+            p.encode_png()
+                .map_err(|e| anyhow::anyhow!("encoding a PNG: {e}"))
+        }) {
+        Ok(png) => reply(200, "image/png", png),
+        Err(e) => reply(500, TEXT, format!("{e}\n").into_bytes()),
     }
 }
 

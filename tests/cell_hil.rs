@@ -145,36 +145,12 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
         "sim",
         "policy = \"pun\"\n\n[realtime]\npriority = 10\nlock_memory = true\n\n[status]\nlisten = \"127.0.0.1:0\"",
     );
-    let mut cell = Killer(
-        Command::new(env!("CARGO_BIN_EXE_cell"))
-            .args(["run", "--config"])
-            .arg(&cfg)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
+    let mut cell = run_config(&cfg);
     // Let it pick and place (simulated UR5 in real time) until the cycle log, as far as it is
     // written, shows two moves commanded.
     let log = d.join("cycle.log");
     let started = Instant::now();
-    let seen_cycles = loop {
-        if let Some(status) = cell.0.try_wait().unwrap() {
-            let mut err = String::new();
-            std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut err).unwrap();
-            panic!("cell run ended early: {status}: {err}");
-        }
-        let (moves, cycles) = logged(&log);
-        if moves >= 2 {
-            break cycles;
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(40),
-            "no two moves within 40 s ({moves} logged)"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let seen_cycles = until_moves(&mut cell, &log, 2);
     assert_eq!(
         dashboard(ports[1], "programState")
             .split_whitespace()
@@ -240,6 +216,42 @@ fn sigterm_mid_run_stops_the_robot_and_completes_the_log() {
         last.out_flags & (1 << 3) != 0,
         "the last cycle asks the program to stop"
     );
+}
+
+/// `cell run --config cfg`, its output piped.
+fn run_config(cfg: &std::path::Path) -> Killer {
+    Killer(
+        Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args(["run", "--config"])
+            .arg(cfg)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+/// Waits (40 s at most) until the cycle log written so far shows `moves` move commands, the
+/// cell still running; returns the cycles logged by then.
+fn until_moves(cell: &mut Killer, log: &std::path::Path, moves: u32) -> u64 {
+    let started = Instant::now();
+    loop {
+        if let Some(status) = cell.0.try_wait().unwrap() {
+            let mut err = String::new();
+            std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut err).unwrap();
+            panic!("cell run ended early: {status}: {err}");
+        }
+        let (seen, cycles) = logged(log);
+        if seen >= moves {
+            return cycles;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(40),
+            "no {moves} moves within 40 s ({seen} logged)"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 /// Move commands and cycles in the cycle log's records written so far (a partly written log
@@ -352,30 +364,9 @@ fn on_a_cb3_the_period_comes_from_the_controller_with_durations_kept() {
         text.replace("[robot]\n", "[robot]\nperiod_from_controller = true\n"),
     )
     .unwrap();
-    let mut cell = Killer(
-        Command::new(env!("CARGO_BIN_EXE_cell"))
-            .args(["run", "--config"])
-            .arg(&cfg)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
+    let mut cell = run_config(&cfg);
     let log = d.join("cycle.log");
-    let started = Instant::now();
-    while logged(&log).0 < 1 {
-        if let Some(status) = cell.0.try_wait().unwrap() {
-            let mut err = String::new();
-            std::io::Read::read_to_string(&mut cell.0.stderr.take().unwrap(), &mut err).unwrap();
-            panic!("cell run ended: {status}: {err}");
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(40),
-            "no move within 40 s"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_moves(&mut cell, &log, 1);
     let pid = cell.0.id().to_string();
     assert!(Command::new("kill")
         .args(["-TERM", &pid])

@@ -57,9 +57,7 @@ fn open(
     cfg: &ClientConfig,
     frequency: f64,
 ) -> Result<(RtdeClient, InputRecipe), RtdeError> {
-    let mut c = RtdeClient::connect(addr, cfg)?;
-    c.negotiate_protocol_version()?;
-    let v = c.controller_version()?;
+    let (mut c, v) = connect_versioned(addr, cfg)?;
     // UR's RTDE guide: CB-series controllers serve 1-125 Hz, e-Series up to 500 Hz. A CB3
     // refuses more at setup without saying why; say it here.
     let max = v.max_frequency();
@@ -83,11 +81,20 @@ pub fn probe_controller_version(
     addr: SocketAddr,
     cfg: &ClientConfig,
 ) -> Result<crate::rtde::ControllerVersion, RtdeError> {
+    let (c, v) = connect_versioned(addr, cfg)?;
+    c.shutdown();
+    Ok(v)
+}
+
+/// Connected, protocol version agreed, and the controller's software version read.
+fn connect_versioned(
+    addr: SocketAddr,
+    cfg: &ClientConfig,
+) -> Result<(RtdeClient, crate::rtde::ControllerVersion), RtdeError> {
     let mut c = RtdeClient::connect(addr, cfg)?;
     c.negotiate_protocol_version()?;
     let v = c.controller_version()?;
-    c.shutdown();
-    Ok(v)
+    Ok((c, v))
 }
 
 impl UrLink {
