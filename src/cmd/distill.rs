@@ -88,6 +88,20 @@ pub struct DistillArgs {
     /// shipped network without them, they start with zero weights (it plays as shipped).
     #[arg(long)]
     pub placement_planes: bool,
+    /// No training: plays the --held-back sequences with the steps shared between the
+    /// teacher and the --init student in each of the ways of `distill::Mix` (teacher alone,
+    /// student alone, teacher's branch with the student's cell, teacher's unpacks with the
+    /// student's packs, the student's unpacks with the teacher's packs) and prints their
+    /// figures: where the student loses to the teacher.
+    #[arg(long)]
+    pub diagnose: bool,
+    /// The student also sees the unpack planes (`planner::pun::features::unpack_planes`: for
+    /// every item it can unpack, its size, what lies under it and where the current item
+    /// would land once it is out); needs --placement-planes. Added to a shipped network
+    /// without them, they start with zero weights. Labels of a version-1 file carry no
+    /// items and are left out of the fit.
+    #[arg(long)]
+    pub unpack_planes: bool,
     /// Trunk widths of a fresh student (comma-separated, five).
     #[arg(long)]
     pub hidden: Option<String>,
@@ -271,8 +285,15 @@ fn initial_net(
         w: env.dims.w as usize,
     });
     // The placement planes the student sees (0: the paper's observation).
+    if args.unpack_planes && !args.placement_planes {
+        bail!("--unpack-planes needs --placement-planes");
+    }
     let derived = if args.placement_planes {
-        planner::pun::features::PER_ORIENT * layout.orientations
+        planner::pun::features::DerivedSets {
+            orientations: layout.orientations,
+            unpack: args.unpack_planes,
+        }
+        .len()
     } else {
         0
     };
@@ -291,9 +312,10 @@ fn initial_net(
             };
             // Placement planes added to a shipped network start with zero weights, so the
             // student starts as the shipped network.
-            if derived > 0 && net.cfg.derived == 0 {
-                net.with_placement_planes(derived)
-                    .ok_or_else(|| anyhow!("--placement-planes: cannot widen the shipped model"))?
+            if derived > net.cfg.derived {
+                net.with_derived(derived).ok_or_else(|| {
+                    anyhow!("--placement-planes / --unpack-planes: cannot widen the shipped model")
+                })?
             } else {
                 net
             }
@@ -313,6 +335,76 @@ fn initial_net(
         other => bail!("--init {other}: shipped or fresh"),
     };
     Ok(net)
+}
+
+/// The labels a student can learn from: all of them, or for a student with unpack planes
+/// those that carry the items (a version-1 label does not).
+fn usable<'a>(net: &Net, labels: &'a [Label]) -> std::borrow::Cow<'a, [Label]> {
+    let unpack = planner::pun::features::DerivedSets::of(net.cfg.derived).is_some_and(|s| s.unpack);
+    if !unpack || labels.iter().all(|l| l.view.is_some()) {
+        return std::borrow::Cow::Borrowed(labels);
+    }
+    let kept: Vec<Label> = labels
+        .iter()
+        .filter(|l| l.view.is_some())
+        .cloned()
+        .collect();
+    log::warn!(
+        "{} of {} labels carry no items (a version-1 file): left out of the fit",
+        labels.len() - kept.len(),
+        labels.len()
+    );
+    std::borrow::Cow::Owned(kept)
+}
+
+/// `--diagnose`.
+fn diagnose(
+    args: &DistillArgs,
+    kind: DatasetKind,
+    env: &EnvConfig,
+    layout: &LabelLayout,
+    held: &[dataset::Sequence],
+) -> anyhow::Result<()> {
+    let net = initial_net(args, kind, layout, env)?;
+    pun_eval::search_agent(&args.pun, Some(kind), env, args.seed)?;
+    println!(
+        "{} held-back sequences, Uti / Num / unpacks, teacher's share of the steps",
+        held.len()
+    );
+    for mix in distill::Mix::ALL {
+        let t0 = Instant::now();
+        let runs: Vec<(planner::metrics::EpisodeResult, f32)> = held
+            .par_iter()
+            .map_init(
+                || {
+                    let teacher = pun_eval::search_agent(&args.pun, Some(kind), env, args.seed);
+                    let student = PunAgent::native(net.clone(), env.dims, env.rotation);
+                    (teacher, student)
+                },
+                |(teacher, student), seq| {
+                    let (Ok(teacher), Ok(student)) = (teacher.as_mut(), student.as_mut()) else {
+                        return Err(anyhow!("cannot build the teacher or the student"));
+                    };
+                    let mut pe = PackUnpackEnv::new(*env);
+                    pe.reset(seq.clone());
+                    Ok(distill::mixed_episode(&mut pe, teacher, student, mix))
+                },
+            )
+            .collect::<anyhow::Result<_>>()?;
+        let results: Vec<_> = runs.iter().map(|r| r.0).collect();
+        let share = runs.iter().map(|r| r.1 as f64).sum::<f64>() / runs.len().max(1) as f64;
+        let s = Summary::of(&results);
+        println!(
+            "{:<38} {:.4} / {:.2} / {:.2}   teacher {:.2}   {:.0} s",
+            mix.name(),
+            s.uti,
+            s.num,
+            s.unpacks,
+            share,
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
 }
 
 /// `--fit-only`.
@@ -358,6 +450,7 @@ fn fit_only(
             seed: args.seed.wrapping_add(done as u64),
             ..FitConfig::default()
         };
+        let labels = usable(&net, &labels);
         let losses = distill::fit(&mut net, &mut adam, layout, &labels, &fc);
         done += n;
         let st = distill::stats(&net, layout, &labels);
@@ -404,6 +497,9 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
 
     if args.fit_only {
         return fit_only(&args, &env, &layout, &held);
+    }
+    if args.diagnose {
+        return diagnose(&args, kind, &env, &layout, &held);
     }
     let (mut net, mut adam, mut labels, mut state) = if args.resume {
         let st: RunState = serde_json::from_slice(
@@ -517,8 +613,9 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
             seed: args.seed.wrapping_add(round as u64),
             ..FitConfig::default()
         };
-        let losses = distill::fit(&mut net, &mut adam, &layout, &labels, &fc);
-        let st = distill::stats(&net, &layout, &labels);
+        let used = usable(&net, &labels);
+        let losses = distill::fit(&mut net, &mut adam, &layout, &used, &fc);
+        let st = distill::stats(&net, &layout, &used);
         let fit_s = t1.elapsed().as_secs_f64();
         let alone = evaluate_alone(&net, env, &held);
         println!(

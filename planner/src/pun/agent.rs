@@ -18,6 +18,7 @@ use crate::geometry::BinDims;
 use crate::heightmap::CellMask;
 use crate::mdp::{pack_action_of_bit, unpack_action_of_bit, Action, Agent, PackUnpackEnv};
 
+use super::features::{DerivedSets, UnpackView};
 use super::infer::{ModelError, TractNet};
 use super::loss::{masked_argmax, masked_softmax, ActionSpace, Branch};
 use super::net::{Net, NetConfig, Workspace};
@@ -108,6 +109,20 @@ pub fn adapt_observation(
     derived: usize,
     out: &mut [f32],
 ) {
+    adapt_observation_with(env_obs, dims, env_b, model_b, derived, None, out);
+}
+
+/// [`adapt_observation`] with the state's [`UnpackView`] for a network that has unpack planes
+/// (`None`: they are zeros).
+pub fn adapt_observation_with(
+    env_obs: &[f32],
+    dims: BinDims,
+    env_b: usize,
+    model_b: usize,
+    derived: usize,
+    view: Option<&UnpackView>,
+    out: &mut [f32],
+) {
     let cells = dims.cells();
     let base = 4 * cells;
     out[..base].copy_from_slice(&env_obs[..base]);
@@ -127,14 +142,19 @@ pub fn adapt_observation(
                 unit(env_obs[3 * cells], dims.h),
             ]
         };
-        let n_orient = derived / super::features::PER_ORIENT;
-        super::features::placement_planes(
-            dims,
-            &heights[..cells],
-            item,
-            n_orient,
-            &mut out[base..start],
-        );
+        let sets = DerivedSets::of(derived).unwrap_or(DerivedSets::NONE);
+        if sets.len() == derived {
+            super::features::derived_planes(
+                dims,
+                &heights[..cells],
+                item,
+                sets,
+                view,
+                &mut out[base..start],
+            );
+        } else {
+            out[base..start].fill(0.0);
+        }
     }
     let slots = &mut out[start..start + 3 * model_b];
     slots.fill(0.0);
@@ -158,6 +178,8 @@ pub struct PunAgent {
     sample: bool,
     rng: ChaCha8Rng,
     name: String,
+    /// The state's items for the unpack planes (`None`: the network has none).
+    view: Option<Box<UnpackView>>,
 }
 
 /// Errors of building an agent.
@@ -178,13 +200,9 @@ pub enum AgentError {
     #[error("model observation length {0} does not match a {1}x{2} bin")]
     ObsLen(usize, u8, u8),
     #[error(
-        "model has {got} placement planes; with {orientations} orientation(s) it takes 0 or {want}"
+        "model has {got} derived planes, not a count of placement (and unpack) planes for {orientations} orientation(s)"
     )]
-    Derived {
-        got: usize,
-        want: usize,
-        orientations: usize,
-    },
+    Derived { got: usize, orientations: usize },
 }
 
 impl PunAgent {
@@ -204,14 +222,14 @@ impl PunAgent {
                 rotation,
             });
         }
-        let want = super::features::PER_ORIENT * space.orientations;
-        if cfg.derived != 0 && cfg.derived != want {
+        let sets = DerivedSets::of(cfg.derived)
+            .filter(|s| s.orientations == 0 || s.orientations == space.orientations);
+        let Some(sets) = sets else {
             return Err(AgentError::Derived {
                 got: cfg.derived,
-                want,
                 orientations: space.orientations,
             });
-        }
+        };
         let model_b =
             model_buffer(&cfg, dims).ok_or(AgentError::ObsLen(cfg.obs_len, dims.l, dims.w))?;
         let name = match &backend {
@@ -232,6 +250,7 @@ impl PunAgent {
             sample: false,
             rng: ChaCha8Rng::seed_from_u64(0),
             name,
+            view: sets.unpack.then(Box::default),
         })
     }
 
@@ -359,22 +378,37 @@ impl PunAgent {
 
     /// Runs the network on `env`'s state and picks the action; `Ok(None)` when no action is valid.
     pub fn decide(&mut self, env: &PackUnpackEnv) -> Result<Option<Decision>, ModelError> {
+        self.decide_in(env, None)
+    }
+
+    /// [`Self::decide`] within `branch` where given (the other branch counts as not valid).
+    pub fn decide_in(
+        &mut self,
+        env: &PackUnpackEnv,
+        branch: Option<Branch>,
+    ) -> Result<Option<Decision>, ModelError> {
         let pack_mask = env.pack_mask();
         let unpack_mask = env.unpack_mask();
-        let pack_valid = !pack_mask.is_empty();
-        let unpack_valid = !unpack_mask.is_empty() && self.unpack != UnpackMode::Never;
+        let pack_valid = !pack_mask.is_empty() && branch != Some(Branch::Unpack);
+        let unpack_valid = !unpack_mask.is_empty()
+            && self.unpack != UnpackMode::Never
+            && branch != Some(Branch::Pack);
         if !pack_valid && !unpack_valid {
             return Ok(None);
         }
         self.env_obs.resize(env.obs_len(), 0.0);
         env.observe(&mut self.env_obs);
         let derived = self.backend.config().derived;
-        adapt_observation(
+        if let Some(v) = self.view.as_mut() {
+            v.fill(env.bin(), unpack_mask);
+        }
+        adapt_observation_with(
             &self.env_obs,
             self.dims,
             env.config().buffer,
             self.model_b,
             derived,
+            self.view.as_deref(),
             &mut self.obs,
         );
         let (pack_logits, vp, unpack_logits, vu): (&[f32], f32, &[f32], f32) =

@@ -24,6 +24,7 @@ use crate::heightmap::CellMask;
 use crate::mdp::{Action, Agent, EnvConfig, PackUnpackEnv};
 
 use super::agent::PunAgent;
+use super::features::{DerivedSets, UnpackView};
 use super::loss::{a2c_loss, masked_argmax, ActionSpace, Branch, LossCoefs, LossStats, Sample};
 use super::net::{backward, forward, Net, Workspace};
 use super::optim::Adam;
@@ -33,8 +34,9 @@ pub const BRANCH_MARGIN: f32 = 0.05;
 
 /// First bytes of a label file.
 pub const MAGIC: &[u8; 8] = b"PUNLABEL";
-/// Version of the record layout.
-pub const VERSION: u16 = 1;
+/// Version of the record layout written (2: the state's [`LabelView`] after the version-1
+/// fields; version 1 files are still read, their labels without a view).
+pub const VERSION: u16 = 2;
 /// Bytes of the header.
 pub const HEADER_LEN: usize = 32;
 
@@ -56,6 +58,31 @@ pub struct Label {
     pub target: f32,
     /// Which episode (of the whole run) the state is from.
     pub episode: u32,
+    /// The items the unpack planes are made from (`None` in a version-1 file).
+    pub view: Option<LabelView>,
+}
+
+/// The per-cell part of an [`UnpackView`] a label keeps: `L·W` floors and corner footprints.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LabelView {
+    pub floor: Vec<u8>,
+    pub corner: Vec<[u8; 2]>,
+}
+
+impl LabelView {
+    pub fn of(v: &UnpackView, cells: usize) -> LabelView {
+        LabelView {
+            floor: v.floor[..cells].to_vec(),
+            corner: v.corner[..cells].to_vec(),
+        }
+    }
+
+    /// The view for [`super::features::unpack_planes`].
+    pub fn to_view(&self, out: &mut UnpackView) {
+        let n = self.floor.len().min(self.corner.len()).min(out.floor.len());
+        out.floor[..n].copy_from_slice(&self.floor[..n]);
+        out.corner[..n].copy_from_slice(&self.corner[..n]);
+    }
 }
 
 /// The layout of a label file's records.
@@ -91,10 +118,18 @@ impl LabelLayout {
         bits.div_ceil(8)
     }
 
-    /// Bytes of one record.
+    /// Bytes of one record of the version written.
     pub fn record_len(&self) -> usize {
+        self.record_len_of(VERSION)
+    }
+
+    /// Bytes of one record of file version `version`: version 2 adds a flag byte (a view or
+    /// not), the floors (`L·W`) and the corner footprints (`2·L·W`).
+    pub fn record_len_of(&self, version: u16) -> usize {
         let n = self.dims.cells();
-        n + 3
+        let view = if version >= 2 { 1 + 3 * n } else { 0 };
+        view + n
+            + 3
             + 1
             + 3 * self.buffer
             + Self::mask_bytes(self.pack_bits())
@@ -114,6 +149,18 @@ impl LabelLayout {
     /// ([`super::features`]; 0: [`LabelLayout::observe`]), as the agent builds it
     /// ([`super::agent::adapt_observation`]).
     pub fn observe_with(&self, l: &Label, derived: usize, out: &mut [f32]) {
+        let mut view = None;
+        self.observe_into(l, derived, &mut view, out);
+    }
+
+    /// [`Self::observe_with`] with a reusable view buffer for the unpack planes.
+    pub fn observe_into(
+        &self,
+        l: &Label,
+        derived: usize,
+        view: &mut Option<Box<UnpackView>>,
+        out: &mut [f32],
+    ) {
         let d = self.dims;
         let n = d.cells();
         let (lf, wf, hf) = (d.l as f32, d.w as f32, d.h as f32);
@@ -125,13 +172,27 @@ impl LabelLayout {
         out[3 * n..4 * n].fill(l.item[2] as f32 / hf);
         let start = (4 + derived) * n;
         if derived > 0 {
-            super::features::placement_planes(
-                d,
-                &l.heights,
-                l.item,
-                derived / super::features::PER_ORIENT,
-                &mut out[4 * n..start],
-            );
+            let sets = DerivedSets::of(derived).unwrap_or(DerivedSets::NONE);
+            let v = match (&l.view, sets.unpack) {
+                (Some(lv), true) => {
+                    let v = view.get_or_insert_with(Box::default);
+                    lv.to_view(v);
+                    Some(&**v)
+                }
+                _ => None,
+            };
+            if sets.len() == derived {
+                super::features::derived_planes(
+                    d,
+                    &l.heights,
+                    l.item,
+                    sets,
+                    v,
+                    &mut out[4 * n..start],
+                );
+            } else {
+                out[4 * n..start].fill(0.0);
+            }
         }
         let b = &mut out[start..start + 3 * self.buffer];
         b.fill(0.0);
@@ -199,12 +260,27 @@ impl LabelLayout {
         out.extend_from_slice(&l.bit.to_le_bytes());
         out.extend_from_slice(&l.target.to_le_bytes());
         out.extend_from_slice(&l.episode.to_le_bytes());
+        match &l.view {
+            Some(v) => {
+                out.push(1);
+                out.extend(v.floor.iter().copied().chain(std::iter::repeat(0)).take(n));
+                for k in 0..n {
+                    out.extend_from_slice(&v.corner.get(k).copied().unwrap_or([0; 2]));
+                }
+            }
+            None => out.resize(out.len() + 1 + 3 * n, 0),
+        }
         debug_assert_eq!(out.len() - start, self.record_len());
     }
 
     /// Reads one record; `None` where it is not a valid one.
     pub fn decode(&self, r: &[u8]) -> Option<Label> {
-        if r.len() != self.record_len() {
+        self.decode_of(r, VERSION)
+    }
+
+    /// Reads one record of file version `version`.
+    pub fn decode_of(&self, r: &[u8], version: u16) -> Option<Label> {
+        if r.len() != self.record_len_of(version) {
             return None;
         }
         let n = self.dims.cells();
@@ -251,6 +327,29 @@ impl LabelLayout {
         if !target.is_finite() || !mask.get(bit as usize) {
             return None;
         }
+        let view = if version >= 2 {
+            match take(1)[0] {
+                0 => {
+                    take(3 * n);
+                    None
+                }
+                1 => {
+                    let floor = take(n).to_vec();
+                    let corner: Vec<[u8; 2]> =
+                        take(2 * n).chunks(2).map(|c| [c[0], c[1]]).collect();
+                    let fits = corner
+                        .iter()
+                        .all(|&[cl, cw]| cl <= self.dims.l && cw <= self.dims.w);
+                    if !fits || floor.iter().zip(&heights).any(|(&f, &h)| f > h) {
+                        return None;
+                    }
+                    Some(LabelView { floor, corner })
+                }
+                _ => return None,
+            }
+        } else {
+            None
+        };
         Some(Label {
             heights,
             item,
@@ -261,6 +360,7 @@ impl LabelLayout {
             bit,
             target,
             episode,
+            view,
         })
     }
 }
@@ -275,7 +375,7 @@ pub enum LabelError {
     },
     #[error("{0} is not a PUN label file")]
     Magic(String),
-    #[error("label file {path} has version {got}, this build reads {VERSION}")]
+    #[error("label file {path} has version {got}, this build reads 1 to {VERSION}")]
     Version { path: String, got: u16 },
     #[error("label file {path} is for a {got:?} layout, the run uses {want:?}")]
     Layout {
@@ -345,7 +445,7 @@ impl LabelFile {
             return Err(LabelError::Magic(name.into()));
         }
         let version = u16::from_le_bytes([bytes[8], bytes[9]]);
-        if version != VERSION {
+        if !(1..=VERSION).contains(&version) {
             return Err(LabelError::Version {
                 path: name.into(),
                 got: version,
@@ -361,7 +461,7 @@ impl LabelFile {
             orientations: bytes[14] as usize,
         };
         let rec = u32::from_le_bytes([bytes[16], bytes[17], bytes[18], bytes[19]]) as usize;
-        if got != *layout || rec != layout.record_len() {
+        if got != *layout || rec != layout.record_len_of(version) {
             return Err(LabelError::Layout {
                 path: name.into(),
                 got,
@@ -378,7 +478,7 @@ impl LabelFile {
         body.chunks(rec)
             .enumerate()
             .map(|(index, r)| {
-                layout.decode(r).ok_or(LabelError::Record {
+                layout.decode_of(r, version).ok_or(LabelError::Record {
                     path: name.into(),
                     index,
                 })
@@ -413,6 +513,11 @@ pub fn label_of(env: &PackUnpackEnv, a: Action, episode: u32) -> Label {
         bit: bit as u16,
         target: 0.0,
         episode,
+        view: Some({
+            let mut v = UnpackView::default();
+            v.fill(env.bin(), env.unpack_mask());
+            LabelView::of(&v, d.cells())
+        }),
     }
 }
 
@@ -476,6 +581,105 @@ pub fn dagger_episode(
         l.target = out.uti as f32;
     }
     out
+}
+
+/// Who acts in a [`mixed_episode`]: a diagnosis of where the student loses to the teacher.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mix {
+    /// The teacher alone.
+    Teacher,
+    /// The student alone.
+    Student,
+    /// The teacher chooses the branch (pack or unpack), the student the cell within it.
+    TeacherBranch,
+    /// Every unpack is the teacher's (when and which); the student places every item.
+    TeacherUnpacks,
+    /// The student chooses when to unpack and which item; the teacher places every item
+    /// where it packs (the student where the teacher would rather unpack).
+    TeacherPacks,
+}
+
+impl Mix {
+    pub const ALL: [Mix; 5] = [
+        Mix::Teacher,
+        Mix::Student,
+        Mix::TeacherBranch,
+        Mix::TeacherUnpacks,
+        Mix::TeacherPacks,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Mix::Teacher => "teacher alone",
+            Mix::Student => "student alone",
+            Mix::TeacherBranch => "teacher's branch, student's cell",
+            Mix::TeacherUnpacks => "teacher's unpacks, student's packs",
+            Mix::TeacherPacks => "student's unpacks, teacher's packs",
+        }
+    }
+}
+
+/// Plays one episode on `env` (already reset) with the steps shared between teacher and
+/// student as `mix` says; the teacher is asked at every step and told (`reset`) of a step that
+/// was not its own. Returns the result and the share of steps that were the teacher's.
+pub fn mixed_episode(
+    env: &mut PackUnpackEnv,
+    teacher: &mut dyn Agent,
+    student: &mut PunAgent,
+    mix: Mix,
+) -> (crate::metrics::EpisodeResult, f32) {
+    teacher.reset(env);
+    student.reset(env);
+    let (mut steps, mut own) = (0usize, 0usize);
+    while !env.is_done() && steps < 4096 {
+        let t = if mix == Mix::Student {
+            None
+        } else {
+            teacher.act(env)
+        };
+        let t_branch = t.map(|a| match a {
+            Action::Pack { .. } => Branch::Pack,
+            Action::Unpack { .. } => Branch::Unpack,
+        });
+        let student_in = |student: &mut PunAgent, b: Option<Branch>| match student.decide_in(env, b)
+        {
+            Ok(d) => d.map(|d| d.action),
+            Err(e) => {
+                log::error!("student failed: {e}");
+                None
+            }
+        };
+        let a = match mix {
+            Mix::Teacher => t,
+            Mix::Student => student_in(student, None),
+            Mix::TeacherBranch => student_in(student, t_branch),
+            Mix::TeacherUnpacks => match t_branch {
+                Some(Branch::Unpack) => t,
+                _ => student_in(student, Some(Branch::Pack)).or(t),
+            },
+            Mix::TeacherPacks => match student.decide(env).ok().flatten() {
+                Some(d) if d.branch == Branch::Unpack => Some(d.action),
+                Some(d) => match t_branch {
+                    Some(Branch::Pack) => t,
+                    _ => Some(d.action),
+                },
+                None => t,
+            },
+        };
+        let Some(a) = a else { break };
+        if mix != Mix::Student {
+            if Some(a) == t {
+                own += 1;
+            } else {
+                teacher.reset(env);
+            }
+        }
+        if env.step(a).is_err() {
+            break;
+        }
+        steps += 1;
+    }
+    (env.result(), own as f32 / steps.max(1) as f32)
 }
 
 /// Settings of the student's training on a label set.
@@ -590,6 +794,7 @@ pub fn fit(
     let mut x = Vec::new();
     let mut samples: Vec<Sample> = Vec::new();
     let mut branch_rows: Vec<(usize, bool)> = Vec::new();
+    let mut view = None;
     let mut order: Vec<usize> = (0..labels.len()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd157_111a);
     let coefs = LossCoefs {
@@ -612,7 +817,7 @@ pub fn fit(
                 let l = &labels[k];
                 let at = x.len();
                 x.resize(at + ol, 0.0);
-                layout.observe_with(l, ncfg.derived, &mut x[at..]);
+                layout.observe_into(l, ncfg.derived, &mut view, &mut x[at..]);
                 if !l.pack_mask.is_empty() && !l.unpack_mask.is_empty() {
                     branch_rows.push((samples.len(), l.branch == Branch::Unpack));
                 }
@@ -656,10 +861,11 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     let mut probs = Vec::new();
     let mut st = FitStats::default();
     let mut both = 0usize;
+    let mut view = None;
     let mut x = vec![0.0f32; ol * 256];
     for chunk in labels.chunks(256) {
         for (i, l) in chunk.iter().enumerate() {
-            layout.observe_with(l, ncfg.derived, &mut x[i * ol..(i + 1) * ol]);
+            layout.observe_into(l, ncfg.derived, &mut view, &mut x[i * ol..(i + 1) * ol]);
         }
         let out = forward(
             &ncfg,
@@ -778,6 +984,25 @@ mod tests {
         let derived = super::super::features::PER_ORIENT * layout.orientations;
         let mut agent_obs = vec![0.0; layout.obs_len_with(derived)];
         let mut label_obs = vec![0.0; layout.obs_len_with(derived)];
+        // With unpack planes too: the agent builds them from the env's bin and the label from
+        // its record's view, and the two agree.
+        let both = DerivedSets {
+            orientations: layout.orientations,
+            unpack: true,
+        }
+        .len();
+        let untrained = match PunAgent::untrained(&c, 16, 3).backend() {
+            super::super::agent::Backend::Native { net, .. } => (**net).clone(),
+            _ => unreachable!("untrained agents are native"),
+        };
+        let mut with_unpack = PunAgent::native(
+            untrained.with_derived(both).expect("widened"),
+            c.dims,
+            c.rotation,
+        )
+        .expect("agent");
+        let mut both_obs = vec![0.0; layout.obs_len_with(both)];
+        let mut unpack_lit = 0;
         let mut labels = Vec::new();
         let mut lit = 0;
         while let Some(a) = teacher.act(&env) {
@@ -802,6 +1027,23 @@ mod tests {
                 .count();
             assert_eq!(&agent_obs[..4 * n], &want[..4 * n]);
             assert_eq!(&agent_obs[(4 + derived) * n..], &want[4 * n..]);
+            with_unpack.decide(&env).expect("decides");
+            layout.observe_with(&l, both, &mut both_obs);
+            assert_eq!(
+                with_unpack.last_observation(),
+                &both_obs[..],
+                "unpack planes"
+            );
+            assert_eq!(
+                &both_obs[..(4 + derived) * n],
+                &label_obs[..(4 + derived) * n]
+            );
+            let unpackable = both_obs[(4 + derived) * n..(5 + derived) * n]
+                .iter()
+                .filter(|&&v| v == 1.0)
+                .count();
+            assert_eq!(unpackable, env.unpack_mask().count(), "one corner per item");
+            unpack_lit += unpackable;
             labels.push(l);
             if env.step(a).is_err() || env.is_done() {
                 break;
@@ -809,6 +1051,7 @@ mod tests {
         }
         assert!(labels.len() > 5);
         assert!(lit > 0, "the placement planes were all zero");
+        assert!(unpack_lit > 0, "no state had an item to unpack");
         assert!(labels.iter().any(|l| !l.buffer.is_empty()) || labels.len() > 10);
         let dir = std::env::temp_dir().join(format!("pun-labels-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("tmp dir");
@@ -831,12 +1074,31 @@ mod tests {
             Err(LabelError::Record { .. })
         ));
         let mut bad = bytes.clone();
-        let branch_at = HEADER_LEN + layout.record_len() - 11;
+        let branch_at = HEADER_LEN + layout.record_len_of(1) - 11;
         bad[branch_at] = 9;
         assert!(matches!(
             LabelFile::parse(&bad, &layout, "t"),
             Err(LabelError::Record { index: 0, .. })
         ));
+        // A version-1 file (the same records without the view) still reads, without views.
+        let mut v1 = bytes[..HEADER_LEN].to_vec();
+        v1[8..10].copy_from_slice(&1u16.to_le_bytes());
+        v1[16..20].copy_from_slice(&(layout.record_len_of(1) as u32).to_le_bytes());
+        for r in bytes[HEADER_LEN..].chunks(layout.record_len()) {
+            v1.extend_from_slice(&r[..layout.record_len_of(1)]);
+        }
+        let read_v1 = LabelFile::parse(&v1, &layout, "v1").expect("version 1");
+        assert_eq!(read_v1.len(), labels.len());
+        assert!(read_v1.iter().zip(&labels).all(|(a, b)| a.view.is_none()
+            && Label {
+                view: None,
+                ..b.clone()
+            } == *a));
+        // A floor above the height it lies under is refused.
+        let mut high = bytes.clone();
+        let floor_at = HEADER_LEN + layout.record_len_of(1) + 1;
+        high[floor_at] = c.dims.h + 1;
+        assert!(LabelFile::parse(&high, &layout, "t").is_err());
         let mut old = bytes;
         old[8] = 0;
         assert!(matches!(

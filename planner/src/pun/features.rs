@@ -19,10 +19,230 @@
 //! `L × W` in the cell order `x·W + y`. Every value is a ratio of small integers, so the f32
 //! observation rebuilds them exactly, and the work is a fixed `L·W` loop without allocation.
 
+use crate::bin::Bin;
 use crate::geometry::{BinDims, MAX_CELLS};
+use crate::heightmap::CellMask;
 
 /// Derived planes per orientation.
 pub const PER_ORIENT: usize = 5;
+
+/// Unpack planes that do not depend on the current item's orientation (see [`unpack_planes`]).
+pub const UNPACK_FIXED: usize = 6;
+/// Unpack planes per orientation of the current item.
+pub const UNPACK_PER_ORIENT: usize = 2;
+
+/// Unpack planes of a network whose current item has `n_orient` orientations.
+pub const fn unpack_len(n_orient: usize) -> usize {
+    UNPACK_FIXED + UNPACK_PER_ORIENT * n_orient
+}
+
+/// Which derived planes a network's `derived` count stands for: placement planes for
+/// `orientations` (1 or 2), then the unpack planes where `unpack`. The counts are 0 (none),
+/// 5 / 10 (placement planes) and 13 / 20 (both); any other is not a valid network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DerivedSets {
+    pub orientations: usize,
+    pub unpack: bool,
+}
+
+impl DerivedSets {
+    pub const NONE: DerivedSets = DerivedSets {
+        orientations: 0,
+        unpack: false,
+    };
+
+    /// The sets of a `derived` count, `None` where no combination gives it.
+    pub fn of(derived: usize) -> Option<DerivedSets> {
+        (0..=2usize)
+            .flat_map(|o| [(o, false), (o, true)])
+            .filter(|&(o, u)| !u || o > 0)
+            .map(|(orientations, unpack)| DerivedSets {
+                orientations,
+                unpack,
+            })
+            .find(|s| s.len() == derived)
+    }
+
+    /// The derived count of these sets.
+    pub const fn len(&self) -> usize {
+        PER_ORIENT * self.orientations
+            + if self.unpack {
+                unpack_len(self.orientations)
+            } else {
+                0
+            }
+    }
+
+    pub const fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Placement planes only.
+    pub const fn placement(&self) -> usize {
+        PER_ORIENT * self.orientations
+    }
+}
+
+/// What the unpack planes are computed from, beside the heightmap: for every cell the height it
+/// would have if the unpackable item covering it were taken out (`floor`; the height itself
+/// where no unpackable item covers it), and at the corner of every unpackable item its
+/// footprint (l, w; zeros elsewhere). The heightmap alone does not say where one box ends and
+/// the next begins; this is what the cell's item ledger knows. Fixed-size, no allocation.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UnpackView {
+    pub floor: [u8; MAX_CELLS],
+    pub corner: [[u8; 2]; MAX_CELLS],
+}
+
+impl Default for UnpackView {
+    fn default() -> Self {
+        UnpackView {
+            floor: [0; MAX_CELLS],
+            corner: [[0; 2]; MAX_CELLS],
+        }
+    }
+}
+
+impl UnpackView {
+    /// Fills the view of `bin` for the items whose corners `mask` (the MDP's unpack mask) holds.
+    pub fn fill(&mut self, bin: &Bin, mask: &CellMask) {
+        let d = bin.dims();
+        let n = d.cells();
+        let w = d.w as usize;
+        self.floor[..n].copy_from_slice(bin.heightmap().as_slice());
+        self.corner[..n].fill([0; 2]);
+        for bit in mask.iter().filter(|&b| b < n) {
+            let (x, y) = ((bit / w) as u8, (bit % w) as u8);
+            let Some(i) = bin.item_at_corner(x, y) else {
+                continue;
+            };
+            let p = bin.items()[i].placement;
+            self.corner[bit] = [p.size.l, p.size.w];
+            for cx in p.x..p.x + p.size.l {
+                for cy in p.y..p.y + p.size.w {
+                    let below = bin
+                        .items()
+                        .iter()
+                        .enumerate()
+                        .filter(|&(j, o)| j != i && o.placement.covers_cell(cx, cy))
+                        .map(|(_, o)| o.placement.top())
+                        .max()
+                        .unwrap_or(0);
+                    self.floor[cx as usize * w + cy as usize] = below;
+                }
+            }
+        }
+    }
+}
+
+/// Writes the unpack planes (`unpack_len(n_orient) · L·W` values into `out`): at the corner
+/// cell of every unpackable item of `view` (zero elsewhere),
+///
+/// | plane | value at the item's corner |
+/// |---|---|
+/// | 0 | 1 (an item that can be unpacked) |
+/// | 1, 2, 3 | its l / L, w / W, h / H |
+/// | 4 | z / H, the height it rests at (the highest floor under it) |
+/// | 5 | the space left empty under it, Σ (z − floor) / (l · w · H) |
+/// | 6 + 2o | 1 if the current item (orientation o) fits with its corner there once the item is out |
+/// | 7 + 2o | where it would land then, z′ / H (0 where it does not fit) |
+///
+/// The heights of the other unpackable items' footprints are their tops (only one item is
+/// taken out at a time).
+pub fn unpack_planes(
+    dims: BinDims,
+    heights: &[u8],
+    view: &UnpackView,
+    item: [u8; 3],
+    n_orient: usize,
+    out: &mut [f32],
+) {
+    let n = dims.cells();
+    out.fill(0.0);
+    if heights.len() < n {
+        return;
+    }
+    let (l, w) = (dims.l as usize, dims.w as usize);
+    let (lf, wf, hf) = (dims.l as f32, dims.w as f32, dims.h as f32);
+    for c in 0..n {
+        let [il, iw] = view.corner[c];
+        if il == 0 || iw == 0 {
+            continue;
+        }
+        let (x0, y0) = (c / w, c % w);
+        let (il, iw) = (il as usize, iw as usize);
+        if x0 + il > l || y0 + iw > w {
+            continue;
+        }
+        let mut z = 0u32;
+        let mut floor_sum = 0u32;
+        for x in x0..x0 + il {
+            for y in y0..y0 + iw {
+                let f = view.floor[x * w + y] as u32;
+                z = z.max(f);
+                floor_sum += f;
+            }
+        }
+        let top = heights[c] as u32;
+        let area = (il * iw) as u32;
+        out[c] = 1.0;
+        out[n + c] = il as f32 / lf;
+        out[2 * n + c] = iw as f32 / wf;
+        out[3 * n + c] = top.saturating_sub(z) as f32 / hf;
+        out[4 * n + c] = z as f32 / hf;
+        out[5 * n + c] = (z * area - floor_sum) as f32 / (area as f32 * hf);
+        if item.contains(&0) {
+            continue;
+        }
+        let inside = |x: usize, y: usize| (x0..x0 + il).contains(&x) && (y0..y0 + iw).contains(&y);
+        for o in 0..n_orient {
+            let (cl, cw) = if o == 0 {
+                (item[0] as usize, item[1] as usize)
+            } else {
+                (item[1] as usize, item[0] as usize)
+            };
+            if x0 + cl > l || y0 + cw > w {
+                continue;
+            }
+            let mut land = 0u32;
+            for x in x0..x0 + cl {
+                for y in y0..y0 + cw {
+                    let v = if inside(x, y) {
+                        view.floor[x * w + y]
+                    } else {
+                        heights[x * w + y]
+                    };
+                    land = land.max(v as u32);
+                }
+            }
+            if land + item[2] as u32 <= dims.h as u32 {
+                out[(6 + 2 * o) * n + c] = 1.0;
+                out[(7 + 2 * o) * n + c] = land as f32 / hf;
+            }
+        }
+    }
+}
+
+/// All derived planes of `sets` into `out` (`sets.len() · L·W` values): the placement planes,
+/// then the unpack planes of `view` (zeros where the state has no view).
+pub fn derived_planes(
+    dims: BinDims,
+    heights: &[u8],
+    item: [u8; 3],
+    sets: DerivedSets,
+    view: Option<&UnpackView>,
+    out: &mut [f32],
+) {
+    let n = dims.cells();
+    let (placement, unpack) = out.split_at_mut(sets.placement() * n);
+    placement_planes(dims, heights, item, sets.orientations, placement);
+    if sets.unpack {
+        match view {
+            Some(v) => unpack_planes(dims, heights, v, item, sets.orientations, unpack),
+            None => unpack.fill(0.0),
+        }
+    }
+}
 
 /// Writes the placement planes of `item` (l, w, h) over `heights` (`x·W + y`) into `out`
 /// (`PER_ORIENT · n_orient · L·W` values). A zero item (no current item) gives zeros.
@@ -193,5 +413,79 @@ mod tests {
         assert_eq!((fits_up, fits_sw), (2 * 3, 4));
         // No item: zeros.
         assert!(planes(&hm, [0, 0, 0], 2).iter().all(|&v| v == 0.0));
+    }
+
+    fn put(bin: &mut Bin, seq: u32, size: [u8; 3], x: u8, y: u8) {
+        let item = crate::geometry::Item::new(size[0], size[1], size[2]);
+        let p = bin
+            .placement_at(item, crate::geometry::Orientation::Upright, x, y)
+            .expect("inside");
+        bin.place(item, seq, p).expect("placed");
+    }
+
+    #[test]
+    fn unpack_planes_describe_each_uncovered_item_and_the_spot_it_frees() {
+        // A (2×1×2) at the corner with B (1×1×1) on it: A is covered. C (1×2×3) at (2, 1).
+        let mut bin = Bin::new(D);
+        put(&mut bin, 0, [2, 1, 2], 0, 0);
+        put(&mut bin, 1, [1, 1, 1], 0, 0);
+        put(&mut bin, 2, [1, 2, 3], 2, 1);
+        let mut mask = CellMask::new();
+        mask.set(0); // B's corner
+        mask.set(2 * 3 + 1); // C's corner
+        let mut view = UnpackView::default();
+        view.fill(&bin, &mask);
+        // Only B's and C's footprints drop: to A's top under B, to the floor under C.
+        assert_eq!(&view.floor[..12], &[2, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(view.corner[0], [1, 1]);
+        assert_eq!(view.corner[7], [1, 2]);
+        assert_eq!(view.corner.iter().filter(|c| c[0] > 0).count(), 2);
+        let hm = bin.heightmap().as_slice().to_vec();
+        let n = 12;
+        let planes = |item: [u8; 3]| {
+            let mut out = vec![9.0; unpack_len(1) * n];
+            unpack_planes(D, &hm, &view, item, 1, &mut out);
+            out
+        };
+        let at = |p: &[f32], plane: usize, c: usize| p[plane * n + c];
+        let small = planes([1, 1, 1]);
+        // B: l 1/4, w 1/3, h 1/5, resting at 2/5 on a full floor; the small item lands at 2/5.
+        let b: Vec<f32> = (0..8).map(|k| at(&small, k, 0)).collect();
+        assert_eq!(b, vec![1.0, 0.25, 1.0 / 3.0, 0.2, 0.4, 0.0, 1.0, 0.4]);
+        // C: l 1/4, w 2/3, h 3/5, on the floor; the small item lands on the floor.
+        let cc: Vec<f32> = (0..8).map(|k| at(&small, k, 7)).collect();
+        assert_eq!(cc, vec![1.0, 0.25, 2.0 / 3.0, 0.6, 0.0, 0.0, 1.0, 0.0]);
+        // Nothing anywhere else.
+        let lit = (0..8 * n).filter(|&i| small[i] != 0.0 && i % n != 0 && i % n != 7);
+        assert_eq!(lit.count(), 0);
+        // A 2×2×3 item at B's corner spans A's top (2, outside B) and lands at 2: it fits
+        // (2 + 3 = 5); one 1 taller would not.
+        let big = planes([2, 2, 3]);
+        assert_eq!((at(&big, 6, 0), at(&big, 7, 0)), (1.0, 0.4));
+        let tall = planes([2, 2, 4]);
+        assert_eq!((at(&tall, 6, 0), at(&tall, 7, 0)), (0.0, 0.0));
+        // At C's corner (2, 1) the 2×2 footprint reaches x = 3: inside the bin, on the floor.
+        assert_eq!((at(&tall, 6, 7), at(&tall, 7, 7)), (1.0, 0.0));
+        // No current item: the item's own planes stay, the fit planes are zero.
+        let none = planes([0, 0, 0]);
+        assert_eq!(at(&none, 3, 7), 0.6);
+        assert_eq!(at(&none, 6, 7), 0.0);
+    }
+
+    #[test]
+    fn derived_counts_name_their_sets() {
+        for (d, o, u) in [
+            (0, 0, false),
+            (5, 1, false),
+            (10, 2, false),
+            (13, 1, true),
+            (20, 2, true),
+        ] {
+            let s = DerivedSets::of(d).expect("valid");
+            assert_eq!((s.orientations, s.unpack, s.len()), (o, u, d));
+        }
+        for d in [1, 6, 8, 12, 15, 18, 25] {
+            assert_eq!(DerivedSets::of(d), None, "{d}");
+        }
     }
 }

@@ -248,16 +248,33 @@ impl Net {
     /// paper's four planes in the observation), the convolution's first layer zero rows for
     /// the new input channels. `None` if `self` already has planes.
     pub fn with_placement_planes(&self, derived: usize) -> Option<Net> {
-        if self.cfg.derived != 0 || derived == 0 {
+        if self.cfg.derived != 0 {
+            return None;
+        }
+        self.with_derived(derived)
+    }
+
+    /// The same network with `derived` derived planes in all instead of its own fewer
+    /// ([`super::features::DerivedSets`]: placement planes, then unpack planes); the planes
+    /// it lacked start with zero weights, so it computes what it did. `None` where the new
+    /// sets do not extend the old ones (the new planes must come after the old).
+    pub fn with_derived(&self, derived: usize) -> Option<Net> {
+        use super::features::DerivedSets;
+        let old = DerivedSets::of(self.cfg.derived)?;
+        let new = DerivedSets::of(derived)?;
+        let extends = derived > self.cfg.derived
+            && (old.orientations == 0 || (old.orientations == new.orientations && !old.unpack));
+        if !extends {
             return None;
         }
         let cells = self.cfg.unpack_actions;
+        let added = derived - self.cfg.derived;
         let mut cfg = self.cfg.clone();
-        cfg.obs_len += derived * cells;
+        cfg.obs_len += added * cells;
         cfg.derived = derived;
         let mut params = vec![0.0f32; cfg.n_params()];
-        let inserted_at = CONV_IN * cells;
-        let inserted = derived * cells;
+        let inserted_at = (CONV_IN + self.cfg.derived) * cells;
+        let inserted = added * cells;
         for (k, (old, new)) in self.cfg.layers().iter().zip(cfg.layers()).enumerate() {
             let rows = old.inputs * old.outputs;
             if k == 0 {

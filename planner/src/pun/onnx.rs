@@ -749,9 +749,8 @@ pub fn config_of(bytes: &[u8]) -> Option<NetConfig> {
     let m = ModelProto::decode(bytes).ok()?;
     let v = m.metadata_props.iter().find(|p| p.key == "pun.config")?;
     let cfg: NetConfig = serde_json::from_str(&v.value).ok()?;
-    // Placement planes come in sets of one per orientation, at most two.
-    let sets = cfg.derived / super::features::PER_ORIENT;
-    (cfg.derived.is_multiple_of(super::features::PER_ORIENT) && sets <= 2).then_some(cfg)
+    // Derived planes: placement planes per orientation (at most two), then unpack planes.
+    super::features::DerivedSets::of(cfg.derived).map(|_| cfg)
 }
 
 #[cfg(test)]
