@@ -22,6 +22,7 @@ use controller::interlock::Interlock;
 use controller::io::DecisionKind;
 use controller::logger::Tap;
 use controller::record::LogRecord;
+use controller::runner::CycleTiming;
 use planner::geometry::BinDims;
 use planner::geometry::Item;
 
@@ -57,6 +58,13 @@ struct Status {
     decisions: u64,
     decision_ticks: u64,
     last_cycle: Option<Instant>,
+    /// Items that fell from the gripper (the controller's `Lost` reports).
+    dropped: u64,
+    /// Items cleared to the reject lane when a bin was full (the buffer and the item at the
+    /// pick position then).
+    cleared: u64,
+    /// The control thread's own timing (shared atomics, not records).
+    timing: Arc<CycleTiming>,
 }
 
 /// The record side: what the logger thread calls.
@@ -89,6 +97,10 @@ impl Tracker {
                 }
                 if u64::from(c.bins_done) > s.bins_done {
                     s.bins_done = u64::from(c.bins_done);
+                }
+                // A `Lost` report: the item went to the reject lane.
+                if c.plan_kind == 5 {
+                    s.dropped += 1;
                 }
                 if c.plan_kind != 0 && s.asked.len() < 64 {
                     let (id, tick) = (c.plan_args[0], c.tick);
@@ -123,6 +135,11 @@ impl Tracker {
                         s.packed += 1;
                         s.on_conveyor = None;
                     }
+                    DecisionKind::BinFull => {
+                        let left = s.model.buffer.len() as u64 + u64::from(s.on_conveyor.is_some());
+                        s.cleared += left;
+                        s.on_conveyor = None;
+                    }
                     DecisionKind::Unpack => s.unpacked += 1,
                     _ => {}
                 }
@@ -135,6 +152,9 @@ impl Tracker {
 /// The running status server. Dropping it stops the server thread.
 pub struct StatusServer {
     pub addr: SocketAddr,
+    /// Give it to the control loop's runner (`Runner::time_cycles`) for the cycle overrun
+    /// figures.
+    pub timing: Arc<CycleTiming>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -168,7 +188,11 @@ pub fn start(
         .server_addr()
         .to_ip()
         .ok_or_else(|| anyhow::anyhow!("status page on {addr}: not an IP address"))?;
-    let status = Arc::new(Mutex::new(Status::default()));
+    let timing = Arc::new(CycleTiming::default());
+    let status = Arc::new(Mutex::new(Status {
+        timing: timing.clone(),
+        ..Status::default()
+    }));
     let stop = Arc::new(AtomicBool::new(false));
     let thread = {
         let (status, stop) = (status.clone(), stop.clone());
@@ -185,6 +209,7 @@ pub fn start(
     Ok((
         StatusServer {
             addr: bound,
+            timing,
             stop,
             thread: Some(thread),
         },
@@ -336,6 +361,27 @@ fn metrics(s: &Status, dims: BinDims, period_s: f64) -> String {
     );
     counter("cell_bins_done_total", "Bins finished.", s.bins_done as f64);
     counter(
+        "cell_items_rejected_total",
+        "Items sent to the reject lane: fallen from the gripper, or left over when a bin was full.",
+        (s.dropped + s.cleared) as f64,
+    );
+    counter(
+        "cell_items_dropped_total",
+        "Items that fell from the gripper (to the reject lane).",
+        s.dropped as f64,
+    );
+    let t = &s.timing;
+    counter(
+        "cell_cycle_overruns_total",
+        "Control cycles whose work (inputs in hand to outputs written) took longer than the period.",
+        t.overruns.load(Ordering::Relaxed) as f64,
+    );
+    counter(
+        "cell_cycles_timed_total",
+        "Control cycles timed for the overrun count.",
+        t.cycles.load(Ordering::Relaxed) as f64,
+    );
+    counter(
         "cell_recoveries_total",
         "Safe stops the cell resumed from.",
         s.recoveries as f64,
@@ -374,6 +420,11 @@ fn metrics(s: &Status, dims: BinDims, period_s: f64) -> String {
         m,
         "# HELP cell_camera_frame_age_seconds Age of the last bin frame when it reached the controller.\n# TYPE cell_camera_frame_age_seconds gauge\ncell_camera_frame_age_seconds {}",
         s.camera_age_ticks.map_or(0.0, |t| t as f64 * period_s)
+    );
+    let _ = writeln!(
+        m,
+        "# HELP cell_cycle_work_max_seconds The longest control cycle's work so far.\n# TYPE cell_cycle_work_max_seconds gauge\ncell_cycle_work_max_seconds {}",
+        s.timing.max_ns.load(Ordering::Relaxed) as f64 * 1e-9
     );
     let _ = writeln!(
         m,

@@ -109,6 +109,17 @@ fn the_status_page_and_metrics_agree_with_the_run() {
     );
     assert!(metric(&m, "cell_items_packed_total") >= bin["items"].as_f64().unwrap());
     assert!(metric(&m, "cell_cycles_total") > 1000.0);
+    // Items sent to the reject lane, as the ledger counted them.
+    assert_eq!(
+        metric(&m, "cell_items_rejected_total"),
+        summary["rejected"].as_f64().unwrap()
+    );
+    // Every cycle's work was timed against the period; overruns are some of those.
+    let timed = metric(&m, "cell_cycles_timed_total");
+    assert!(timed >= metric(&m, "cell_cycles_total"), "{timed} timed");
+    assert!(metric(&m, "cell_cycle_overruns_total") <= timed);
+    let worst = metric(&m, "cell_cycle_work_max_seconds");
+    assert!(worst > 0.0 && worst < 60.0, "{worst}");
     assert!(metric(&m, "cell_planner_decision_seconds_count") > 10.0);
     assert!(m.contains("# TYPE cell_planner_decision_seconds histogram"));
     // The page shows the bin and its utilization; the picture is a PNG.

@@ -1,5 +1,9 @@
 //! The control thread's loop: read the hardware, step, write the hardware, log.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
 use crate::hw::Hardware;
 use crate::io::Inputs;
 use crate::logger::LogSender;
@@ -14,6 +18,34 @@ pub struct Runner<H: Hardware> {
     pub planner: PlannerLink,
     pub log: Option<LogSender>,
     pub tick: u64,
+    timing: Option<Arc<CycleTiming>>,
+}
+
+/// How long the control thread works each cycle, for the status page: from the robot's state
+/// in hand to the outputs written and the records sent (the wait for the next RTDE packet is
+/// not counted). Lock-free counters; the loop stays allocation-free. Not in the cycle log, so
+/// the log and its replay stay bit-identical.
+#[derive(Debug, Default)]
+pub struct CycleTiming {
+    /// Cycles whose work took longer than the period.
+    pub overruns: AtomicU64,
+    /// The longest cycle's work, ns.
+    pub max_ns: AtomicU64,
+    /// Cycles timed.
+    pub cycles: AtomicU64,
+    /// The period, ns (0 until a runner is given it).
+    pub period_ns: AtomicU64,
+}
+
+impl CycleTiming {
+    fn record(&self, ns: u64) {
+        self.cycles.fetch_add(1, Ordering::Relaxed);
+        self.max_ns.fetch_max(ns, Ordering::Relaxed);
+        let period = self.period_ns.load(Ordering::Relaxed);
+        if period > 0 && ns > period {
+            self.overruns.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 impl<H: Hardware> Runner<H> {
@@ -24,7 +56,20 @@ impl<H: Hardware> Runner<H> {
             planner,
             log,
             tick: 0,
+            timing: None,
         }
+    }
+
+    /// Times every cycle's work into `timing` against the controller's period.
+    pub fn time_cycles(&mut self, timing: Arc<CycleTiming>) {
+        let ns = (self.ctrl.config().period_s * 1e9).round();
+        let ns = if ns.is_finite() && ns > 0.0 {
+            ns as u64
+        } else {
+            0
+        };
+        timing.period_ns.store(ns, Ordering::Relaxed);
+        self.timing = Some(timing);
     }
 
     /// One tick. Allocates nothing once the hardware and the channels are warm.
@@ -32,6 +77,7 @@ impl<H: Hardware> Runner<H> {
         let tick = self.tick;
         let mut inp = Inputs::idle(tick);
         self.hw.read_state(tick, &mut inp.robot);
+        let started = self.timing.as_ref().map(|_| Instant::now());
         inp.bin = self.hw.poll_bin(tick);
         inp.item = self.hw.poll_item(tick);
         inp.decision = self.planner.poll(tick);
@@ -63,6 +109,9 @@ impl<H: Hardware> Runner<H> {
                 log.send(LogRecord::Decision { tick, d });
             }
             log.send(LogRecord::Cycle(CycleRecord::of(&inp, &out, &self.ctrl)));
+        }
+        if let (Some(t), Some(at)) = (&self.timing, started) {
+            t.record(u64::try_from(at.elapsed().as_nanos()).unwrap_or(u64::MAX));
         }
         self.tick += 1;
     }

@@ -154,6 +154,9 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     };
     let started = std::time::Instant::now();
     let mut session = SimSession::start_tapped(spec, args.record.as_deref(), tap)?;
+    if let Some(s) = &server {
+        session.runner.time_cycles(s.timing.clone());
+    }
     let mut reports: Vec<BinReport> = Vec::new();
     let json = args.json;
     session.run(|r| {

@@ -185,7 +185,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         None,
     )?;
     let log_path = record.map(Path::to_path_buf).or_else(|| cfg.log_path(path));
-    let (_status_server, tap) = match cfg.status.listen {
+    let (status_server, tap) = match cfg.status.listen {
         Some(addr) => {
             let g = c.geometry.bin;
             let dims = planner::geometry::BinDims {
@@ -227,6 +227,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     };
     let ctrl = Controller::new(c.clone());
     let dashboard = SocketAddr::new(host, cfg.robot.dashboard_port);
+    let timing = status_server.as_ref().map(|s| s.timing.clone());
     match manifests {
         Some(m) => {
             let cameras = Cameras::start(&c.geometry, CameraNoise::none())?;
@@ -236,9 +237,12 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
                 c.period_s,
                 dashboard,
                 &cfg.realtime,
+                timing,
             )
         }
-        None => real_cameras::run(&cfg, &cal, connect, ctrl, planner, log, flags, dashboard),
+        None => real_cameras::run(
+            &cfg, &cal, connect, ctrl, planner, log, flags, dashboard, timing,
+        ),
     }
 }
 
@@ -249,7 +253,11 @@ fn drive<H: Hardware>(
     period_s: f64,
     dashboard: SocketAddr,
     realtime: &drivers::realtime::RealtimeConfig,
+    timing: Option<std::sync::Arc<controller::runner::CycleTiming>>,
 ) -> anyhow::Result<()> {
+    if let Some(t) = timing {
+        r.time_cycles(t);
+    }
     // Every other thread (planner, logger, cameras, signals) exists by now and keeps the
     // normal policy: threads inherit the policy of the thread that creates them.
     if !realtime.is_empty() {
@@ -326,6 +334,7 @@ mod real_cameras {
         _log: Option<LogSender>,
         _flags: PanelFlags,
         _dashboard: SocketAddr,
+        _timing: Option<std::sync::Arc<controller::runner::CycleTiming>>,
     ) -> anyhow::Result<()> {
         bail!("built without the cargo feature `realsense`")
     }
@@ -427,6 +436,7 @@ mod real_cameras {
         log: Option<LogSender>,
         flags: PanelFlags,
         dashboard: SocketAddr,
+        timing: Option<Arc<controller::runner::CycleTiming>>,
     ) -> anyhow::Result<()> {
         let tick = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
@@ -518,6 +528,7 @@ mod real_cameras {
             period_s,
             dashboard,
             &cfg.realtime,
+            timing,
         );
         stop.store(true, Ordering::Relaxed);
         for t in threads {
