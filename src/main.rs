@@ -4,9 +4,6 @@
 //! line and dispatches.
 
 mod cmd;
-mod pictures;
-mod plotting;
-mod status;
 
 use clap::{Parser, Subcommand};
 

@@ -112,7 +112,10 @@ fn headless_chromium_renders_the_bin_and_its_utilization() {
     let dom = headless(&chrome, &profile, &["--dump-dom", &url]);
     let dom = String::from_utf8_lossy(&dom.stdout).into_owned();
     assert!(dom.contains("<img id=\"bin\" src=\"/bin.png\""), "{dom}");
-    assert!(dom.contains(&format!("<td>{uti:.3}</td>")), "{uti:.3} in {dom}");
+    assert!(
+        dom.contains(&format!("<td>{uti:.3}</td>")),
+        "{uti:.3} in {dom}"
+    );
     assert!(dom.contains("<td id=\"interlock\">none</td>"), "{dom}");
 
     // The screenshot: the picture was fetched and drawn (coloured boxes), not a broken image.

@@ -24,7 +24,9 @@ pub struct Runner<H: Hardware> {
 /// How long the control thread works each cycle, for the status page: from the robot's state
 /// in hand to the outputs written and the records sent (the wait for the next RTDE packet is
 /// not counted). Lock-free counters; the loop stays allocation-free. Not in the cycle log, so
-/// the log and its replay stay bit-identical.
+/// the log and its replay stay bit-identical. In the simulated cell the planner answers in
+/// lockstep (the control thread waits for its decision, so that runs are reproducible) and the
+/// simulated cameras render inside the polls: there the figures include those waits.
 #[derive(Debug, Default)]
 pub struct CycleTiming {
     /// Cycles whose work took longer than the period.

@@ -229,7 +229,7 @@ fn save_net(path: &Path, net: &Net, adam: &Adam, rounds: usize) -> anyhow::Resul
 }
 
 fn curve_png(history: &[RoundRecord], start: f64, teacher: Option<f64>) -> anyhow::Result<Vec<u8>> {
-    use crate::plotting::{plot_xy, Labels, PALETTE};
+    use cell::plotting::{plot_xy, Labels, PALETTE};
     let mut alone = vec![(0.0, start)];
     alone.extend(history.iter().map(|r| (r.round as f64, r.held_uti)));
     let agree: Vec<(f64, f64)> = history

@@ -327,7 +327,7 @@ fn write_pictures(
     seqs: &[Sequence],
     bins: &[(EpisodeResult, planner::bin::Bin)],
 ) -> anyhow::Result<()> {
-    use crate::pictures::{png, ramp, Box3, Picture};
+    use cell::pictures::{png, ramp, Box3, Picture};
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     for (k, ((r, bin), seq)) in bins.iter().zip(seqs).enumerate() {
         let last = seq.len().saturating_sub(1).max(1) as f64;

@@ -2,12 +2,12 @@
 //! `--learning-curve` the plot of a training run's `curve.csv`.
 //!
 //! The first column is x; every further column is a series, coloured in order by
-//! [`crate::plotting::PALETTE`] (blue, orange, green, red, purple, brown, grey). Empty cells
+//! [`cell::plotting::PALETTE`] (blue, orange, green, red, purple, brown, grey). Empty cells
 //! are gaps. The header names the x axis and the series (the legend); `--title` and `--y-label`
 //! name the rest.
 
-use crate::plotting::{plot_xy, Labels, XySeries, PALETTE};
 use anyhow::{bail, Context};
+use cell::plotting::{plot_xy, Labels, XySeries, PALETTE};
 use clap::Args;
 use std::path::PathBuf;
 

@@ -10,7 +10,7 @@ use controller::io::DecisionKind;
 use controller::replay::{replay, ReplayOutcome};
 use planner::geometry::BinDims;
 
-use crate::pictures::BinModel;
+use cell::pictures::BinModel;
 
 #[derive(Args, Debug)]
 pub struct ReplayArgs {
@@ -138,7 +138,7 @@ fn animate(args: &ReplayArgs, out: &std::path::Path) -> anyhow::Result<()> {
         }
     }
     let delay = (args.frame_ms / 10).clamp(1, u32::from(u16::MAX)) as u16;
-    let bytes = crate::pictures::gif(&frames, delay)?;
+    let bytes = cell::pictures::gif(&frames, delay)?;
     std::fs::write(out, &bytes).with_context(|| format!("writing {}", out.display()))?;
     println!(
         "{}: {} frames ({} safe stops) written to {} ({} bytes)",

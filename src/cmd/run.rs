@@ -144,7 +144,7 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     let (server, tap) = match args.status {
         Some(addr) => {
             let title = format!("{} {}", args.dataset, args.policy);
-            let (server, tap) = crate::status::start(addr, BinDims::STANDARD, period, title)?;
+            let (server, tap) = cell::status::start(addr, BinDims::STANDARD, period, title)?;
             println!("status: http://{}/", server.addr);
             use std::io::Write as _;
             let _ = std::io::stdout().flush();
@@ -280,7 +280,7 @@ fn write_bin_png(
     report: Option<&BinReport>,
     title: &str,
 ) -> anyhow::Result<()> {
-    use crate::pictures::{png, ramp, Box3, Picture};
+    use cell::pictures::{png, ramp, Box3, Picture};
     let last = b.boxes.iter().map(|x| x.arrival).max().unwrap_or(0).max(1);
     let boxes: Vec<Box3> = b
         .boxes

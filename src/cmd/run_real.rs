@@ -194,7 +194,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
                 h: g.h,
             };
             let (server, tap) =
-                crate::status::start(addr, dims, c.period_s, cfg.planner.policy.clone())?;
+                cell::status::start(addr, dims, c.period_s, cfg.planner.policy.clone())?;
             println!("cell: status page on http://{}/", server.addr);
             (Some(server), Some(tap))
         }

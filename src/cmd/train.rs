@@ -261,11 +261,11 @@ pub fn learning_curve_png(csv: &Path) -> anyhow::Result<Vec<u8>> {
         .collect();
     let xmax = pts.iter().map(|p| p.env_steps).max().unwrap_or(1).max(1);
     let ticks: Vec<f64> = (0..=4).map(|k| (xmax * k / 4) as f64).collect();
-    crate::plotting::plot_xy(
+    cell::plotting::plot_xy(
         &[(train, [150, 150, 150]), (eval, [30, 80, 220])],
         &ticks,
         (0.0, 1.0),
-        &crate::plotting::Labels {
+        &cell::plotting::Labels {
             title: "PUN training (A2C): utilization",
             x: "environment steps",
             y: "utilization (volume packed / bin)",
