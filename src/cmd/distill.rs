@@ -367,6 +367,24 @@ fn diagnose(
 ) -> anyhow::Result<()> {
     let net = initial_net(args, kind, layout, env)?;
     pun_eval::search_agent(&args.pun, Some(kind), env, args.seed)?;
+    let labels_path = args.out.join("labels.bin");
+    if labels_path.exists() {
+        let labels = LabelFile::read(&labels_path, layout).map_err(|e| anyhow!("{e}"))?;
+        let labels = usable(&net, &labels);
+        let st = distill::stats(&net, layout, &labels);
+        println!(
+            "on the {} labels of {}: imitation {:.3}, agreement {:.3}; branch {:.3}; \
+             cell where the teacher packed {:.3}, where it unpacked ({:.0} % of the labels) {:.3}",
+            labels.len(),
+            labels_path.display(),
+            st.imitation,
+            st.agreement,
+            st.branch_agreement,
+            st.pack_action_agreement,
+            100.0 * st.unpack_share,
+            st.unpack_action_agreement
+        );
+    }
     println!(
         "{} held-back sequences, Uti / Num / unpacks, teacher's share of the steps",
         held.len()
@@ -619,10 +637,13 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         let fit_s = t1.elapsed().as_secs_f64();
         let alone = evaluate_alone(&net, env, &held);
         println!(
-            "round {round}: fit {fit_s:.0} s, losses {:?}, imitation {:.3}, agreement {:.3}; network alone held-back {:.4} / {:.2} / {:.2}",
+            "round {round}: fit {fit_s:.0} s, losses {:?}, imitation {:.3}, agreement {:.3} (pack cell {:.3}, unpack cell {:.3}, branch {:.3}); network alone held-back {:.4} / {:.2} / {:.2}",
             losses.iter().map(|l| (l.total * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
             st.imitation,
             st.agreement,
+            st.pack_action_agreement,
+            st.unpack_action_agreement,
+            st.branch_agreement,
             alone.uti,
             alone.num,
             alone.unpacks

@@ -722,6 +722,12 @@ pub struct FitStats {
     /// Share of labels where the student's arg-max within the teacher's branch is the
     /// teacher's action.
     pub action_agreement: f32,
+    /// [`Self::action_agreement`] over the labels where the teacher packed, and where it
+    /// unpacked.
+    pub pack_action_agreement: f32,
+    pub unpack_action_agreement: f32,
+    /// Share of the labels where the teacher unpacked.
+    pub unpack_share: f32,
 }
 
 /// The sample of a label: the teacher's action (actor) and the episode's result (the critic of
@@ -861,6 +867,7 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     let mut probs = Vec::new();
     let mut st = FitStats::default();
     let mut both = 0usize;
+    let mut unpacks = 0usize;
     let mut view = None;
     let mut x = vec![0.0f32; ol * 256];
     for chunk in labels.chunks(256) {
@@ -896,8 +903,15 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
                 row[head.unpack_value],
             );
             let pick = masked_argmax(logits, &space, l.branch, mask);
+            if l.branch == Branch::Unpack {
+                unpacks += 1;
+            }
             if pick == Some(a) {
                 st.action_agreement += 1.0;
+                match l.branch {
+                    Branch::Pack => st.pack_action_agreement += 1.0,
+                    Branch::Unpack => st.unpack_action_agreement += 1.0,
+                }
             }
             if branch == Some(l.branch) && pick == Some(a) {
                 st.agreement += 1.0;
@@ -916,6 +930,9 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     st.agreement /= n;
     st.action_agreement /= n;
     st.branch_agreement /= both.max(1) as f32;
+    st.pack_action_agreement /= (labels.len() - unpacks).max(1) as f32;
+    st.unpack_action_agreement /= unpacks.max(1) as f32;
+    st.unpack_share = unpacks as f32 / n;
     st
 }
 
