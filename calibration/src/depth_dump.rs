@@ -83,9 +83,18 @@ impl DepthRecording {
         }
         let n = width as usize * height as usize;
         let mut frames = Vec::new();
-        let mut bytes = vec![0u8; n * 2];
+        let mut bytes = Vec::new();
         for _ in 0..count {
-            r.read_exact(&mut bytes)?;
+            // Read as the bytes come (not a buffer of the header's size up front): a short file
+            // that claims large frames costs no more memory than its own length.
+            bytes.clear();
+            let got = (&mut *r).take(n as u64 * 2).read_to_end(&mut bytes)?;
+            if got != n * 2 {
+                return Err(DumpError::Io(std::io::Error::new(
+                    std::io::ErrorKind::UnexpectedEof,
+                    format!("a frame of {} bytes ends after {got}", n * 2),
+                )));
+            }
             frames.push(
                 bytes
                     .chunks_exact(2)

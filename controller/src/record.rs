@@ -417,8 +417,14 @@ impl<R: Read> LogReader<R> {
         if len > 1 << 24 {
             return Err(LogError::Header("header longer than 16 MiB".into()));
         }
-        let mut h = vec![0u8; len];
-        r.read_exact(&mut h)?;
+        // Read as the bytes come, not a buffer of the claimed length up front.
+        let mut h = Vec::new();
+        let got = (&mut r).take(len as u64).read_to_end(&mut h)?;
+        if got != len {
+            return Err(LogError::Header(format!(
+                "header of {len} bytes ends after {got}"
+            )));
+        }
         let header = String::from_utf8(h).map_err(|e| LogError::Header(e.to_string()))?;
         Ok(LogReader {
             r,

@@ -1,0 +1,14 @@
+//! `cell.toml`: arbitrary text through the parser and every validation the cell runs on load.
+#![no_main]
+
+use controller::cell_config::CellConfig;
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let text = String::from_utf8_lossy(data);
+    if let Ok(cfg) = CellConfig::from_toml_str(&text, "fuzz.toml") {
+        // Whatever loads validates, and its controller settings are usable.
+        assert!(cfg.validate().is_ok());
+        assert!(cfg.controller.validate().is_ok());
+    }
+});
