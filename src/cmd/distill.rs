@@ -102,6 +102,10 @@ pub struct DistillArgs {
     /// items and are left out of the fit.
     #[arg(long)]
     pub unpack_planes: bool,
+    /// With the unpack planes, the swap planes too (`features::unpack_planes_at` level 2:
+    /// where each item taken out could go back once the current item is in its corner).
+    #[arg(long)]
+    pub swap_planes: bool,
     /// Trunk widths of a fresh student (comma-separated, five).
     #[arg(long)]
     pub hidden: Option<String>,
@@ -285,13 +289,17 @@ fn initial_net(
         w: env.dims.w as usize,
     });
     // The placement planes the student sees (0: the paper's observation).
-    if args.unpack_planes && !args.placement_planes {
-        bail!("--unpack-planes needs --placement-planes");
+    if (args.unpack_planes || args.swap_planes) && !args.placement_planes {
+        bail!("--unpack-planes and --swap-planes need --placement-planes");
     }
     let derived = if args.placement_planes {
         planner::pun::features::DerivedSets {
             orientations: layout.orientations,
-            unpack: args.unpack_planes,
+            unpack: if args.swap_planes {
+                2
+            } else {
+                u8::from(args.unpack_planes)
+            },
         }
         .len()
     } else {
@@ -340,7 +348,8 @@ fn initial_net(
 /// The labels a student can learn from: all of them, or for a student with unpack planes
 /// those that carry the items (a version-1 label does not).
 fn usable<'a>(net: &Net, labels: &'a [Label]) -> std::borrow::Cow<'a, [Label]> {
-    let unpack = planner::pun::features::DerivedSets::of(net.cfg.derived).is_some_and(|s| s.unpack);
+    let unpack =
+        planner::pun::features::DerivedSets::of(net.cfg.derived).is_some_and(|s| s.unpack > 0);
     if !unpack || labels.iter().all(|l| l.view.is_some()) {
         return std::borrow::Cow::Borrowed(labels);
     }

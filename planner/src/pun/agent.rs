@@ -250,7 +250,7 @@ impl PunAgent {
             sample: false,
             rng: ChaCha8Rng::seed_from_u64(0),
             name,
-            view: sets.unpack.then(Box::default),
+            view: (sets.unpack > 0).then(Box::default),
         })
     }
 

@@ -173,7 +173,7 @@ impl LabelLayout {
         let start = (4 + derived) * n;
         if derived > 0 {
             let sets = DerivedSets::of(derived).unwrap_or(DerivedSets::NONE);
-            let v = match (&l.view, sets.unpack) {
+            let v = match (&l.view, sets.unpack > 0) {
                 (Some(lv), true) => {
                     let v = view.get_or_insert_with(Box::default);
                     lv.to_view(v);
@@ -1005,7 +1005,7 @@ mod tests {
         // its record's view, and the two agree.
         let both = DerivedSets {
             orientations: layout.orientations,
-            unpack: true,
+            unpack: 2,
         }
         .len();
         let untrained = match PunAgent::untrained(&c, 16, 3).backend() {

@@ -31,31 +31,45 @@ pub const UNPACK_FIXED: usize = 6;
 /// Unpack planes per orientation of the current item.
 pub const UNPACK_PER_ORIENT: usize = 2;
 
-/// Unpack planes of a network whose current item has `n_orient` orientations.
+/// Swap planes per orientation of the current item (unpack level 2, see [`unpack_planes_at`]).
+pub const SWAP_PER_ORIENT: usize = 3;
+
+/// Unpack planes of a network whose current item has `n_orient` orientations, at unpack level
+/// `level` (0: none, 1: the item and the spot it frees, 2: and where it could go back).
+pub const fn unpack_len_at(n_orient: usize, level: u8) -> usize {
+    match level {
+        0 => 0,
+        1 => UNPACK_FIXED + UNPACK_PER_ORIENT * n_orient,
+        _ => UNPACK_FIXED + (UNPACK_PER_ORIENT + SWAP_PER_ORIENT) * n_orient,
+    }
+}
+
+/// [`unpack_len_at`] level 1.
 pub const fn unpack_len(n_orient: usize) -> usize {
-    UNPACK_FIXED + UNPACK_PER_ORIENT * n_orient
+    unpack_len_at(n_orient, 1)
 }
 
 /// Which derived planes a network's `derived` count stands for: placement planes for
-/// `orientations` (1 or 2), then the unpack planes where `unpack`. The counts are 0 (none),
-/// 5 / 10 (placement planes) and 13 / 20 (both); any other is not a valid network.
+/// `orientations` (1 or 2), then the unpack planes of level `unpack` (0: none). The counts
+/// are 0 (none), 5 / 10 (placement planes), 13 / 20 (and unpack planes) and 16 / 26 (and swap
+/// planes); any other is not a valid network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DerivedSets {
     pub orientations: usize,
-    pub unpack: bool,
+    pub unpack: u8,
 }
 
 impl DerivedSets {
     pub const NONE: DerivedSets = DerivedSets {
         orientations: 0,
-        unpack: false,
+        unpack: 0,
     };
 
     /// The sets of a `derived` count, `None` where no combination gives it.
     pub fn of(derived: usize) -> Option<DerivedSets> {
         (0..=2usize)
-            .flat_map(|o| [(o, false), (o, true)])
-            .filter(|&(o, u)| !u || o > 0)
+            .flat_map(|o| [(o, 0u8), (o, 1), (o, 2)])
+            .filter(|&(o, u)| u == 0 || o > 0)
             .map(|(orientations, unpack)| DerivedSets {
                 orientations,
                 unpack,
@@ -65,12 +79,7 @@ impl DerivedSets {
 
     /// The derived count of these sets.
     pub const fn len(&self) -> usize {
-        PER_ORIENT * self.orientations
-            + if self.unpack {
-                unpack_len(self.orientations)
-            } else {
-                0
-            }
+        PER_ORIENT * self.orientations + unpack_len_at(self.orientations, self.unpack)
     }
 
     pub const fn is_empty(&self) -> bool {
@@ -157,6 +166,27 @@ pub fn unpack_planes(
     n_orient: usize,
     out: &mut [f32],
 ) {
+    unpack_planes_at(dims, heights, view, item, n_orient, 1, out);
+}
+
+/// [`unpack_planes`] at unpack level `level` (1 or 2). Level 2 (a swap: the item out, the
+/// current item into its corner, the item back on the bin) adds, after those, per orientation
+/// o of the current item where it fits there:
+///
+/// | plane | value at the item's corner |
+/// |---|---|
+/// | 6 + 2·n_orient + 3o | 1 if the item taken out fits back anywhere (upright, or either way with two orientations) |
+/// | 7 + 2·n_orient + 3o | the lowest it could rest then, z″ / H |
+/// | 8 + 2·n_orient + 3o | the least space it would leave empty under itself, as the gap plane |
+pub fn unpack_planes_at(
+    dims: BinDims,
+    heights: &[u8],
+    view: &UnpackView,
+    item: [u8; 3],
+    n_orient: usize,
+    level: u8,
+    out: &mut [f32],
+) {
     let n = dims.cells();
     out.fill(0.0);
     if heights.len() < n {
@@ -184,6 +214,7 @@ pub fn unpack_planes(
             }
         }
         let top = heights[c] as u32;
+        let top_of_item = top.max(z);
         let area = (il * iw) as u32;
         out[c] = 1.0;
         out[n + c] = il as f32 / lf;
@@ -218,9 +249,75 @@ pub fn unpack_planes(
             if land + item[2] as u32 <= dims.h as u32 {
                 out[(6 + 2 * o) * n + c] = 1.0;
                 out[(7 + 2 * o) * n + c] = land as f32 / hf;
+                if level >= 2 {
+                    // The bin after the swap's first two moves: the item out, the current
+                    // item in its corner.
+                    let mut after = [0u8; MAX_CELLS];
+                    after[..n].copy_from_slice(&heights[..n]);
+                    for x in x0..x0 + il {
+                        for y in y0..y0 + iw {
+                            after[x * w + y] = view.floor[x * w + y];
+                        }
+                    }
+                    let top = (land + item[2] as u32) as u8;
+                    for x in x0..x0 + cl {
+                        for y in y0..y0 + cw {
+                            after[x * w + y] = top;
+                        }
+                    }
+                    let uh = (top_of_item - z) as u8;
+                    let sizes = [(il, iw), (iw, il)];
+                    let mut best: Option<(u32, f32)> = None;
+                    for &(ul, uw) in &sizes[..n_orient.clamp(1, 2)] {
+                        if let Some(b) = lowest_fit(dims, &after[..n], (ul, uw, uh)) {
+                            best = Some(best.map_or(b, |a| (a.0.min(b.0), a.1.min(b.1))));
+                        }
+                    }
+                    if let Some((z2, gap)) = best {
+                        let base =
+                            UNPACK_FIXED + UNPACK_PER_ORIENT * n_orient + SWAP_PER_ORIENT * o;
+                        out[base * n + c] = 1.0;
+                        out[(base + 1) * n + c] = z2 as f32 / hf;
+                        out[(base + 2) * n + c] = gap;
+                    }
+                }
             }
         }
     }
+}
+
+/// Over every spot where an item of (l, w, h) fits on `heights` (inside the bin, its top within
+/// H): the lowest it rests, and the least empty space it leaves under itself (the gap plane's
+/// ratio); `None` where it fits nowhere.
+fn lowest_fit(
+    dims: BinDims,
+    heights: &[u8],
+    (il, iw, ih): (usize, usize, u8),
+) -> Option<(u32, f32)> {
+    let (l, w, h) = (dims.l as usize, dims.w as usize, dims.h as u32);
+    if il == 0 || iw == 0 || il > l || iw > w {
+        return None;
+    }
+    let area = (il * iw) as f32;
+    let mut best: Option<(u32, f32)> = None;
+    for x in 0..=l - il {
+        for y in 0..=w - iw {
+            let mut z = 0u32;
+            let mut sum = 0u32;
+            for dx in 0..il {
+                for &v in &heights[(x + dx) * w + y..(x + dx) * w + y + iw] {
+                    z = z.max(v as u32);
+                    sum += v as u32;
+                }
+            }
+            if z + ih as u32 > h {
+                continue;
+            }
+            let gap = (z * (il * iw) as u32 - sum) as f32 / (area * h as f32);
+            best = Some(best.map_or((z, gap), |(bz, bg)| (bz.min(z), bg.min(gap))));
+        }
+    }
+    best
 }
 
 /// All derived planes of `sets` into `out` (`sets.len() · L·W` values): the placement planes,
@@ -236,9 +333,17 @@ pub fn derived_planes(
     let n = dims.cells();
     let (placement, unpack) = out.split_at_mut(sets.placement() * n);
     placement_planes(dims, heights, item, sets.orientations, placement);
-    if sets.unpack {
+    if sets.unpack > 0 {
         match view {
-            Some(v) => unpack_planes(dims, heights, v, item, sets.orientations, unpack),
+            Some(v) => unpack_planes_at(
+                dims,
+                heights,
+                v,
+                item,
+                sets.orientations,
+                sets.unpack,
+                unpack,
+            ),
             None => unpack.fill(0.0),
         }
     }
@@ -475,11 +580,13 @@ mod tests {
     #[test]
     fn derived_counts_name_their_sets() {
         for (d, o, u) in [
-            (0, 0, false),
-            (5, 1, false),
-            (10, 2, false),
-            (13, 1, true),
-            (20, 2, true),
+            (0, 0, 0),
+            (5, 1, 0),
+            (10, 2, 0),
+            (13, 1, 1),
+            (20, 2, 1),
+            (16, 1, 2),
+            (26, 2, 2),
         ] {
             let s = DerivedSets::of(d).expect("valid");
             assert_eq!((s.orientations, s.unpack, s.len()), (o, u, d));
@@ -487,5 +594,86 @@ mod tests {
         for d in [1, 6, 8, 12, 15, 18, 25] {
             assert_eq!(DerivedSets::of(d), None, "{d}");
         }
+    }
+
+    /// The swap planes against the bin's own moves: take the item out (`Bin::remove_at`), put
+    /// the current item in its corner (`Bin::placement_at`), and try the item back at every
+    /// cell, over the states of a few heuristic episodes.
+    #[test]
+    fn swap_planes_agree_with_the_bins_own_moves() {
+        use crate::dataset::{self, DatasetKind};
+        use crate::geometry::Orientation;
+        use crate::mdp::{Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+        let cfg = EnvConfig {
+            buffer: 4,
+            unpack_when_stuck: true,
+            swap_unpacks: 2,
+            ..EnvConfig::default()
+        };
+        let d = cfg.dims;
+        let n = d.cells();
+        let w = d.w as usize;
+        let hf = d.h as f32;
+        let mut checked = 0;
+        let mut refits = 0;
+        for (k, seq) in dataset::generate_many(DatasetKind::Data1, d, 90, 4)
+            .into_iter()
+            .enumerate()
+        {
+            let mut env = PackUnpackEnv::new(cfg);
+            env.reset(seq);
+            let mut agent = HeuristicAgent::new(
+                crate::heuristics::by_name("floor", 0, 1).expect("floor"),
+                UnpackRule::Greedy,
+                k as u64,
+            );
+            let mut view = UnpackView::default();
+            let mut out = vec![0.0; unpack_len_at(1, 2) * n];
+            while let Some(a) = agent.act(&env) {
+                let bin = env.bin();
+                // Every uncovered item, not only the ones the MDP offers now.
+                let mut mask = CellMask::new();
+                for (i, it) in bin.items().iter().enumerate() {
+                    if bin.is_uncovered(i) {
+                        mask.set(it.placement.x as usize * w + it.placement.y as usize);
+                    }
+                }
+                let cur = env.current().map(|c| c.item);
+                let item = cur.map_or([0; 3], |i| [i.l, i.w, i.h]);
+                view.fill(bin, &mask);
+                unpack_planes_at(d, bin.heightmap().as_slice(), &view, item, 1, 2, &mut out);
+                for c in mask.iter() {
+                    let (x, y) = ((c / w) as u8, (c % w) as u8);
+                    let mut b = bin.clone();
+                    let taken = b.remove_at(x, y).expect("uncovered");
+                    assert_eq!(out[c], 1.0);
+                    assert_eq!(out[4 * n + c], taken.placement.z as f32 / hf, "rests at z");
+                    let Some(cur) = cur else { continue };
+                    let fits = b.placement_at(cur, Orientation::Upright, x, y);
+                    assert_eq!(out[6 * n + c] == 1.0, fits.is_some(), "current fits");
+                    let Some(p) = fits else { continue };
+                    assert_eq!(out[7 * n + c], p.z as f32 / hf);
+                    b.place(cur, 999, p).expect("placed");
+                    let size = taken.placement.size;
+                    let back: Vec<_> = (0..d.l)
+                        .flat_map(|bx| (0..d.w).map(move |by| (bx, by)))
+                        .filter_map(|(bx, by)| b.placement_at(size, Orientation::Upright, bx, by))
+                        .collect();
+                    assert_eq!(out[8 * n + c] == 1.0, !back.is_empty(), "goes back");
+                    checked += 1;
+                    if let Some(z) = back.iter().map(|p| p.z).min() {
+                        assert_eq!(out[9 * n + c], z as f32 / hf, "lowest back");
+                        refits += 1;
+                    }
+                }
+                if env.step(a).is_err() || env.is_done() {
+                    break;
+                }
+            }
+        }
+        assert!(
+            checked > 50 && refits > 20,
+            "{checked} swaps checked, {refits} go back"
+        );
     }
 }

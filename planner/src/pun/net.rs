@@ -263,7 +263,8 @@ impl Net {
         let old = DerivedSets::of(self.cfg.derived)?;
         let new = DerivedSets::of(derived)?;
         let extends = derived > self.cfg.derived
-            && (old.orientations == 0 || (old.orientations == new.orientations && !old.unpack));
+            && (old.orientations == 0
+                || (old.orientations == new.orientations && old.unpack <= new.unpack));
         if !extends {
             return None;
         }
