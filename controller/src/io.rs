@@ -56,13 +56,6 @@ pub struct RobotInputs {
     pub link: LinkEvent,
 }
 
-pub const ROBOT_MODE_RUNNING: i32 = 7;
-pub const SAFETY_NORMAL: i32 = 1;
-pub const SAFETY_PROTECTIVE: i32 = 3;
-pub const SAFETY_SYSTEM_ESTOP: i32 = 6;
-pub const SAFETY_ROBOT_ESTOP: i32 = 7;
-pub const RUNTIME_PLAYING: u32 = 2;
-
 /// The conveyor camera's measurement of the item at the pick position (grid units, rounded up).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ItemObs {

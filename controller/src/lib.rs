@@ -22,6 +22,7 @@ pub mod record;
 pub mod replay;
 pub mod runner;
 pub mod step;
+pub mod ur;
 
 pub use config::{CellGeometry, ConfigError, ControllerConfig, Zone};
 pub use interlock::Interlock;

@@ -8,6 +8,7 @@ use crate::config::ControllerConfig;
 use crate::interlock::Interlock;
 use crate::io::*;
 use crate::ledger::{ItemLocation, Ledger};
+use crate::ur::{robot_mode, runtime_state, safety_mode};
 use planner::geometry::MAX_CELLS;
 
 /// What the sequencer is doing.
@@ -348,15 +349,17 @@ impl Controller {
             return None;
         }
         match r.safety_mode {
-            SAFETY_NORMAL => {}
-            SAFETY_PROTECTIVE => return Some(Interlock::ProtectiveStop),
-            SAFETY_SYSTEM_ESTOP | SAFETY_ROBOT_ESTOP => return Some(Interlock::EmergencyStop),
+            safety_mode::NORMAL => {}
+            safety_mode::PROTECTIVE_STOP => return Some(Interlock::ProtectiveStop),
+            safety_mode::SYSTEM_EMERGENCY_STOP | safety_mode::ROBOT_EMERGENCY_STOP => {
+                return Some(Interlock::EmergencyStop)
+            }
             _ => return Some(Interlock::SafetyStop),
         }
-        if r.robot_mode != ROBOT_MODE_RUNNING {
+        if r.robot_mode != robot_mode::RUNNING {
             return Some(Interlock::RobotNotRunning);
         }
-        if r.runtime_state != RUNTIME_PLAYING {
+        if r.runtime_state != runtime_state::PLAYING {
             return Some(Interlock::ProgramNotPlaying);
         }
         if self.gripped && !r.vacuum {
@@ -510,9 +513,9 @@ impl Controller {
 fn robot_ok(r: &RobotInputs) -> bool {
     r.link_up
         && r.fresh
-        && r.robot_mode == ROBOT_MODE_RUNNING
-        && r.safety_mode == SAFETY_NORMAL
-        && r.runtime_state == RUNTIME_PLAYING
+        && r.robot_mode == robot_mode::RUNNING
+        && r.safety_mode == safety_mode::NORMAL
+        && r.runtime_state == runtime_state::PLAYING
 }
 
 impl Controller {

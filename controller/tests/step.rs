@@ -4,6 +4,7 @@
 
 use controller::config::ControllerConfig;
 use controller::io::*;
+use controller::ur::{robot_mode, runtime_state, safety_mode};
 use controller::{Controller, Interlock, ItemLocation, Phase};
 use planner::geometry::{BinDims, Item, MAX_CELLS};
 
@@ -21,10 +22,10 @@ fn ok_robot() -> RobotInputs {
         fresh: true,
         timestamp: 0.0,
         tcp_pose: [0.4, 0.0, 0.4, std::f64::consts::PI, 0.0, 0.0],
-        robot_mode: ROBOT_MODE_RUNNING,
-        safety_mode: SAFETY_NORMAL,
+        robot_mode: robot_mode::RUNNING,
+        safety_mode: safety_mode::NORMAL,
         safety_status_bits: 0,
-        runtime_state: RUNTIME_PLAYING,
+        runtime_state: runtime_state::PLAYING,
         vacuum: false,
         photo_eye: false,
         link: LinkEvent::Idle,
@@ -279,28 +280,28 @@ fn trip_and_recover(
 #[test]
 fn every_robot_interlock_trips_with_its_reason_and_recovers() {
     trip_and_recover(
-        |r| r.safety_mode = SAFETY_PROTECTIVE,
-        |r| r.safety_mode = SAFETY_NORMAL,
+        |r| r.safety_mode = safety_mode::PROTECTIVE_STOP,
+        |r| r.safety_mode = safety_mode::NORMAL,
         Interlock::ProtectiveStop,
     );
     trip_and_recover(
-        |r| r.safety_mode = SAFETY_ROBOT_ESTOP,
-        |r| r.safety_mode = SAFETY_NORMAL,
+        |r| r.safety_mode = safety_mode::ROBOT_EMERGENCY_STOP,
+        |r| r.safety_mode = safety_mode::NORMAL,
         Interlock::EmergencyStop,
     );
     trip_and_recover(
         |r| r.safety_mode = 5,
-        |r| r.safety_mode = SAFETY_NORMAL,
+        |r| r.safety_mode = safety_mode::NORMAL,
         Interlock::SafetyStop,
     );
     trip_and_recover(
         |r| r.robot_mode = 5,
-        |r| r.robot_mode = ROBOT_MODE_RUNNING,
+        |r| r.robot_mode = robot_mode::RUNNING,
         Interlock::RobotNotRunning,
     );
     trip_and_recover(
         |r| r.runtime_state = 4,
-        |r| r.runtime_state = RUNTIME_PLAYING,
+        |r| r.runtime_state = runtime_state::PLAYING,
         Interlock::ProgramNotPlaying,
     );
     trip_and_recover(

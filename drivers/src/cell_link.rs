@@ -11,8 +11,9 @@ use crate::rtde::{
     ClientConfig, InputRecipe, InputValues, RobotState, RtdeClient, RtdeError, HOST_INPUT_RECIPE,
     ROBOT_STATE_RECIPE,
 };
-use crate::urscript::host::{ROBOT_MODE_RUNNING, RUNTIME_PLAYING, STOP_BITS};
+use crate::urscript::host::STOP_BITS;
 use crate::urscript::{send_program, HostEvent, HostProtocol, ProgramParams, Request};
+use controller::ur::{robot_mode, runtime_state};
 
 /// `runtime_state` of a program that is not running (neither playing nor paused).
 const RUNTIME_STOPPED: u32 = 1;
@@ -185,7 +186,7 @@ impl UrLink {
     /// runtime error) is sent again once the robot is ready, unless the cell asked it to quit.
     fn note_program_stopped(&mut self) {
         match self.state.runtime_state {
-            RUNTIME_PLAYING => self.was_playing = true,
+            runtime_state::PLAYING => self.was_playing = true,
             RUNTIME_STOPPED if self.was_playing => {
                 self.was_playing = false;
                 if self.program.is_some() && !self.quitting && !self.resend {
@@ -199,11 +200,11 @@ impl UrLink {
 
     fn resend_if_stopped(&mut self) {
         let s = &self.state;
-        if s.runtime_state == RUNTIME_PLAYING {
+        if s.runtime_state == runtime_state::PLAYING {
             self.resend = false;
             return;
         }
-        let ready = s.robot_mode == ROBOT_MODE_RUNNING && s.safety_status_bits & STOP_BITS == 0;
+        let ready = s.robot_mode == robot_mode::RUNNING && s.safety_status_bits & STOP_BITS == 0;
         let Some((addr, params)) = self.program.as_ref() else {
             self.resend = false;
             return;

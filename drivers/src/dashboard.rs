@@ -3,6 +3,7 @@
 //! Replies are parsed into enums; a reply the client does not recognise is an error that
 //! quotes it.
 
+use controller::ur::{robot_mode as rm, safety_mode as sm};
 use std::io::{BufRead, BufReader, ErrorKind, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
@@ -63,15 +64,19 @@ pub enum RobotMode {
 
 impl RobotMode {
     const NAMES: [(&'static str, RobotMode, i32); 9] = [
-        ("NO_CONTROLLER", RobotMode::NoController, -1),
-        ("DISCONNECTED", RobotMode::Disconnected, 0),
-        ("CONFIRM_SAFETY", RobotMode::ConfirmSafety, 1),
-        ("BOOTING", RobotMode::Booting, 2),
-        ("POWER_OFF", RobotMode::PowerOff, 3),
-        ("POWER_ON", RobotMode::PowerOn, 4),
-        ("IDLE", RobotMode::Idle, 5),
-        ("BACKDRIVE", RobotMode::Backdrive, 6),
-        ("RUNNING", RobotMode::Running, 7),
+        ("NO_CONTROLLER", RobotMode::NoController, rm::NO_CONTROLLER),
+        ("DISCONNECTED", RobotMode::Disconnected, rm::DISCONNECTED),
+        (
+            "CONFIRM_SAFETY",
+            RobotMode::ConfirmSafety,
+            rm::CONFIRM_SAFETY,
+        ),
+        ("BOOTING", RobotMode::Booting, rm::BOOTING),
+        ("POWER_OFF", RobotMode::PowerOff, rm::POWER_OFF),
+        ("POWER_ON", RobotMode::PowerOn, rm::POWER_ON),
+        ("IDLE", RobotMode::Idle, rm::IDLE),
+        ("BACKDRIVE", RobotMode::Backdrive, rm::BACKDRIVE),
+        ("RUNNING", RobotMode::Running, rm::RUNNING),
     ];
     pub fn from_name(s: &str) -> Option<Self> {
         Self::NAMES
@@ -106,28 +111,40 @@ pub enum SafetyStatus {
 
 impl SafetyStatus {
     const NAMES: [(&'static str, SafetyStatus, i32); 11] = [
-        ("NORMAL", SafetyStatus::Normal, 1),
-        ("REDUCED", SafetyStatus::Reduced, 2),
-        ("PROTECTIVE_STOP", SafetyStatus::ProtectiveStop, 3),
-        ("RECOVERY", SafetyStatus::Recovery, 4),
-        ("SAFEGUARD_STOP", SafetyStatus::SafeguardStop, 5),
+        ("NORMAL", SafetyStatus::Normal, sm::NORMAL),
+        ("REDUCED", SafetyStatus::Reduced, sm::REDUCED),
+        (
+            "PROTECTIVE_STOP",
+            SafetyStatus::ProtectiveStop,
+            sm::PROTECTIVE_STOP,
+        ),
+        ("RECOVERY", SafetyStatus::Recovery, sm::RECOVERY),
+        (
+            "SAFEGUARD_STOP",
+            SafetyStatus::SafeguardStop,
+            sm::SAFEGUARD_STOP,
+        ),
         (
             "SYSTEM_EMERGENCY_STOP",
             SafetyStatus::SystemEmergencyStop,
-            6,
+            sm::SYSTEM_EMERGENCY_STOP,
         ),
-        ("ROBOT_EMERGENCY_STOP", SafetyStatus::RobotEmergencyStop, 7),
-        ("VIOLATION", SafetyStatus::Violation, 8),
-        ("FAULT", SafetyStatus::Fault, 9),
+        (
+            "ROBOT_EMERGENCY_STOP",
+            SafetyStatus::RobotEmergencyStop,
+            sm::ROBOT_EMERGENCY_STOP,
+        ),
+        ("VIOLATION", SafetyStatus::Violation, sm::VIOLATION),
+        ("FAULT", SafetyStatus::Fault, sm::FAULT),
         (
             "AUTOMATIC_MODE_SAFEGUARD_STOP",
             SafetyStatus::AutomaticModeSafeguardStop,
-            10,
+            sm::AUTOMATIC_MODE_SAFEGUARD_STOP,
         ),
         (
             "SYSTEM_THREE_POSITION_ENABLING_STOP",
             SafetyStatus::SystemThreePositionEnablingStop,
-            11,
+            sm::SYSTEM_THREE_POSITION_ENABLING_STOP,
         ),
     ];
     pub fn from_name(s: &str) -> Option<Self> {

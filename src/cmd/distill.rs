@@ -483,13 +483,14 @@ fn fit_only(
         let st = distill::stats(&net, layout, &labels);
         let alone = evaluate_alone(&net, *env, held);
         println!(
-            "fit-only: {done} passes ({:.0} s): loss {:.3}, imitation {:.3}, agreement {:.3} (branch {:.3}, action {:.3}); network alone {:.4} / {:.2} / {:.2}",
+            "fit-only: {done} passes ({:.0} s): loss {:.3}, imitation {:.3}, agreement {:.3} (branch {:.3}, pack cell {:.3}, unpack cell {:.3}); network alone {:.4} / {:.2} / {:.2}",
             t.elapsed().as_secs_f64(),
             losses.last().map_or(0.0, |l| l.total),
             st.imitation,
             st.agreement,
             st.branch_agreement,
-            st.action_agreement,
+            st.pack_action_agreement,
+            st.unpack_action_agreement,
             alone.uti,
             alone.num,
             alone.unpacks

@@ -11,6 +11,8 @@
 //! A Stop does not wait for ready: the program takes it while a move is running (busy), kills
 //! the move and decelerates. [`HostProtocol::interrupt`] replaces a command in progress by one.
 
+use controller::ur::{robot_mode, runtime_state, safety_status_bit as bit};
+
 use crate::rtde::{InputValues, RobotState};
 
 use super::program::DEFAULT_STOP_DECEL;
@@ -18,11 +20,15 @@ use super::protocol::{self as p, Command, ScriptState};
 
 /// Safety status bits that mean the robot is stopped by safety (protective, safeguard,
 /// emergency, violation, fault, stopped due to safety).
-pub(crate) const STOP_BITS: u32 =
-    (1 << 2) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 10);
-const PROTECTIVE_BIT: u32 = 1 << 2;
-pub(crate) const ROBOT_MODE_RUNNING: i32 = 7;
-pub(crate) const RUNTIME_PLAYING: u32 = 2;
+pub(crate) const STOP_BITS: u32 = bit::PROTECTIVE_STOPPED
+    | bit::SAFEGUARD_STOPPED
+    | bit::SYSTEM_EMERGENCY_STOPPED
+    | bit::ROBOT_EMERGENCY_STOPPED
+    | bit::EMERGENCY_STOPPED
+    | bit::VIOLATION
+    | bit::FAULT
+    | bit::STOPPED_DUE_TO_SAFETY;
+const PROTECTIVE_BIT: u32 = bit::PROTECTIVE_STOPPED;
 
 /// A command for the program.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -206,9 +212,9 @@ impl HostProtocol {
             Some(AbortReason::ProtectiveStop)
         } else if s.safety_status_bits & STOP_BITS != 0 {
             Some(AbortReason::SafetyStop(s.safety_status_bits))
-        } else if s.robot_mode != ROBOT_MODE_RUNNING {
+        } else if s.robot_mode != robot_mode::RUNNING {
             Some(AbortReason::RobotNotRunning(s.robot_mode))
-        } else if s.runtime_state != RUNTIME_PLAYING {
+        } else if s.runtime_state != runtime_state::PLAYING {
             Some(AbortReason::RuntimeNotPlaying(s.runtime_state))
         } else {
             None
@@ -326,8 +332,8 @@ mod tests {
 
     fn running(script: ScriptState, ack: i32) -> RobotState {
         let mut s = RobotState {
-            robot_mode: ROBOT_MODE_RUNNING,
-            runtime_state: RUNTIME_PLAYING,
+            robot_mode: robot_mode::RUNNING,
+            runtime_state: runtime_state::PLAYING,
             safety_mode: 1,
             safety_status_bits: 1,
             ..Default::default()
@@ -471,8 +477,14 @@ mod tests {
                 |s| s.safety_status_bits = 1 << 7,
                 AbortReason::SafetyStop(1 << 7),
             ),
-            (|s| s.runtime_state = 4, AbortReason::RuntimeNotPlaying(4)),
-            (|s| s.robot_mode = 5, AbortReason::RobotNotRunning(5)),
+            (
+                |s| s.runtime_state = runtime_state::PAUSED,
+                AbortReason::RuntimeNotPlaying(runtime_state::PAUSED),
+            ),
+            (
+                |s| s.robot_mode = robot_mode::IDLE,
+                AbortReason::RobotNotRunning(robot_mode::IDLE),
+            ),
         ];
         for (spoil, reason) in cases {
             let mut h = HostProtocol::new(0, 0);

@@ -18,6 +18,7 @@ pub use world::{BinBox, FinishedBin, World};
 use controller::config::CellGeometry;
 use controller::hw::{BinCamera, CellPanel, Conveyor, ConveyorCamera, RobotLink, Suction};
 use controller::io::{BinObs, CellSignals, ItemObs, Outputs, RobotInputs};
+use controller::ur::{robot_mode, runtime_state, safety_mode};
 use drivers::cell_link::UrLink;
 use drivers::rtde::ClientConfig;
 use perception::{BinJob, Cameras, ItemJob, CAMERA_LATENCY_TICKS, MAX_BOXES};
@@ -226,7 +227,9 @@ impl SimCell {
     /// then press resume.
     fn operate(&mut self, tick: u64) -> bool {
         let s = self.link.state();
-        let stopped = s.safety_mode != 1 || s.robot_mode != 7 || s.runtime_state != 2;
+        let stopped = s.safety_mode != safety_mode::NORMAL
+            || s.robot_mode != robot_mode::RUNNING
+            || s.runtime_state != runtime_state::PLAYING;
         if self.recovering.is_none() && log::log_enabled!(log::Level::Debug) {
             log::debug!(
                 "operator: recovering at tick {tick}, q = {:?}",
@@ -247,18 +250,20 @@ impl SimCell {
         if stopped {
             let (safety, mode, runtime) = (s.safety_mode, s.robot_mode, s.runtime_state);
             self.sim.with_robot(|r| {
-                if safety == 7 || safety == 6 {
+                if safety == safety_mode::ROBOT_EMERGENCY_STOP
+                    || safety == safety_mode::SYSTEM_EMERGENCY_STOP
+                {
                     r.release_emergency_stop();
-                } else if safety == 3 {
+                } else if safety == safety_mode::PROTECTIVE_STOP {
                     r.unlock_protective_stop();
-                } else if mode != 7 {
-                    r.robot_mode = 7;
-                } else if runtime == 4 {
+                } else if mode != robot_mode::RUNNING {
+                    r.robot_mode = robot_mode::RUNNING;
+                } else if runtime == runtime_state::PAUSED {
                     // Play would resume the move the controller abandoned at the stop (UR
                     // keeps it pending); the cell stops the program and sends it again.
                     r.stop_program();
                     let _ = r.start_program("cell", 5.0);
-                } else if runtime != 2 {
+                } else if runtime != runtime_state::PLAYING {
                     let _ = r.start_program("cell", 5.0);
                 }
             });
@@ -476,7 +481,9 @@ impl CellPanel for SimCell {
             self.exchange_ticks = 0;
         }
         let st = self.link.state();
-        let robot_bad = st.safety_mode != 1 || st.robot_mode != 7 || st.runtime_state != 2;
+        let robot_bad = st.safety_mode != safety_mode::NORMAL
+            || st.robot_mode != robot_mode::RUNNING
+            || st.runtime_state != runtime_state::PLAYING;
         let want = self.resume_pulse || self.recovering.is_some() || robot_bad;
         if want && (self.cfg.auto_recover || self.resume_pulse) && self.operate(tick) {
             s.resume = true;

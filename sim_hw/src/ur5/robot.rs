@@ -10,27 +10,8 @@ use super::kinematics::{forward, from_pose_vector, inverse_nearest};
 use super::motion::{tcp_pose, Motion, MotionFault, Path};
 use super::urscript::{compile, CompileError, Interp, Machine, MoveKind, Status, Target};
 
-/// `robot_mode` values.
-pub mod robot_mode {
-    pub const POWER_OFF: i32 = 3;
-    pub const POWER_ON: i32 = 4;
-    pub const IDLE: i32 = 5;
-    pub const RUNNING: i32 = 7;
-}
-
-/// `safety_mode` values.
-pub mod safety_mode {
-    pub const NORMAL: i32 = 1;
-    pub const PROTECTIVE_STOP: i32 = 3;
-    pub const ROBOT_EMERGENCY_STOP: i32 = 7;
-}
-
-/// `runtime_state` values.
-pub mod runtime_state {
-    pub const STOPPED: u32 = 1;
-    pub const PLAYING: u32 = 2;
-    pub const PAUSED: u32 = 4;
-}
+/// The UR status codes (defined once, in `controller::ur`).
+pub use controller::ur::{robot_mode, runtime_state, safety_mode, safety_status_bit};
 
 /// Limits a target must respect; a target outside them protective-stops the robot.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -274,10 +255,16 @@ impl Robot {
     /// `safety_status_bits` for the current safety mode.
     pub fn safety_status_bits(&self) -> u32 {
         match self.safety_mode {
-            safety_mode::NORMAL => 1,
-            safety_mode::PROTECTIVE_STOP => (1 << 2) | (1 << 10),
-            safety_mode::ROBOT_EMERGENCY_STOP => (1 << 6) | (1 << 7) | (1 << 10),
-            _ => 1 << 10,
+            safety_mode::NORMAL => safety_status_bit::NORMAL,
+            safety_mode::PROTECTIVE_STOP => {
+                safety_status_bit::PROTECTIVE_STOPPED | safety_status_bit::STOPPED_DUE_TO_SAFETY
+            }
+            safety_mode::ROBOT_EMERGENCY_STOP => {
+                safety_status_bit::ROBOT_EMERGENCY_STOPPED
+                    | safety_status_bit::EMERGENCY_STOPPED
+                    | safety_status_bit::STOPPED_DUE_TO_SAFETY
+            }
+            _ => safety_status_bit::STOPPED_DUE_TO_SAFETY,
         }
     }
 
