@@ -233,7 +233,9 @@ pub fn render(p: &Picture) -> anyhow::Result<Pixmap> {
     let bin_w = (lf + wf) * U * COS30;
     let bin_h = (lf + wf) * U * 0.5 + hf * U;
     let slots = p.buffer.map_or(1, |b| b.len().max(1));
-    let side = 5.0 * U;
+    // Room for the widest item the buffer could hold (no side beyond half the bin's), so every
+    // frame of an animation keeps one size.
+    let side = ((lf + wf) * 0.5 * U * COS30).max(5.0 * U) + 10.0;
     let width = (bin_w + 60.0 + side + 20.0).max(420.0);
     let height = top + bin_h + 30.0 + 60.0;
     let mut pm = Pixmap::new(width as u32, height as u32)

@@ -313,5 +313,49 @@ fn eval_draws_the_final_bins_of_the_first_sequences() {
     let b = std::fs::read(dir.join("pun-000.png")).unwrap();
     assert_eq!(&a[..8], b"\x89PNG\r\n\x1a\n");
     assert_ne!(a, b, "two policies pack the same sequence differently");
+    // Items unpacked and packed again are outlined in white (nothing else in the picture is
+    // pure white): PUN unpacks a dozen times a bin here; packing alone repacks nothing.
+    let white = |png: &std::path::Path| {
+        tiny_skia::Pixmap::load_png(png)
+            .unwrap()
+            .pixels()
+            .iter()
+            .filter(|p| (p.red(), p.green(), p.blue(), p.alpha()) == (255, 255, 255, 255))
+            .count()
+    };
+    assert!(
+        white(&dir.join("pun-000.png")) > 50,
+        "repacked items outlined"
+    );
+    let pack_only = dir.join("pack-only");
+    let o = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args([
+            "eval",
+            "--policy",
+            "floor",
+            "--dataset",
+            "data2",
+            "--generated",
+        ])
+        .args([
+            "--limit",
+            "1",
+            "--buffer",
+            "0",
+            "--unpack",
+            "none",
+            "--pictures",
+        ])
+        .arg(&pack_only)
+        .args(["--pictures-n", "1"])
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("cell runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        white(&pack_only.join("floor-000.png")),
+        0,
+        "nothing repacked"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

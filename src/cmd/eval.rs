@@ -165,26 +165,28 @@ fn play_heuristic(
     k: usize,
     seq: &Sequence,
     s: &EvalSettings,
-) -> (EpisodeResult, planner::bin::Bin) {
+) -> FinalBin {
     let seed = s.seed.wrapping_add(k as u64);
     let policy = heuristics::by_name(name, seed, s.min_side).expect("policy name checked above");
     if s.buffer == 0 && s.unpack == UnpackRule::None {
         let mut policy = policy;
-        run_pack_only(policy.as_mut(), seq, s.pack)
+        let (r, bin) = run_pack_only(policy.as_mut(), seq, s.pack);
+        let none = vec![false; bin.items().len()];
+        (r, bin, none)
     } else {
         env.reset(seq.clone());
         let mut agent = HeuristicAgent::new(policy, s.unpack, seed);
         let r = run_episode(env, &mut agent);
-        (r, env.bin().clone())
+        (r, env.bin().clone(), env.repacked())
     }
 }
 
+/// An episode's result, its final bin, and which of the bin's items (in its order) were
+/// unpacked and packed again.
+pub type FinalBin = (EpisodeResult, planner::bin::Bin, Vec<bool>);
+
 /// The first sequences played again one at a time by heuristic `name`, for pictures.
-pub fn final_bins(
-    name: &str,
-    seqs: &[Sequence],
-    s: EvalSettings,
-) -> anyhow::Result<Vec<(EpisodeResult, planner::bin::Bin)>> {
+pub fn final_bins(name: &str, seqs: &[Sequence], s: EvalSettings) -> anyhow::Result<Vec<FinalBin>> {
     if heuristics::by_name(name, 0, 1).is_none() {
         bail!("unknown policy {name:?}");
     }
@@ -325,22 +327,28 @@ fn write_pictures(
     dataset: &str,
     policy: &str,
     seqs: &[Sequence],
-    bins: &[(EpisodeResult, planner::bin::Bin)],
+    bins: &[FinalBin],
 ) -> anyhow::Result<()> {
     use cell::pictures::{png, ramp, Box3, Picture};
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    for (k, ((r, bin), seq)) in bins.iter().zip(seqs).enumerate() {
+    for (k, ((r, bin, repacked), seq)) in bins.iter().zip(seqs).enumerate() {
         let last = seq.len().saturating_sub(1).max(1) as f64;
         let boxes: Vec<Box3> = bin
             .items()
             .iter()
-            .map(|it| {
+            .enumerate()
+            .map(|(i, it)| {
                 let p = it.placement;
                 Box3 {
                     at: [p.x, p.y, p.z],
                     size: [p.size.l, p.size.w, p.size.h],
                     colour: ramp(f64::from(it.seq) / last),
-                    outline: None,
+                    // Unpacked and packed again: outlined in white, as in `cell run --out`.
+                    outline: repacked
+                        .get(i)
+                        .copied()
+                        .unwrap_or(false)
+                        .then_some([255, 255, 255]),
                 }
             })
             .collect();

@@ -448,7 +448,7 @@ pub fn final_bins(
     s: &super::eval::EvalSettings,
     kind: Option<DatasetKind>,
     args: &PunArgs,
-) -> anyhow::Result<Vec<(EpisodeResult, planner::bin::Bin)>> {
+) -> anyhow::Result<Vec<super::eval::FinalBin>> {
     let (search, mode, env) = variant_env(name, s, kind, args)?;
     let mut out = Vec::with_capacity(seqs.len());
     if search {
@@ -459,7 +459,7 @@ pub fn final_bins(
             let mut e = PackUnpackEnv::new(env);
             e.reset(seq.clone());
             let r = run_episode(&mut e, &mut agent);
-            out.push((r, e.bin().clone()));
+            out.push((r, e.bin().clone(), e.repacked()));
         }
         return Ok(out);
     }
@@ -469,7 +469,7 @@ pub fn final_bins(
         agent.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));
         e.reset(seq.clone());
         let r = run_episode(&mut e, &mut agent);
-        out.push((r, e.bin().clone()));
+        out.push((r, e.bin().clone(), e.repacked()));
     }
     Ok(out)
 }

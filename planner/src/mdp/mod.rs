@@ -505,6 +505,20 @@ impl PackUnpackEnv {
 
     /// Whether item `seq` has never been unpacked. The current item came off the buffer exactly
     /// when it has been (an item reaches the buffer only by an unpack).
+    /// How often item `seq` was unpacked in this episode.
+    pub fn times_unpacked(&self, seq: u32) -> u8 {
+        self.unpacked.get(seq as usize).copied().unwrap_or(0)
+    }
+
+    /// Of the items in the bin (in [`Bin::items`] order), which were unpacked and packed again.
+    pub fn repacked(&self) -> Vec<bool> {
+        self.bin
+            .items()
+            .iter()
+            .map(|it| self.times_unpacked(it.seq) > 0)
+            .collect()
+    }
+
     fn never_unpacked(&self, seq: u32) -> bool {
         self.unpacked.get(seq as usize).is_none_or(|&n| n == 0)
     }
