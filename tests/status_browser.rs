@@ -3,23 +3,15 @@
 //! rendered page shows the bin's picture and the run's utilization. The screenshot is written
 //! to `status-page.png` under the test's target folder and its path printed.
 
+#[path = "support/status_run.rs"]
+mod status_run;
 #[path = "support/python.rs"]
 #[allow(dead_code)]
 mod support;
 
-use std::io::{BufRead, BufReader};
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
-
-struct Killer(Child);
-impl Drop for Killer {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// `CELL_CHROMIUM`, or Chromium where Debian puts it; `None` (skipped, and said so) for a
 /// plain `cargo test` without it, a failure naming the set-up step under CI / scripts/test.sh.
@@ -76,22 +68,7 @@ fn headless(chrome: &Path, profile: &Path, args: &[&str]) -> Output {
 #[test]
 fn headless_chromium_renders_the_bin_and_its_utilization() {
     let Some(chrome) = chromium() else { return };
-    let mut child = Killer(
-        Command::new(env!("CARGO_BIN_EXE_cell"))
-            .args(["run", "--sim", "--bins", "1", "--json"])
-            .args(["--status", "127.0.0.1:0", "--status-linger", "240"])
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let mut lines = BufReader::new(child.0.stdout.take().unwrap()).lines();
-    let first = lines.next().unwrap().unwrap();
-    let addr: SocketAddr = first
-        .strip_prefix("status: http://")
-        .and_then(|a| a.strip_suffix('/'))
-        .and_then(|a| a.parse().ok())
-        .unwrap_or_else(|| panic!("{first}"));
+    let (_child, mut lines, addr) = status_run::start(240);
     // The run's own figures, once it is over (the page then stays as it ends).
     let mut bin = None;
     for l in lines.by_ref() {

@@ -2,18 +2,12 @@
 //! `/` and `/bin.png`; its figures agree with the run's own JSON lines; it answers bad requests
 //! with 4xx and keeps serving; a slow client does not hold it up.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+#[path = "support/status_run.rs"]
+mod status_run;
 
-struct Killer(Child);
-impl Drop for Killer {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::time::{Duration, Instant};
 
 /// One raw HTTP exchange: the status code and the body.
 fn http(addr: SocketAddr, request: &[u8]) -> (u16, Vec<u8>) {
@@ -54,22 +48,7 @@ fn metric(text: &str, name: &str) -> f64 {
 
 #[test]
 fn the_status_page_and_metrics_agree_with_the_run() {
-    let mut child = Killer(
-        Command::new(env!("CARGO_BIN_EXE_cell"))
-            .args(["run", "--sim", "--bins", "1", "--json"])
-            .args(["--status", "127.0.0.1:0", "--status-linger", "60"])
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let mut lines = BufReader::new(child.0.stdout.take().unwrap()).lines();
-    let first = lines.next().unwrap().unwrap();
-    let addr: SocketAddr = first
-        .strip_prefix("status: http://")
-        .and_then(|a| a.strip_suffix('/'))
-        .and_then(|a| a.parse().ok())
-        .unwrap_or_else(|| panic!("{first}"));
+    let (_child, mut lines, addr) = status_run::start(60);
     // Healthy while the control loop runs.
     let started = Instant::now();
     while get(addr, "/healthz").0 != 200 {
