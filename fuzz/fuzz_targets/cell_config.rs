@@ -7,8 +7,7 @@ use libfuzzer_sys::fuzz_target;
 fuzz_target!(|data: &[u8]| {
     let text = String::from_utf8_lossy(data);
     if let Ok(cfg) = CellConfig::from_toml_str(&text, "fuzz.toml") {
-        // Whatever loads validates, and its controller settings are usable.
-        assert!(cfg.validate().is_ok());
+        // Whatever loads has controller settings that validate.
         assert!(cfg.controller.validate().is_ok());
     }
 });

@@ -170,20 +170,42 @@ fn play_heuristic(
     let policy = heuristics::by_name(name, seed, s.min_side).expect("policy name checked above");
     if s.buffer == 0 && s.unpack == UnpackRule::None {
         let mut policy = policy;
-        let (r, bin) = run_pack_only(policy.as_mut(), seq, s.pack);
-        let none = vec![false; bin.items().len()];
-        (r, bin, none)
+        let (result, bin) = run_pack_only(policy.as_mut(), seq, s.pack);
+        FinalBin {
+            result,
+            repacked: vec![false; bin.items().len()],
+            bin,
+            buffer: Vec::new(),
+        }
     } else {
         env.reset(seq.clone());
         let mut agent = HeuristicAgent::new(policy, s.unpack, seed);
         let r = run_episode(env, &mut agent);
-        (r, env.bin().clone(), env.repacked())
+        FinalBin::of(r, env)
     }
 }
 
-/// An episode's result, its final bin, and which of the bin's items (in its order) were
-/// unpacked and packed again.
-pub type FinalBin = (EpisodeResult, planner::bin::Bin, Vec<bool>);
+/// How an episode ended, for its picture.
+pub struct FinalBin {
+    pub result: EpisodeResult,
+    pub bin: planner::bin::Bin,
+    /// Which of the bin's items (in its order) were unpacked and packed again.
+    pub repacked: Vec<bool>,
+    /// What the buffer still held, bottom first (left over: the reject lane's).
+    pub buffer: Vec<planner::mdp::SeqItem>,
+}
+
+impl FinalBin {
+    /// The end of the episode `env` just played.
+    pub fn of(result: EpisodeResult, env: &PackUnpackEnv) -> FinalBin {
+        FinalBin {
+            result,
+            bin: env.bin().clone(),
+            repacked: env.repacked(),
+            buffer: env.buffer().to_vec(),
+        }
+    }
+}
 
 /// The first sequences played again one at a time by heuristic `name`, for pictures.
 pub fn final_bins(name: &str, seqs: &[Sequence], s: EvalSettings) -> anyhow::Result<Vec<FinalBin>> {
@@ -224,7 +246,7 @@ pub fn evaluate(
         .map_init(
             || PackUnpackEnv::new(cfg),
             |env, (k, seq)| {
-                let r = play_heuristic(name, env, k, seq, &s).0;
+                let r = play_heuristic(name, env, k, seq, &s).result;
                 let done = progress.fetch_add(1, Ordering::Relaxed) + 1;
                 if total >= 1000 && done.is_multiple_of((total / 4).max(1)) {
                     eprintln!("  {name}: {done}/{total} sequences");
@@ -331,7 +353,8 @@ fn write_pictures(
 ) -> anyhow::Result<()> {
     use cell::pictures::{png, ramp, Box3, Picture};
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    for (k, ((r, bin, repacked), seq)) in bins.iter().zip(seqs).enumerate() {
+    for (k, (fb, seq)) in bins.iter().zip(seqs).enumerate() {
+        let (r, bin, repacked) = (&fb.result, &fb.bin, &fb.repacked);
         let last = seq.len().saturating_sub(1).max(1) as f64;
         let boxes: Vec<Box3> = bin
             .items()
@@ -352,6 +375,16 @@ fn write_pictures(
                 }
             })
             .collect();
+        let buffer: Vec<Box3> = fb
+            .buffer
+            .iter()
+            .map(|it| Box3 {
+                at: [0, 0, 0],
+                size: [it.item.l, it.item.w, it.item.h],
+                colour: ramp(f64::from(it.seq) / last),
+                outline: None,
+            })
+            .collect();
         let caption = [
             format!("{dataset}  SEQUENCE {k}  POLICY {policy}"),
             format!(
@@ -366,10 +399,15 @@ fn write_pictures(
         let pic = Picture {
             dims: bin.dims(),
             boxes: &boxes,
-            buffer: None,
+            buffer: Some(&buffer),
             caption: &caption,
             key: Some(("SEQUENCE", "1", &hi)),
-            swatches: &[],
+            // The outline's key where the picture has one.
+            swatches: if repacked.contains(&true) {
+                &[([255, 255, 255], "OUTLINED: UNPACKED, PACKED AGAIN")]
+            } else {
+                &[]
+            },
             alert: None,
         };
         let path = dir.join(format!("{policy}-{k:03}.png"));

@@ -459,7 +459,7 @@ pub fn final_bins(
             let mut e = PackUnpackEnv::new(env);
             e.reset(seq.clone());
             let r = run_episode(&mut e, &mut agent);
-            out.push((r, e.bin().clone(), e.repacked()));
+            out.push(super::eval::FinalBin::of(r, &e));
         }
         return Ok(out);
     }
@@ -469,7 +469,7 @@ pub fn final_bins(
         agent.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));
         e.reset(seq.clone());
         let r = run_episode(&mut e, &mut agent);
-        out.push((r, e.bin().clone(), e.repacked()));
+        out.push(super::eval::FinalBin::of(r, &e));
     }
     Ok(out)
 }
