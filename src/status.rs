@@ -465,9 +465,15 @@ fn page(s: &Status, dims: BinDims, period_s: f64, title: &str) -> String {
     for (k, (n, u)) in s.bins.iter().enumerate() {
         let _ = write!(bins, "<tr><td>{k}</td><td>{n}</td><td>{u:.3}</td></tr>");
     }
+    // Once every bin is done the last one is no longer the one being packed.
+    let now = if phase_name(s.phase) == "finished" {
+        ""
+    } else {
+        " (now)"
+    };
     let _ = write!(
         bins,
-        "<tr><td>{} (now)</td><td>{}</td><td>{:.3}</td></tr>",
+        "<tr><td>{}{now}</td><td>{}</td><td>{:.3}</td></tr>",
         s.bins.len(),
         s.model.boxes.len(),
         s.model.utilization(dims)
