@@ -322,11 +322,22 @@ impl Controller {
         if !r.fresh {
             self.missed = self.missed.saturating_add(1);
         } else {
+            // A timestamp that is not a number, or one from beyond the range of periods (bad
+            // data on the wire: the fuzzer's find), counts no gap and is not kept.
             let gap = match self.last_ts {
-                Some(prev) => ((r.timestamp - prev) / self.cfg.period_s).round() as i64 - 1,
+                Some(prev) => {
+                    let periods = ((r.timestamp - prev) / self.cfg.period_s).round();
+                    if periods.is_finite() {
+                        (periods as i64).saturating_sub(1)
+                    } else {
+                        0
+                    }
+                }
                 None => 0,
             };
-            self.last_ts = Some(r.timestamp);
+            if r.timestamp.is_finite() {
+                self.last_ts = Some(r.timestamp);
+            }
             // Packets we were told about neither by a tick nor by their data count too.
             self.missed = if gap > self.missed as i64 {
                 gap.min(u32::MAX as i64) as u32

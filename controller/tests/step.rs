@@ -210,6 +210,40 @@ fn watchdog_trips_after_exactly_the_configured_missed_packets() {
 }
 
 #[test]
+fn timestamps_off_the_scale_neither_panic_nor_trip_the_watchdog() {
+    // Found by fuzzing the cycle log: a timestamp of −1.8e308 after a normal one made the gap
+    // i64::MIN − 1 (an overflow). Bad timestamps count no gap; the watchdog still counts
+    // missing packets.
+    let mut h = Harness::new();
+    h.reach_first_move();
+    // Not numbers, or so far off that no number of periods spans them: no gap is counted.
+    for bad in [
+        f64::MIN,
+        f64::MAX,
+        f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ] {
+        h.step_with(|i| i.robot.timestamp = bad);
+        assert_eq!(h.c.interlock, None, "timestamp {bad}");
+        h.step();
+        assert_eq!(h.c.interlock, None, "after timestamp {bad}");
+    }
+    // A finite jump of 10^302 periods is a gap like any other: a safe stop.
+    let mut j = Harness::new();
+    j.reach_first_move();
+    j.step_with(|i| i.robot.timestamp = -1e300);
+    j.step();
+    assert_eq!(j.c.interlock, Some(Interlock::RtdeWatchdog));
+    let n = h.c.config().watchdog_packets;
+    h.robot.fresh = false;
+    for _ in 0..n {
+        h.step();
+    }
+    assert_eq!(h.c.interlock, Some(Interlock::RtdeWatchdog));
+}
+
+#[test]
 fn heartbeat_has_the_configured_period() {
     let mut cfg = ControllerConfig::sim_default(BinDims::STANDARD, 0);
     cfg.heartbeat_ticks = 4;
