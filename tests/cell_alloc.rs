@@ -65,7 +65,12 @@ static GLOBAL: Counting = Counting;
 /// of 200 kB, a request sent a byte at a time, connections held open and never used, and
 /// floods of the real endpoints (the picture is the most work). Returns the answers' status
 /// codes (0: the server closed the connection without one).
-fn hammer(addr: std::net::SocketAddr, stop: &std::sync::atomic::AtomicBool, seed: u64) -> Vec<u16> {
+fn hammer(
+    addr: std::net::SocketAddr,
+    stop: &std::sync::atomic::AtomicBool,
+    answered: &std::sync::atomic::AtomicUsize,
+    seed: u64,
+) -> Vec<u16> {
     use rand::{Rng, SeedableRng};
     use std::io::{Read, Write};
     use std::net::TcpStream;
@@ -99,8 +104,11 @@ fn hammer(addr: std::net::SocketAddr, stop: &std::sync::atomic::AtomicBool, seed
     let mut k = 0u32;
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         let req: Vec<u8> = match k % 6 {
+            // Garbage, ended as a request head ends (so it is answered, not left to time out;
+            // the held connections below are the clients that never finish).
             0 => (0..rng.random_range(1..600))
                 .map(|_| rng.random())
+                .chain(*b"\r\n\r\n")
                 .collect(),
             1 => format!(
                 "GET / HTTP/1.1\r\nHost: x\r\nX-Long: {}\r\nConnection: close\r\n\r\n",
@@ -122,6 +130,7 @@ fn hammer(addr: std::net::SocketAddr, stop: &std::sync::atomic::AtomicBool, seed
         let trickle = k % 25 == 2;
         if let Some(c) = exchange(&req, trickle) {
             codes.push(c);
+            answered.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         }
         k += 1;
     }
@@ -131,7 +140,7 @@ fn hammer(addr: std::net::SocketAddr, stop: &std::sync::atomic::AtomicBool, seed
 #[test]
 fn the_control_thread_allocates_nothing_after_warm_up() {
     use sim_hw::cell::session::SimSession;
-    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     let spec = cell_support::spec(3, 2, 2, 60);
     // With the status server on (the real one of `--status`, on the logger thread's tap) and
     // clients throwing bad requests at it all the while: the records cross to the logger
@@ -152,16 +161,22 @@ fn the_control_thread_allocates_nothing_after_warm_up() {
         s.cycle();
     }
     let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let answered = std::sync::Arc::new(AtomicUsize::new(0));
     let clients: Vec<_> = (0..2)
         .map(|k| {
-            let stop = stop.clone();
-            std::thread::spawn(move || hammer(addr, &stop, k))
+            let (stop, answered) = (stop.clone(), answered.clone());
+            std::thread::spawn(move || hammer(addr, &stop, &answered, k))
         })
         .collect();
     COUNTING.with(|c| c.set(true));
     let mut unpack_ticks = 0u32;
     let mut repack_ticks = 0u32;
-    for _ in 0..steps {
+    // At least `steps` cycles, and on until the clients have had 40 requests answered (the
+    // cycles are fast and a trickled or 200 kB request slow, so how many land in `steps`
+    // cycles depends on the machine), at most ten times as many cycles.
+    let mut cycles = 0usize;
+    while cycles < steps || (answered.load(Ordering::Relaxed) < 40 && cycles < 10 * steps) {
+        cycles += 1;
         s.cycle();
         let c = s.controller();
         if let Some(t) = c.task {
@@ -182,7 +197,7 @@ fn the_control_thread_allocates_nothing_after_warm_up() {
     let n = COUNT.with(|n| n.get());
     let t = &server.timing;
     println!(
-        "{steps} steps: {n} allocations, {unpack_ticks} unpacking ticks, {repack_ticks} repacking ticks; \
+        "{cycles} steps: {n} allocations, {unpack_ticks} unpacking ticks, {repack_ticks} repacking ticks; \
          {} requests thrown at the status page; cycle work max {:.3} ms, {} of {} over the period",
         codes.len(),
         t.max_ns.load(Ordering::Relaxed) as f64 * 1e-6,
@@ -194,11 +209,11 @@ fn the_control_thread_allocates_nothing_after_warm_up() {
     assert_eq!(n, 0, "allocations on the control thread");
     assert_eq!(
         t.cycles.load(Ordering::Relaxed),
-        (warm_up + steps) as u64,
+        (warm_up + cycles) as u64,
         "every cycle timed"
     );
     // The clients were answered all along: 200s for the real pages, 4xx for the rest.
-    assert!(codes.len() > 20, "only {} requests", codes.len());
+    assert!(codes.len() >= 40, "only {} requests", codes.len());
     assert!(
         codes
             .iter()

@@ -106,6 +106,14 @@ pub struct DistillArgs {
     /// where each item taken out could go back once the current item is in its corner).
     #[arg(long)]
     pub swap_planes: bool,
+    /// Share of the actor's target spread over the alternatives the teacher scored for a label
+    /// (its pack candidates, its first unpacks of a swap, the chain planner's first steps),
+    /// weighted by `exp(−gap / --soft-temperature)` below the best (0: the teacher's action
+    /// alone). The teacher keeps them whatever this says (label file version 3).
+    #[arg(long, default_value_t = 0.0)]
+    pub soft_weight: f32,
+    #[arg(long, default_value_t = distill::SOFT_TEMPERATURE)]
+    pub soft_temperature: f32,
     /// Trunk widths of a fresh student (comma-separated, five).
     #[arg(long)]
     pub hidden: Option<String>,
@@ -475,6 +483,8 @@ fn fit_only(
             batch: args.batch,
             lr,
             seed: args.seed.wrapping_add(done as u64),
+            soft_weight: args.soft_weight,
+            soft_temperature: args.soft_temperature,
             ..FitConfig::default()
         };
         let labels = usable(&net, &labels);
@@ -601,7 +611,8 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
             .into_par_iter()
             .map_init(
                 || {
-                    let teacher = pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed);
+                    let teacher = pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)
+                        .map(|t| t.keeping_alternatives());
                     let student = PunAgent::native(student_net.clone(), env.dims, env.rotation);
                     (teacher, student)
                 },
@@ -625,10 +636,15 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         let new: Vec<Label> = eps.iter().flat_map(|e| e.labels.iter().cloned()).collect();
         let behaviour_uti = eps.iter().map(|e| e.uti).sum::<f64>() / eps.len().max(1) as f64;
         let new_labels = new.len();
+        let with_alternatives = new.iter().filter(|l| !l.soft.is_empty()).count();
+        let unpacks_with = new
+            .iter()
+            .filter(|l| !l.soft.is_empty() && l.branch == planner::pun::loss::Branch::Unpack)
+            .count();
         labels.extend(new);
         LabelFile::write(&labels_path, &layout, &labels).map_err(|e| anyhow!("{e}"))?;
         println!(
-            "round {round}: {} episodes, teacher share {share}, behaviour uti {behaviour_uti:.4}, {new_labels} new labels ({} in all, {} bytes each), {label_s:.0} s",
+            "round {round}: {} episodes, teacher share {share}, behaviour uti {behaviour_uti:.4}, {new_labels} new labels ({with_alternatives} with scored alternatives, {unpacks_with} of them unpacks; {} in all, {} bytes each), {label_s:.0} s",
             eps.len(),
             labels.len(),
             layout.record_len()
@@ -639,6 +655,8 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
             batch: args.batch,
             lr: args.lr,
             seed: args.seed.wrapping_add(round as u64),
+            soft_weight: args.soft_weight,
+            soft_temperature: args.soft_temperature,
             ..FitConfig::default()
         };
         let used = usable(&net, &labels);

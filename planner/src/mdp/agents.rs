@@ -14,6 +14,13 @@ pub trait Agent: Send {
     fn reset(&mut self, _env: &PackUnpackEnv) {}
     /// The next action, or `None` to stop.
     fn act(&mut self, env: &PackUnpackEnv) -> Option<Action>;
+    /// The alternatives the last [`Agent::act`] scored, in the branch of the action it took,
+    /// with their scores (higher better; the action taken among them), where the agent scores
+    /// several and was asked to keep them; empty otherwise. Distillation makes soft targets of
+    /// them.
+    fn last_alternatives(&self) -> &[(f32, Action)] {
+        &[]
+    }
 }
 
 /// When and what a heuristic agent unpacks.

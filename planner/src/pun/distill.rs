@@ -35,8 +35,25 @@ pub const BRANCH_MARGIN: f32 = 0.05;
 /// First bytes of a label file.
 pub const MAGIC: &[u8; 8] = b"PUNLABEL";
 /// Version of the record layout written (2: the state's [`LabelView`] after the version-1
-/// fields; version 1 files are still read, their labels without a view).
-pub const VERSION: u16 = 2;
+/// fields; 3: the teacher's scored alternatives after that, [`SoftTarget`]; files of
+/// versions 1 and 2 are still read, their labels without a view or without alternatives).
+pub const VERSION: u16 = 3;
+/// Default temperature of the soft targets ([`FitConfig::soft_temperature`]): a third of
+/// DATA-1's swap margin, so an alternative a margin below the best keeps e^−3 of its weight.
+pub const SOFT_TEMPERATURE: f32 = 0.033;
+/// Most alternatives a label keeps ([`Label::soft`]).
+pub const SOFT_MAX: usize = 8;
+/// Units of [`SoftTarget::gap`]: a gap of `g` is `g / SOFT_GAP_SCALE` below the best score.
+pub const SOFT_GAP_SCALE: f32 = 256.0;
+
+/// One alternative the teacher scored for a labelled state, in the label's branch: its mask
+/// bit and how far its score fell below the best one's, in `1 / SOFT_GAP_SCALE` (255: that
+/// far or more).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SoftTarget {
+    pub bit: u16,
+    pub gap: u8,
+}
 /// Bytes of the header.
 pub const HEADER_LEN: usize = 32;
 
@@ -60,6 +77,9 @@ pub struct Label {
     pub episode: u32,
     /// The items the unpack planes are made from (`None` in a version-1 file).
     pub view: Option<LabelView>,
+    /// The alternatives the teacher scored, best first (at most [`SOFT_MAX`]; empty where it
+    /// scored one or none, and in files before version 3).
+    pub soft: Vec<SoftTarget>,
 }
 
 /// The per-cell part of an [`UnpackView`] a label keeps: `L·W` floors and corner footprints.
@@ -124,11 +144,14 @@ impl LabelLayout {
     }
 
     /// Bytes of one record of file version `version`: version 2 adds a flag byte (a view or
-    /// not), the floors (`L·W`) and the corner footprints (`2·L·W`).
+    /// not), the floors (`L·W`) and the corner footprints (`2·L·W`); version 3 a count and
+    /// [`SOFT_MAX`] alternatives of three bytes.
     pub fn record_len_of(&self, version: u16) -> usize {
         let n = self.dims.cells();
         let view = if version >= 2 { 1 + 3 * n } else { 0 };
-        view + n
+        let soft = if version >= 3 { 1 + 3 * SOFT_MAX } else { 0 };
+        soft + view
+            + n
             + 3
             + 1
             + 3 * self.buffer
@@ -270,6 +293,13 @@ impl LabelLayout {
             }
             None => out.resize(out.len() + 1 + 3 * n, 0),
         }
+        let k = l.soft.len().min(SOFT_MAX);
+        out.push(k as u8);
+        for t in l.soft.iter().take(k) {
+            out.extend_from_slice(&t.bit.to_le_bytes());
+            out.push(t.gap);
+        }
+        out.resize(out.len() + 3 * (SOFT_MAX - k), 0);
         debug_assert_eq!(out.len() - start, self.record_len());
     }
 
@@ -350,6 +380,23 @@ impl LabelLayout {
         } else {
             None
         };
+        let mut soft = Vec::new();
+        if version >= 3 {
+            let k = take(1)[0] as usize;
+            if k > SOFT_MAX {
+                return None;
+            }
+            for j in 0..SOFT_MAX {
+                let t = take(3);
+                if j < k {
+                    let bit = u16::from_le_bytes([t[0], t[1]]);
+                    if !mask.get(bit as usize) {
+                        return None;
+                    }
+                    soft.push(SoftTarget { bit, gap: t[2] });
+                }
+            }
+        }
         Some(Label {
             heights,
             item,
@@ -361,6 +408,7 @@ impl LabelLayout {
             target,
             episode,
             view,
+            soft,
         })
     }
 }
@@ -491,13 +539,7 @@ impl LabelFile {
 /// the episode ends).
 pub fn label_of(env: &PackUnpackEnv, a: Action, episode: u32) -> Label {
     let d = env.config().dims;
-    let (branch, bit) = match a {
-        Action::Pack { x, y, o } => (
-            Branch::Pack,
-            crate::feasibility::action_index(o, d.index(x as usize, y as usize)),
-        ),
-        Action::Unpack { x, y } => (Branch::Unpack, d.index(x as usize, y as usize)),
-    };
+    let (branch, bit) = branch_bit(d, a);
     let item = env.current().map(|c| c.item);
     Label {
         heights: env.bin().heightmap().as_slice().to_vec(),
@@ -518,7 +560,59 @@ pub fn label_of(env: &PackUnpackEnv, a: Action, episode: u32) -> Label {
             v.fill(env.bin(), env.unpack_mask());
             LabelView::of(&v, d.cells())
         }),
+        soft: Vec::new(),
     }
+}
+
+/// The mask bit of action `a` on bins of `d` and its branch.
+fn branch_bit(d: BinDims, a: Action) -> (Branch, usize) {
+    match a {
+        Action::Pack { x, y, o } => (
+            Branch::Pack,
+            crate::feasibility::action_index(o, d.index(x as usize, y as usize)),
+        ),
+        Action::Unpack { x, y } => (Branch::Unpack, d.index(x as usize, y as usize)),
+    }
+}
+
+/// The soft targets of a label from the teacher's scored alternatives
+/// ([`Agent::last_alternatives`]): those in the label's branch and mask, the teacher's action
+/// first and then the best, [`SOFT_MAX`] in all, with their gaps below the action's score.
+/// Empty where fewer than two remain or the action is not among them.
+pub fn soft_of(l: &Label, dims: BinDims, alternatives: &[(f32, Action)]) -> Vec<SoftTarget> {
+    let mask = match l.branch {
+        Branch::Pack => &l.pack_mask,
+        Branch::Unpack => &l.unpack_mask,
+    };
+    let mut alts: Vec<(f32, usize)> = alternatives
+        .iter()
+        .filter(|(v, _)| v.is_finite())
+        .map(|&(v, a)| (v, branch_bit(dims, a)))
+        .filter(|(_, (b, bit))| *b == l.branch && mask.get(*bit))
+        .map(|(v, (_, bit))| (v, bit))
+        .collect();
+    // The teacher's own action first (it wins ties), then the others best first.
+    let own = l.bit as usize;
+    alts.sort_by(|a, b| {
+        (b.1 == own)
+            .cmp(&(a.1 == own))
+            .then(b.0.total_cmp(&a.0))
+            .then(a.1.cmp(&b.1))
+    });
+    alts.dedup_by_key(|a| a.1);
+    alts.truncate(SOFT_MAX);
+    // Alternatives of another decision (the action taken was not among those scored).
+    if alts.len() < 2 || alts[0].1 != own {
+        return Vec::new();
+    }
+    // Gaps below the action taken (an alternative scored above it counts as level).
+    let best = alts[0].0;
+    alts.iter()
+        .map(|&(v, bit)| SoftTarget {
+            bit: bit as u16,
+            gap: ((best - v) * SOFT_GAP_SCALE).round().clamp(0.0, 255.0) as u8,
+        })
+        .collect()
 }
 
 /// What one DAgger episode produced.
@@ -551,7 +645,9 @@ pub fn dagger_episode(
     while !env.is_done() && out.steps < limit {
         let t = teacher.act(env);
         if let Some(a) = t {
-            out.labels.push(label_of(env, a, episode));
+            let mut l = label_of(env, a, episode);
+            l.soft = soft_of(&l, env.config().dims, teacher.last_alternatives());
+            out.labels.push(l);
         }
         let by_teacher = rng.random::<f32>() < teacher_share;
         let a = if by_teacher {
@@ -691,6 +787,11 @@ pub struct FitConfig {
     pub value_coef: f32,
     pub max_grad_norm: f32,
     pub seed: u64,
+    /// Share of the actor's target spread over the teacher's scored alternatives
+    /// ([`Label::soft`]; 0: the teacher's action alone).
+    pub soft_weight: f32,
+    /// Temperature of that spread, in the teacher's score units.
+    pub soft_temperature: f32,
 }
 
 impl Default for FitConfig {
@@ -702,6 +803,8 @@ impl Default for FitConfig {
             value_coef: 0.5,
             max_grad_norm: 1.0,
             seed: 0,
+            soft_weight: 0.0,
+            soft_temperature: SOFT_TEMPERATURE,
         }
     }
 }
@@ -775,6 +878,42 @@ fn branch_term(
     BRANCH_WEIGHT * loss
 }
 
+/// Moves the actor's target of label `l` (row `row` of `g_out`) from the teacher's action
+/// alone to `(1 − α)` of it and `α` spread over its scored alternatives by
+/// `exp(−gap / τ)` (α = `cfg.soft_weight`, τ = `cfg.soft_temperature`): the cross-entropy's
+/// gradient `p − t` is `p − e_a` from [`a2c_loss`] plus `α (e_a − q)`, divided by `n`.
+fn soft_term(
+    head: &super::net::HeadLayout,
+    space: &ActionSpace,
+    l: &Label,
+    cfg: &FitConfig,
+    g_out: &mut [f32],
+    row: usize,
+    n: f32,
+) {
+    if l.soft.len() < 2 {
+        return;
+    }
+    let tau = cfg.soft_temperature.max(1e-6);
+    let mut q = [0.0f32; SOFT_MAX];
+    let mut sum = 0.0;
+    for (w, t) in q.iter_mut().zip(&l.soft) {
+        *w = (-(t.gap as f32 / SOFT_GAP_SCALE) / tau).exp();
+        sum += *w;
+    }
+    let start = match l.branch {
+        Branch::Pack => head.pack.start,
+        Branch::Unpack => head.unpack.start,
+    };
+    let g = &mut g_out[row * head.width..(row + 1) * head.width];
+    let a = space.logit(l.branch, l.bit as usize);
+    g[start + a] += cfg.soft_weight / n;
+    for (w, t) in q.iter().zip(&l.soft) {
+        let j = space.logit(l.branch, t.bit as usize);
+        g[start + j] -= cfg.soft_weight * w / (sum * n);
+    }
+}
+
 /// Scale of the critics' difference in the branch loss.
 pub const BRANCH_TEMPERATURE: f32 = 0.05;
 /// Weight of the branch loss next to the imitation and critic terms.
@@ -833,6 +972,11 @@ pub fn fit(
             let out = forward(&ncfg, &net.params, &x, n, &mut ws).to_vec();
             g_out.resize(out.len(), 0.0);
             let mut st = a2c_loss(&head, &space, coefs, &out, &samples, &mut g_out, &mut probs);
+            if cfg.soft_weight > 0.0 {
+                for (row, &k) in chunk.iter().enumerate() {
+                    soft_term(&head, &space, &labels[k], cfg, &mut g_out, row, n as f32);
+                }
+            }
             let mut bl = 0.0;
             for &(row, unpack) in &branch_rows {
                 bl += branch_term(&head, &out, &mut g_out, row, unpack, n as f32);
@@ -1123,6 +1267,182 @@ mod tests {
             Err(LabelError::Version { .. })
         ));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Labels of a searching teacher that keeps its alternatives (swaps of two offered, the
+    /// chain planner on), acting on every step.
+    fn searched_labels(n_episodes: usize) -> (EnvConfig, Vec<Label>) {
+        use super::super::search::{ItemPrior, Scoring, SearchAgent};
+        let c = EnvConfig {
+            swap_unpacks: 2,
+            ..cfg()
+        };
+        let prior = ItemPrior::generated(DatasetKind::Data2, c.dims, 50, 64);
+        let mut all = Vec::new();
+        for (k, seq) in dataset::generate_many(DatasetKind::Data2, c.dims, 77, n_episodes)
+            .into_iter()
+            .enumerate()
+        {
+            let mut teacher = SearchAgent::new(
+                PunAgent::untrained(&c, 32, 3),
+                Scoring::Room,
+                prior.clone(),
+                16,
+                Vec::new(),
+            )
+            .with_swaps(0.1)
+            .keeping_alternatives();
+            let mut student = PunAgent::untrained(&c, 32, k as u64);
+            let mut env = PackUnpackEnv::new(c);
+            env.reset(seq);
+            let ep = dagger_episode(&mut env, &mut teacher, &mut student, 1.0, 1, k as u32);
+            all.extend(ep.labels);
+        }
+        (c, all)
+    }
+
+    #[test]
+    fn a_searching_teacher_labels_its_alternatives_and_they_round_trip() {
+        let (c, labels) = searched_labels(4);
+        let layout = LabelLayout::of(&c);
+        let soft: Vec<&Label> = labels.iter().filter(|l| !l.soft.is_empty()).collect();
+        let soft_unpacks = soft.iter().filter(|l| l.branch == Branch::Unpack).count();
+        println!(
+            "{} labels, {} with alternatives ({} of them unpacks)",
+            labels.len(),
+            soft.len(),
+            soft_unpacks
+        );
+        assert!(
+            soft.len() > labels.len() / 4,
+            "{} of {}",
+            soft.len(),
+            labels.len()
+        );
+        assert!(soft_unpacks > 0, "no unpack scored among alternatives");
+        for l in &soft {
+            let mask = match l.branch {
+                Branch::Pack => &l.pack_mask,
+                Branch::Unpack => &l.unpack_mask,
+            };
+            // The teacher's action comes first; the rest follow, in its mask, each once,
+            // gaps rising.
+            assert_eq!((l.soft[0].bit, l.soft[0].gap), (l.bit, 0), "{l:?}");
+            assert!(l.soft.len() >= 2 && l.soft.len() <= SOFT_MAX);
+            assert!(l.soft.iter().all(|t| mask.get(t.bit as usize)));
+            assert!(l.soft.windows(2).all(|w| w[0].gap <= w[1].gap));
+            let mut bits: Vec<u16> = l.soft.iter().map(|t| t.bit).collect();
+            bits.sort_unstable();
+            bits.dedup();
+            assert_eq!(bits.len(), l.soft.len());
+        }
+        let mut bytes = LabelFile::header(&layout).to_vec();
+        for l in &labels {
+            layout.encode(l, &mut bytes);
+        }
+        assert_eq!(
+            LabelFile::parse(&bytes, &layout, "t").expect("parse"),
+            labels
+        );
+        // A version-2 file (the records without the alternatives) reads without them.
+        let mut v2 = bytes[..HEADER_LEN].to_vec();
+        v2[8..10].copy_from_slice(&2u16.to_le_bytes());
+        v2[16..20].copy_from_slice(&(layout.record_len_of(2) as u32).to_le_bytes());
+        for r in bytes[HEADER_LEN..].chunks(layout.record_len()) {
+            v2.extend_from_slice(&r[..layout.record_len_of(2)]);
+        }
+        let read_v2 = LabelFile::parse(&v2, &layout, "v2").expect("version 2");
+        assert!(read_v2.iter().zip(&labels).all(|(a, b)| a.soft.is_empty()
+            && Label {
+                soft: Vec::new(),
+                ..b.clone()
+            } == *a));
+        // An alternative outside its branch's mask is refused.
+        let (k, l) = labels
+            .iter()
+            .enumerate()
+            .find(|(_, l)| l.soft.len() >= 2)
+            .expect("a label with alternatives");
+        let mut bad = bytes.clone();
+        let at = HEADER_LEN + k * layout.record_len() + layout.record_len_of(2) + 1 + 3;
+        let outside = (0..layout.space().cells as u16)
+            .find(|&b| {
+                !match l.branch {
+                    Branch::Pack => &l.pack_mask,
+                    Branch::Unpack => &l.unpack_mask,
+                }
+                .get(b as usize)
+            })
+            .expect("a cell outside the mask");
+        bad[at..at + 2].copy_from_slice(&outside.to_le_bytes());
+        assert!(LabelFile::parse(&bad, &layout, "t").is_err());
+    }
+
+    #[test]
+    fn soft_targets_spread_the_students_choice_over_the_teachers_alternatives() {
+        let (c, labels) = searched_labels(3);
+        let layout = LabelLayout::of(&c);
+        let space = layout.space();
+        let soft: Vec<Label> = labels.into_iter().filter(|l| l.soft.len() >= 3).collect();
+        assert!(
+            soft.len() > 20,
+            "{} labels with three alternatives",
+            soft.len()
+        );
+        // The probability the student gives the alternatives other than the teacher's action,
+        // after a fit with and without soft targets from the same start.
+        let others = |net: &Net| -> f32 {
+            let ol = layout.obs_len_with(net.cfg.derived);
+            let head = net.cfg.head();
+            let mut x = vec![0.0; ol];
+            let mut ws = Workspace::new();
+            let mut probs = Vec::new();
+            let mut total = 0.0;
+            for l in &soft {
+                layout.observe_with(l, net.cfg.derived, &mut x);
+                let out = net.forward(&x, 1, &mut ws);
+                let (range, mask) = match l.branch {
+                    Branch::Pack => (head.pack.clone(), &l.pack_mask),
+                    Branch::Unpack => (head.unpack.clone(), &l.unpack_mask),
+                };
+                let logits = &out[range];
+                probs.resize(logits.len(), 0.0);
+                super::super::loss::masked_softmax(logits, &space, l.branch, mask, &mut probs);
+                total += l.soft[1..]
+                    .iter()
+                    .map(|t| probs[space.logit(l.branch, t.bit as usize)])
+                    .sum::<f32>();
+            }
+            total / soft.len() as f32
+        };
+        let start = match PunAgent::untrained(&c, 64, 9).backend() {
+            super::super::agent::Backend::Native { net, .. } => (**net).clone(),
+            _ => unreachable!("untrained agents are native"),
+        };
+        let fitted = |soft_weight: f32| {
+            let mut net = start.clone();
+            let mut adam = Adam::new(net.params.len());
+            let fc = FitConfig {
+                epochs: 40,
+                batch: 32,
+                lr: 2e-3,
+                soft_weight,
+                soft_temperature: 1.0,
+                ..FitConfig::default()
+            };
+            fit(&mut net, &mut adam, &layout, &soft, &fc);
+            net
+        };
+        let (hard, spread) = (fitted(0.0), fitted(0.8));
+        let (h, s) = (others(&hard), others(&spread));
+        let st = stats(&spread, &layout, &soft);
+        println!(
+            "mass on the other alternatives: hard {h:.3}, soft {s:.3}; soft agreement {:.3}",
+            st.action_agreement
+        );
+        assert!(s > h + 0.1, "hard {h}, soft {s}");
+        // The teacher's own action stays the student's first choice on most labels.
+        assert!(st.action_agreement > 0.5, "{st:?}");
     }
 
     #[test]

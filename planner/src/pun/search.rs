@@ -317,6 +317,15 @@ pub struct SearchAgent {
     /// The further unpacks of a swap of two or three, still to take for the current item: (its
     /// sequence number, unpack-mask bits, the next one last).
     pending: Option<(u32, Swap)>,
+    /// Keep the scored alternatives of each decision ([`Agent::last_alternatives`]).
+    keep_alternatives: bool,
+    alternatives: Vec<(f32, Action)>,
+    /// The depth the chain planner's current plan started at (its root's children are the
+    /// alternatives kept).
+    chain_root: usize,
+    /// While keeping alternatives: every first unpack of [`Self::best_swap`] with the best
+    /// score of the swaps it starts.
+    swap_firsts: Vec<(f32, usize)>,
     name: String,
 }
 
@@ -359,8 +368,19 @@ impl SearchAgent {
             waste: 0.0,
             swap_margin: None,
             pending: None,
+            keep_alternatives: false,
+            alternatives: Vec::new(),
+            chain_root: usize::MAX,
+            swap_firsts: Vec::new(),
             name,
         }
+    }
+
+    /// Keeps the scored alternatives of every decision for [`Agent::last_alternatives`] (a
+    /// teacher's soft targets; the cell's planner does not pay for them).
+    pub fn keeping_alternatives(mut self) -> Self {
+        self.keep_alternatives = true;
+        self
     }
 
     /// Adds a learned value of the state after a placement to the room score, times `weight`.
@@ -456,6 +476,7 @@ impl SearchAgent {
         budget: &mut usize,
         depth: usize,
     ) -> (f32, Option<Action>) {
+        self.chain_root = depth;
         if self.chain.search == ChainSearch::Dfs {
             return self.chain_from(env, budget, depth, None, &mut false);
         }
@@ -543,6 +564,13 @@ impl SearchAgent {
                 continue;
             }
             let (v, _) = self.chain_from(&child, budget, depth - 1, d, limited);
+            if self.keep_alternatives && depth == self.chain_root {
+                // The root's children, each at the best of the passes that reached it.
+                match self.alternatives.iter_mut().find(|(_, b)| *b == a) {
+                    Some(e) => e.0 = e.0.max(v),
+                    None => self.alternatives.push((v, a)),
+                }
+            }
             if v > best.0 {
                 best = (v, Some(a));
             }
@@ -699,8 +727,12 @@ impl SearchAgent {
         let depth = (env.config().swap_unpacks as usize).min(MAX_SWAP);
         let mut best: Option<(f32, Swap)> = None;
         let mut frontier: Vec<(f32, Swap, PackUnpackEnv)> = Vec::new();
+        self.swap_firsts.clear();
         for u in root.unpack_mask().iter() {
             let (v, child) = self.swap_score(&root, u, &[SWAP_BRANCH], SWAP_LEAVES);
+            if self.keep_alternatives {
+                self.swap_firsts.push((v, u));
+            }
             let mut path = Swap::new();
             let _ = path.push(u);
             if v > bar && best.as_ref().is_none_or(|b| v > b.0) {
@@ -729,6 +761,9 @@ impl SearchAgent {
                     let mut longer = path.clone();
                     if longer.push(u).is_err() {
                         continue;
+                    }
+                    if let Some(f) = self.swap_firsts.iter_mut().find(|f| f.1 == longer[0]) {
+                        f.0 = f.0.max(v);
                     }
                     if v > bar && best.as_ref().is_none_or(|b| v > b.0) {
                         best = Some((v, longer.clone()));
@@ -946,6 +981,10 @@ impl Agent for SearchAgent {
         &self.name
     }
 
+    fn last_alternatives(&self) -> &[(f32, Action)] {
+        &self.alternatives
+    }
+
     fn reset(&mut self, env: &PackUnpackEnv) {
         self.pending = None;
         self.pun.reset(env);
@@ -956,6 +995,7 @@ impl Agent for SearchAgent {
 
     fn act(&mut self, env: &PackUnpackEnv) -> Option<Action> {
         self.last_room.clear();
+        self.alternatives.clear();
         let d = match self.pun.decide(env) {
             Ok(Some(d)) => d,
             Ok(None) => return None,
@@ -999,7 +1039,7 @@ impl Agent for SearchAgent {
                     return None
                 }
                 (_, Some(a)) => return Some(a),
-                _ => {}
+                _ => self.alternatives.clear(),
             }
         }
         let mask = env.pack_mask();
@@ -1120,11 +1160,30 @@ impl Agent for SearchAgent {
             rec.extend_from_slice(&self.vx[i * f..(i + 1) * f]);
         }
         let chosen = best.map(|(_, i)| cands[i].1);
+        if self.keep_alternatives {
+            for (&s, c) in self.scores.iter().zip(&cands) {
+                if s.is_finite() {
+                    self.alternatives.push((s, pack_action_of_bit(dims, c.1)));
+                }
+            }
+        }
         self.cands = cands;
         if let Some(margin) = swaps {
             let direct = best.map_or(f32::NEG_INFINITY, |b| b.0);
             if let Some(mut path) = self.best_swap(env, direct + margin) {
                 path.reverse();
+                if self.keep_alternatives {
+                    // The unpacks scored: each first unpack at the best plan it starts.
+                    self.alternatives.clear();
+                    let firsts = std::mem::take(&mut self.swap_firsts);
+                    self.alternatives.extend(
+                        firsts
+                            .iter()
+                            .filter(|f| f.0.is_finite())
+                            .map(|&(v, u)| (v, unpack_action_of_bit(dims, u))),
+                    );
+                    self.swap_firsts = firsts;
+                }
                 if let Some(u) = path.pop() {
                     if let (false, Some(cur)) = (path.is_empty(), env.current()) {
                         self.pending = Some((cur.seq, path));
