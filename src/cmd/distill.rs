@@ -391,7 +391,8 @@ fn diagnose(
         let st = distill::stats(&net, layout, &labels);
         println!(
             "on the {} labels of {}: imitation {:.3}, agreement {:.3}; branch {:.3}; \
-             cell where the teacher packed {:.3}, where it unpacked ({:.0} % of the labels) {:.3}",
+             cell where the teacher packed {:.3}, where it unpacked ({:.0} % of the labels) {:.3} \
+             (within a near tie of the teacher's scores {:.3})",
             labels.len(),
             labels_path.display(),
             st.imitation,
@@ -399,7 +400,8 @@ fn diagnose(
             st.branch_agreement,
             st.pack_action_agreement,
             100.0 * st.unpack_share,
-            st.unpack_action_agreement
+            st.unpack_action_agreement,
+            st.unpack_near_agreement
         );
     }
     println!(
@@ -493,7 +495,7 @@ fn fit_only(
         let st = distill::stats(&net, layout, &labels);
         let alone = evaluate_alone(&net, *env, held);
         println!(
-            "fit-only: {done} passes ({:.0} s): loss {:.3}, imitation {:.3}, agreement {:.3} (branch {:.3}, pack cell {:.3}, unpack cell {:.3}); network alone {:.4} / {:.2} / {:.2}",
+            "fit-only: {done} passes ({:.0} s): loss {:.3}, imitation {:.3}, agreement {:.3} (branch {:.3}, pack cell {:.3}, unpack cell {:.3}, within a near tie {:.3}); network alone {:.4} / {:.2} / {:.2}",
             t.elapsed().as_secs_f64(),
             losses.last().map_or(0.0, |l| l.total),
             st.imitation,
@@ -501,6 +503,7 @@ fn fit_only(
             st.branch_agreement,
             st.pack_action_agreement,
             st.unpack_action_agreement,
+            st.unpack_near_agreement,
             alone.uti,
             alone.num,
             alone.unpacks
@@ -665,12 +668,13 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         let fit_s = t1.elapsed().as_secs_f64();
         let alone = evaluate_alone(&net, env, &held);
         println!(
-            "round {round}: fit {fit_s:.0} s, losses {:?}, imitation {:.3}, agreement {:.3} (pack cell {:.3}, unpack cell {:.3}, branch {:.3}); network alone held-back {:.4} / {:.2} / {:.2}",
+            "round {round}: fit {fit_s:.0} s, losses {:?}, imitation {:.3}, agreement {:.3} (pack cell {:.3}, unpack cell {:.3}, within a near tie {:.3}, branch {:.3}); network alone held-back {:.4} / {:.2} / {:.2}",
             losses.iter().map(|l| (l.total * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
             st.imitation,
             st.agreement,
             st.pack_action_agreement,
             st.unpack_action_agreement,
+            st.unpack_near_agreement,
             st.branch_agreement,
             alone.uti,
             alone.num,

@@ -831,7 +831,15 @@ pub struct FitStats {
     pub unpack_action_agreement: f32,
     /// Share of the labels where the teacher unpacked.
     pub unpack_share: f32,
+    /// Of the labels where the teacher unpacked and scored alternatives, the share where the
+    /// student's arg-max is one it scored within [`NEAR_GAP`] of its own choice (a near tie
+    /// taken the other way counts as agreeing).
+    pub unpack_near_agreement: f32,
 }
+
+/// A gap ([`SoftTarget::gap`] units) within which two of the teacher's alternatives count as
+/// equally good for [`FitStats::unpack_near_agreement`]: 0.02 of its score.
+pub const NEAR_GAP: u8 = 5;
 
 /// The sample of a label: the teacher's action (actor) and the episode's result (the critic of
 /// the teacher's branch).
@@ -1012,6 +1020,7 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     let mut st = FitStats::default();
     let mut both = 0usize;
     let mut unpacks = 0usize;
+    let mut scored_unpacks = 0usize;
     let mut view = None;
     let mut x = vec![0.0f32; ol * 256];
     for chunk in labels.chunks(256) {
@@ -1049,6 +1058,15 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
             let pick = masked_argmax(logits, &space, l.branch, mask);
             if l.branch == Branch::Unpack {
                 unpacks += 1;
+                if !l.soft.is_empty() {
+                    scored_unpacks += 1;
+                    let near = l.soft.iter().any(|t| {
+                        t.gap <= NEAR_GAP && pick == Some(space.logit(l.branch, t.bit as usize))
+                    });
+                    if near {
+                        st.unpack_near_agreement += 1.0;
+                    }
+                }
             }
             if pick == Some(a) {
                 st.action_agreement += 1.0;
@@ -1077,6 +1095,7 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
     st.pack_action_agreement /= (labels.len() - unpacks).max(1) as f32;
     st.unpack_action_agreement /= unpacks.max(1) as f32;
     st.unpack_share = unpacks as f32 / n;
+    st.unpack_near_agreement /= scored_unpacks.max(1) as f32;
     st
 }
 
