@@ -1,4 +1,4 @@
-//! Label files of `cell distill`: arbitrary bytes through the parser (both versions); parsed
+//! Label files of `cell distill`: arbitrary bytes through the parser (every version); parsed
 //! labels write back and read the same.
 #![no_main]
 
