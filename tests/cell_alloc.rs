@@ -127,7 +127,8 @@ fn hammer(
                 b"GET /x?a=%%%00 HTTP/1.0\r\n\r\n".to_vec()
             }
         };
-        let trickle = k % 25 == 2;
+        // A byte every 2 ms: only the short requests (a 200 kB head would take 400 s).
+        let trickle = k % 25 == 2 && req.len() < 1024;
         if let Some(c) = exchange(&req, trickle) {
             codes.push(c);
             answered.fetch_add(1, std::sync::atomic::Ordering::Relaxed);

@@ -350,11 +350,13 @@ impl LabelLayout {
         let target = f32::from_le_bytes([t[0], t[1], t[2], t[3]]);
         let e = take(4);
         let episode = u32::from_le_bytes([e[0], e[1], e[2], e[3]]);
-        let mask = match branch {
-            Branch::Pack => &pack_mask,
-            Branch::Unpack => &unpack_mask,
+        let (mask, bits) = match branch {
+            Branch::Pack => (&pack_mask, self.pack_bits()),
+            Branch::Unpack => (&unpack_mask, n),
         };
-        if !target.is_finite() || !mask.get(bit as usize) {
+        // A bit from the file indexes the mask only once it is known to lie within it.
+        let in_mask = |b: u16| (b as usize) < bits && mask.get(b as usize);
+        if !target.is_finite() || !in_mask(bit) {
             return None;
         }
         let view = if version >= 2 {
@@ -390,7 +392,7 @@ impl LabelLayout {
                 let t = take(3);
                 if j < k {
                     let bit = u16::from_le_bytes([t[0], t[1]]);
-                    if !mask.get(bit as usize) {
+                    if !in_mask(bit) {
                         return None;
                     }
                     soft.push(SoftTarget { bit, gap: t[2] });
@@ -1395,6 +1397,14 @@ mod tests {
             .expect("a cell outside the mask");
         bad[at..at + 2].copy_from_slice(&outside.to_le_bytes());
         assert!(LabelFile::parse(&bad, &layout, "t").is_err());
+        // So is one beyond any mask (found by the label_file fuzz target: it indexed past the
+        // mask's words), and a label's own bit beyond it.
+        bad[at..at + 2].copy_from_slice(&40_000u16.to_le_bytes());
+        assert!(LabelFile::parse(&bad, &layout, "t").is_err());
+        let mut far = bytes.clone();
+        let bit_at = HEADER_LEN + k * layout.record_len() + layout.record_len_of(1) - 10;
+        far[bit_at..bit_at + 2].copy_from_slice(&u16::MAX.to_le_bytes());
+        assert!(LabelFile::parse(&far, &layout, "t").is_err());
     }
 
     #[test]
