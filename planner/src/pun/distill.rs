@@ -82,6 +82,16 @@ pub struct Label {
     pub soft: Vec<SoftTarget>,
 }
 
+impl Label {
+    /// The mask of the teacher's branch.
+    pub fn branch_mask(&self) -> &CellMask {
+        match self.branch {
+            Branch::Pack => &self.pack_mask,
+            Branch::Unpack => &self.unpack_mask,
+        }
+    }
+}
+
 /// The per-cell part of an [`UnpackView`] a label keeps: `L·W` floors and corner footprints.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct LabelView {
@@ -582,10 +592,7 @@ fn branch_bit(d: BinDims, a: Action) -> (Branch, usize) {
 /// first and then the best, [`SOFT_MAX`] in all, with their gaps below the action's score.
 /// Empty where fewer than two remain or the action is not among them.
 pub fn soft_of(l: &Label, dims: BinDims, alternatives: &[(f32, Action)]) -> Vec<SoftTarget> {
-    let mask = match l.branch {
-        Branch::Pack => &l.pack_mask,
-        Branch::Unpack => &l.unpack_mask,
-    };
+    let mask = l.branch_mask();
     let mut alts: Vec<(f32, usize)> = alternatives
         .iter()
         .filter(|(v, _)| v.is_finite())
@@ -846,10 +853,7 @@ pub const NEAR_GAP: u8 = 5;
 /// The sample of a label: the teacher's action (actor) and the episode's result (the critic of
 /// the teacher's branch).
 fn sample_of(l: &Label, space: &ActionSpace) -> Sample {
-    let mask = match l.branch {
-        Branch::Pack => l.pack_mask,
-        Branch::Unpack => l.unpack_mask,
-    };
+    let mask = *l.branch_mask();
     Sample {
         branch: l.branch,
         action: space.logit(l.branch, l.bit as usize),
@@ -1342,10 +1346,7 @@ mod tests {
         );
         assert!(soft_unpacks > 0, "no unpack scored among alternatives");
         for l in &soft {
-            let mask = match l.branch {
-                Branch::Pack => &l.pack_mask,
-                Branch::Unpack => &l.unpack_mask,
-            };
+            let mask = l.branch_mask();
             // The teacher's action comes first; the rest follow, in its mask, each once,
             // gaps rising.
             assert_eq!((l.soft[0].bit, l.soft[0].gap), (l.bit, 0), "{l:?}");
@@ -1387,13 +1388,7 @@ mod tests {
         let mut bad = bytes.clone();
         let at = HEADER_LEN + k * layout.record_len() + layout.record_len_of(2) + 1 + 3;
         let outside = (0..layout.space().cells as u16)
-            .find(|&b| {
-                !match l.branch {
-                    Branch::Pack => &l.pack_mask,
-                    Branch::Unpack => &l.unpack_mask,
-                }
-                .get(b as usize)
-            })
+            .find(|&b| !l.branch_mask().get(b as usize))
             .expect("a cell outside the mask");
         bad[at..at + 2].copy_from_slice(&outside.to_le_bytes());
         assert!(LabelFile::parse(&bad, &layout, "t").is_err());

@@ -762,8 +762,10 @@ impl SearchAgent {
                     if longer.push(u).is_err() {
                         continue;
                     }
-                    if let Some(f) = self.swap_firsts.iter_mut().find(|f| f.1 == longer[0]) {
-                        f.0 = f.0.max(v);
+                    if self.keep_alternatives {
+                        if let Some(f) = self.swap_firsts.iter_mut().find(|f| f.1 == longer[0]) {
+                            f.0 = f.0.max(v);
+                        }
                     }
                     if v > bar && best.as_ref().is_none_or(|b| v > b.0) {
                         best = Some((v, longer.clone()));
@@ -1175,14 +1177,12 @@ impl Agent for SearchAgent {
                 if self.keep_alternatives {
                     // The unpacks scored: each first unpack at the best plan it starts.
                     self.alternatives.clear();
-                    let firsts = std::mem::take(&mut self.swap_firsts);
                     self.alternatives.extend(
-                        firsts
+                        self.swap_firsts
                             .iter()
                             .filter(|f| f.0.is_finite())
                             .map(|&(v, u)| (v, unpack_action_of_bit(dims, u))),
                     );
-                    self.swap_firsts = firsts;
                 }
                 if let Some(u) = path.pop() {
                     if let (false, Some(cur)) = (path.is_empty(), env.current()) {
