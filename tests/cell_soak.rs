@@ -12,7 +12,7 @@ use cell_support::*;
 use controller::step::Phase;
 use controller::Interlock;
 use sim_hw::cell::session::SimSession;
-use sim_hw::cell::soak::{run_bin, BinPlan, SoakSummary, KINDS};
+use sim_hw::cell::soak::{run_bin, BinPlan, SoakSummary, CELL_KINDS};
 use sim_hw::cell::Fault;
 
 #[test]
@@ -37,11 +37,53 @@ fn a_short_soak_under_dense_faults_keeps_every_invariant() {
     );
     let kinds = summary.faults.iter().filter(|&&n| n > 0).count();
     assert!(
-        kinds >= KINDS.len() / 2,
+        kinds >= CELL_KINDS / 2,
         "{kinds} kinds of fault: {:?}",
         summary.faults
     );
     assert!(summary.total_stops() > 0 && summary.recoveries > 0);
+    assert_eq!(
+        summary.items,
+        summary.shipped + summary.rejected + summary.returned
+    );
+}
+
+#[test]
+fn a_short_soak_with_faults_on_the_wire_stops_within_the_watchdog_and_recovers() {
+    // The RTDE link through the fault proxy, faults of the wire drawn beside the cell's.
+    let mut template = spec(1, 3, 2, 12);
+    template.max_ticks = 400_000;
+    template.cell.net_faults = true;
+    let mut summary = SoakSummary::default();
+    for (k, m) in manifests(3, 5, 12).into_iter().enumerate() {
+        let plan = BinPlan::new(&template, m, 5, k as u64, 16.0, Duration::from_secs(600));
+        let o = run_bin(&plan, None, &AtomicU64::new(0));
+        // A fault that broke the link without a safe stop in time is one of these.
+        assert!(o.failures.is_empty(), "bin {k}: {:?}", o.failures);
+        assert_eq!(o.lost(), 0, "bin {k}");
+        summary.add(&o);
+    }
+    let wire: u64 = summary.faults[CELL_KINDS..].iter().sum();
+    let wire_kinds = summary.faults[CELL_KINDS..]
+        .iter()
+        .filter(|&&n| n > 0)
+        .count();
+    assert!(
+        wire >= 8 && wire_kinds >= 4,
+        "{wire} faults of {wire_kinds} kinds on the wire: {:?}",
+        summary.faults
+    );
+    assert!(
+        summary.link_breaks > 0,
+        "some broke the link while the cell worked"
+    );
+    let watchdog = template.controller.watchdog_packets as u64;
+    assert!(
+        summary.max_link_stop_ticks <= watchdog + sim_hw::cell::soak::NET_STOP_SLACK_TICKS,
+        "{} ticks to the stop",
+        summary.max_link_stop_ticks
+    );
+    assert_eq!(summary.failed_bins.len(), 0);
     assert_eq!(
         summary.items,
         summary.shipped + summary.rejected + summary.returned

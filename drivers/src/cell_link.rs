@@ -34,6 +34,8 @@ pub struct UrLink {
     conveyor: bool,
     /// Packets known not to come (lockstep simulation of a stall).
     skip: u64,
+    /// Stale packages skipped on connections since closed.
+    stale_skipped: u64,
     pub reconnects: u32,
     /// Where our program is sent again when a reconnect finds it stopped.
     program: Option<(SocketAddr, ProgramParams)>,
@@ -41,6 +43,8 @@ pub struct UrLink {
     resend: bool,
     /// Times the program was sent again.
     pub resends: u32,
+    /// Tick of the last try to send the program again (tries are a second apart).
+    resend_tried: Option<u64>,
     /// The dashboard that stops a paused program (see [`UrLink::stop_paused_program_via`]).
     dashboard: Option<SocketAddr>,
     /// Tick of the last try to stop a paused program (tries are a second apart).
@@ -119,10 +123,12 @@ impl UrLink {
             suction: false,
             conveyor: false,
             skip: 0,
+            stale_skipped: 0,
             reconnects: 0,
             program: None,
             resend: false,
             resends: 0,
+            resend_tried: None,
             dashboard: None,
             dashboard_tried: None,
             paused_stops: 0,
@@ -198,10 +204,11 @@ impl UrLink {
         }
     }
 
-    fn resend_if_stopped(&mut self) {
+    fn resend_if_stopped(&mut self, tick: u64) {
         let s = &self.state;
         if s.runtime_state == runtime_state::PLAYING {
             self.resend = false;
+            self.resend_tried = None;
             return;
         }
         let ready = s.robot_mode == robot_mode::RUNNING && s.safety_status_bits & STOP_BITS == 0;
@@ -213,16 +220,27 @@ impl UrLink {
         if !ready || s.runtime_state != RUNTIME_STOPPED {
             return;
         }
-        // One try per reconnect: a failure is logged and the cell stays in its safe stop.
-        self.resend = false;
+        // Tried once a second until the program plays: a send that failed, or one that was
+        // cut short on the way and never started, is sent again (the cell is in its safe stop
+        // meanwhile).
+        let every = self.frequency.max(1.0) as u64;
+        if self.resend_tried.is_some_and(|t| tick < t + every) {
+            return;
+        }
+        self.resend_tried = Some(tick);
         match send_program(*addr, params, std::time::Duration::from_millis(500)) {
             Ok(()) => {
                 self.resends += 1;
                 self.host = self.host.restart();
-                log::info!("program {} sent again after a reconnect", params.name);
+                log::info!("program {} sent again", params.name);
             }
-            Err(e) => log::warn!("sending the program again after a reconnect: {e}"),
+            Err(e) => log::warn!("sending the program again (tried again in a second): {e}"),
         }
+    }
+
+    /// State packages passed over for a fresher one already received (late or repeated).
+    pub fn stale_skipped(&self) -> u64 {
+        self.stale_skipped + self.client.as_ref().map_or(0, |(c, _)| c.stale_skipped())
     }
 
     /// The last robot state received.
@@ -248,6 +266,7 @@ impl UrLink {
     /// Drops the connection (as a network fault would).
     pub fn disconnect(&mut self) {
         if let Some((c, _)) = self.client.take() {
+            self.stale_skipped += c.stale_skipped();
             c.shutdown();
         }
     }
@@ -278,7 +297,7 @@ impl RobotLink for UrLink {
                     self.stop_if_paused(tick);
                     self.note_program_stopped();
                     if self.resend {
-                        self.resend_if_stopped();
+                        self.resend_if_stopped(tick);
                     }
                 }
                 Err(RtdeError::Timeout) => {}

@@ -2,4 +2,5 @@
 
 pub mod camera;
 pub mod cell;
+pub mod netfault;
 pub mod ur5;

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use clap::Args;
-use sim_hw::cell::soak::{run_bin, BinOutcome, BinPlan, SoakSummary, KINDS, PHASES};
+use sim_hw::cell::soak::{run_bin, BinOutcome, BinPlan, SoakSummary, CELL_KINDS, KINDS, PHASES};
 
 use super::run::RunArgs;
 
@@ -55,6 +55,10 @@ pub struct SoakArgs {
     /// The summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Put a fault-injecting proxy on the RTDE link (`sim_hw::netfault`) and draw faults on
+    /// the wire too (drops, delays, duplicates, split and truncated packages, cuts).
+    #[arg(long)]
+    pub net_faults: bool,
     #[command(flatten)]
     pub pun: super::pun_eval::PunArgs,
 }
@@ -92,7 +96,8 @@ fn plans(args: &SoakArgs) -> anyhow::Result<Vec<BinPlan>> {
         status: None,
         status_linger: 0.0,
     };
-    let template = super::run::sim_spec(&run)?;
+    let mut template = super::run::sim_spec(&run)?;
+    template.cell.net_faults = args.net_faults;
     let manifests = template.cell.manifests.clone();
     if manifests.len() < bins {
         bail!(
@@ -224,12 +229,13 @@ fn write_failure(args: &SoakArgs, plan: &BinPlan, o: &BinOutcome) -> anyhow::Res
         dataset: &args.dataset,
         fault_rate: args.fault_rate,
         reproduce: format!(
-            "cell soak --seed {} --dataset {} --policy {} --buffer {} --fault-rate {} --only-bin {k} --record {}",
+            "cell soak --seed {} --dataset {} --policy {} --buffer {} --fault-rate {}{} --only-bin {k} --record {}",
             args.seed,
             args.dataset,
             args.policy,
             args.buffer,
             args.fault_rate,
+            if args.net_faults { " --net-faults" } else { "" },
             log.display()
         ),
         faults: plan
@@ -283,7 +289,12 @@ fn print_summary(
         s.total_faults(),
         s.doubles
     );
-    for (k, name) in KINDS.iter().enumerate() {
+    let kinds = if args.net_faults {
+        KINDS.len()
+    } else {
+        CELL_KINDS
+    };
+    for (k, name) in KINDS.iter().enumerate().take(kinds) {
         println!("  {name:<28} {:>7}", s.faults[k]);
     }
     println!("faults by phase (and the share of time in it):");
@@ -307,6 +318,15 @@ fn print_summary(
         s.recoveries,
         s.max_recovery_ticks as f64 * period
     );
+    if args.net_faults {
+        println!(
+            "wire: {} faults broke the link while the cell worked, each stopped within {} ticks ({:.0} ms); {} stale state packages passed over",
+            s.link_breaks,
+            s.max_link_stop_ticks,
+            s.max_link_stop_ticks as f64 * period * 1e3,
+            s.stale_skipped
+        );
+    }
     println!(
         "items: {} ordered, {} shipped, {} rejected, {} returned undelivered, {} lost; mean uti {:.3}",
         s.items,

@@ -68,6 +68,7 @@ pub struct RtdeClient {
     stream: TcpStream,
     rx: Box<[u8]>,
     rx_start: usize,
+    stale_skipped: u64,
     rx_end: usize,
     tx: Box<[u8]>,
     output: Option<OutputLayout>,
@@ -89,6 +90,7 @@ impl RtdeClient {
             stream: socket.into(),
             rx: vec![0; 2 * MAX_PACKAGE].into_boxed_slice(),
             rx_start: 0,
+            stale_skipped: 0,
             rx_end: 0,
             tx: vec![0; MAX_PACKAGE].into_boxed_slice(),
             output: None,
@@ -220,13 +222,29 @@ impl RtdeClient {
         }
     }
 
-    /// Waits for the next data package, skipping text messages.
+    /// Waits for the next data package, skipping text messages, and then takes the freshest
+    /// of the packages already read: one that came late or twice would otherwise leave every
+    /// later call a package behind, for good (a robot sends at its own rate). Skipped data
+    /// packages are counted ([`RtdeClient::stale_skipped`]).
     pub fn receive_state(&mut self, state: &mut RobotState) -> Result<(), RtdeError> {
-        loop {
+        while self.receive(state)? != Received::State {}
+        while self.package_buffered() {
             if self.receive(state)? == Received::State {
-                return Ok(());
+                self.stale_skipped += 1;
             }
         }
+        Ok(())
+    }
+
+    /// Data packages [`RtdeClient::receive_state`] passed over for a fresher one.
+    pub fn stale_skipped(&self) -> u64 {
+        self.stale_skipped
+    }
+
+    /// A whole package is already in the receive buffer.
+    fn package_buffered(&self) -> bool {
+        let avail = &self.rx[self.rx_start..self.rx_end];
+        avail.len() >= HEADER_LEN && declared_len(avail).is_ok_and(|n| avail.len() >= n)
     }
 
     /// Closes the connection in both directions.

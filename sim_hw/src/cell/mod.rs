@@ -25,6 +25,7 @@ use perception::{BinJob, Cameras, ItemJob, CAMERA_LATENCY_TICKS, MAX_BOXES};
 use planner::dataset::Sequence;
 use planner::geometry::Item;
 
+use crate::netfault::{FaultProxy, Framing, NetFault};
 use crate::ur5::{spawn, Clock, ControllerModel, SimConfig, SimHandle};
 
 /// Settings of the simulated cell.
@@ -45,7 +46,15 @@ pub struct SimCellConfig {
     pub recover_delay: u32,
     /// Depth noise of the simulated cameras.
     pub camera_noise: CameraNoise,
+    /// The controller reaches the simulated UR5's RTDE port through a fault-injecting proxy
+    /// ([`crate::netfault`]), so that [`Fault::Net`] can strike on the wire; its reads then
+    /// time out after [`NET_FAULT_READ_TIMEOUT`].
+    pub net_faults: bool,
 }
+
+/// The RTDE read timeout of a cell behind the fault proxy: a package held longer counts as
+/// missed (and then comes late), as on a real network.
+pub const NET_FAULT_READ_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(50);
 
 impl SimCellConfig {
     pub fn new(geometry: CellGeometry, manifests: Vec<Sequence>) -> Self {
@@ -58,6 +67,7 @@ impl SimCellConfig {
             auto_recover: true,
             recover_delay: 100,
             camera_noise: CameraNoise::none(),
+            net_faults: false,
         }
     }
 }
@@ -89,6 +99,9 @@ pub enum Fault {
     CameraBlind(u32),
     /// The next item released into the bin lands this many cells off (x, y).
     Displace(i8, i8),
+    /// A fault on the wire between the controller and the robot (needs
+    /// [`SimCellConfig::net_faults`]).
+    Net(NetFault),
 }
 
 /// Wall-clock cost of the bin camera's fusion, and of rendering its frames (informational).
@@ -147,6 +160,8 @@ pub struct SimCell {
     measured: Option<(u64, Item)>,
     pending_item: Option<(u64, u64)>,
     pub perception: PerceptionStats,
+    /// The fault proxy on the RTDE link, with [`SimCellConfig::net_faults`].
+    pub proxy: Option<FaultProxy>,
 }
 
 impl SimCell {
@@ -163,10 +178,18 @@ impl SimCell {
             ..SimConfig::default()
         })?;
         sim.with_robot(|r| r.start_program("cell", 5.0))?;
+        let (proxy, rtde, read_timeout) = if cfg.net_faults {
+            let p = FaultProxy::spawn(sim.rtde_addr(), Framing::Rtde)?;
+            let addr = p.addr();
+            (Some(p), addr, NET_FAULT_READ_TIMEOUT)
+        } else {
+            // Lockstep: a package always comes; the timeout only bounds a machine's stall.
+            (None, sim.rtde_addr(), std::time::Duration::from_secs(5))
+        };
         let link = UrLink::connect(
-            sim.rtde_addr(),
+            rtde,
             ClientConfig {
-                read_timeout: std::time::Duration::from_secs(5),
+                read_timeout,
                 ..ClientConfig::default()
             },
             500.0,
@@ -198,6 +221,7 @@ impl SimCell {
             measured: None,
             pending_item: None,
             perception: PerceptionStats::default(),
+            proxy,
         })
     }
 
@@ -218,6 +242,10 @@ impl SimCell {
             Fault::CameraFreeze(n) => self.camera_frozen_until = tick + n as u64,
             Fault::CameraBlind(n) => self.blind_until = tick + n as u64,
             Fault::Displace(dx, dy) => self.world.displace_next(dx, dy),
+            Fault::Net(f) => match &self.proxy {
+                Some(p) => p.arm(f),
+                None => log::warn!("sim cell: {f:?} needs the fault proxy (net_faults)"),
+            },
         }
     }
 

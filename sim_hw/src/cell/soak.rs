@@ -30,9 +30,11 @@ use serde::Serialize;
 
 use super::session::{SimRunSpec, SimSession};
 use super::Fault;
+use crate::netfault::NetFault;
 
-/// The fault kinds, in [`kind_index`] order.
-pub const KINDS: [&str; 8] = [
+/// The fault kinds, in [`kind_index`] order: the simulated cell's first, then the wire's
+/// ([`CELL_KINDS`] of them; the rest only with net faults).
+pub const KINDS: [&str; 15] = [
     "protective-stop",
     "emergency-stop",
     "vacuum-loss",
@@ -41,7 +43,21 @@ pub const KINDS: [&str; 8] = [
     "camera-freeze",
     "camera-blind",
     "displace",
+    "net-drop-states",
+    "net-drop-commands",
+    "net-delay",
+    "net-duplicate",
+    "net-split",
+    "net-truncate",
+    "net-cut",
 ];
+
+/// The kinds of [`KINDS`] the simulated cell has without the fault proxy.
+pub const CELL_KINDS: usize = 8;
+
+/// Ticks past the watchdog period within which a fault that breaks the link must have
+/// stopped the cell (the fault strikes at the next package, and the stop is the step after).
+pub const NET_STOP_SLACK_TICKS: u64 = 3;
 
 /// Where a fault can land, in [`FaultPhase`] order.
 pub const PHASES: [&str; 7] = [
@@ -65,12 +81,23 @@ pub fn kind_index(f: &Fault) -> usize {
         Fault::CameraFreeze(_) => 5,
         Fault::CameraBlind(_) => 6,
         Fault::Displace(..) => 7,
+        Fault::Net(n) => match n {
+            NetFault::DropStates(_) => 8,
+            NetFault::DropCommands(_) => 9,
+            NetFault::Delay(_) => 10,
+            NetFault::Duplicate => 11,
+            NetFault::Split => 12,
+            NetFault::Truncate => 13,
+            NetFault::Cut { .. } => 14,
+        },
     }
 }
 
-/// One fault of a kind drawn uniformly, with its size drawn too.
-pub fn draw_fault(rng: &mut impl Rng) -> Fault {
-    match rng.random_range(0..KINDS.len()) {
+/// One fault of a kind drawn uniformly (of the cell's kinds, and the wire's with `net`), with
+/// its size drawn too.
+pub fn draw_fault(rng: &mut impl Rng, net: bool) -> Fault {
+    let kinds = if net { KINDS.len() } else { CELL_KINDS };
+    match rng.random_range(0..kinds) {
         0 => Fault::ProtectiveStop,
         1 => Fault::EmergencyStop,
         2 => Fault::VacuumLoss,
@@ -78,6 +105,15 @@ pub fn draw_fault(rng: &mut impl Rng) -> Fault {
         4 => Fault::Stall(rng.random_range(4..=40)),
         5 => Fault::CameraFreeze(rng.random_range(300..=3000)),
         6 => Fault::CameraBlind(rng.random_range(100..=1500)),
+        8 => Fault::Net(NetFault::DropStates(rng.random_range(1..=40))),
+        9 => Fault::Net(NetFault::DropCommands(rng.random_range(1..=40))),
+        10 => Fault::Net(NetFault::Delay(rng.random_range(5..=180))),
+        11 => Fault::Net(NetFault::Duplicate),
+        12 => Fault::Net(NetFault::Split),
+        13 => Fault::Net(NetFault::Truncate),
+        14 => Fault::Net(NetFault::Cut {
+            refuse: rng.random_range(0..=20),
+        }),
         _ => {
             let (dx, dy) = loop {
                 let d = (rng.random_range(-1i8..=1), rng.random_range(-1i8..=1));
@@ -91,8 +127,15 @@ pub fn draw_fault(rng: &mut impl Rng) -> Fault {
 }
 
 /// The fault schedule of bin `bin`: arrivals at `rate` per simulated minute over `horizon`
-/// ticks of `period_s`, one in ten doubled on its tick.
-pub fn schedule(seed: u64, bin: u64, rate: f64, period_s: f64, horizon: u64) -> Vec<(u64, Fault)> {
+/// ticks of `period_s`, one in ten doubled on its tick; faults on the wire too with `net`.
+pub fn schedule(
+    seed: u64,
+    bin: u64,
+    rate: f64,
+    period_s: f64,
+    horizon: u64,
+    net: bool,
+) -> Vec<(u64, Fault)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ bin.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let per_tick = rate * period_s / 60.0;
     let mut out = Vec::new();
@@ -107,9 +150,9 @@ pub fn schedule(seed: u64, bin: u64, rate: f64, period_s: f64, horizon: u64) -> 
             break;
         }
         let tick = t as u64;
-        out.push((tick, draw_fault(&mut rng)));
+        out.push((tick, draw_fault(&mut rng, net)));
         if rng.random_range(0..10) == 0 {
-            out.push((tick, draw_fault(&mut rng)));
+            out.push((tick, draw_fault(&mut rng, net)));
         }
     }
     out
@@ -143,6 +186,7 @@ impl BinPlan {
             fault_rate,
             template.controller.period_s,
             template.max_ticks,
+            template.cell.net_faults,
         );
         BinPlan {
             index,
@@ -179,6 +223,12 @@ pub struct BinOutcome {
     pub unseen_mismatch: u32,
     pub ticks: u64,
     pub wall_s: f64,
+    /// Faults on the wire that broke the link while the cell was working, and the longest
+    /// time (ticks) from such a fault to the safe stop.
+    pub link_breaks: u32,
+    pub max_link_stop_ticks: u64,
+    /// State packages the controller passed over for a fresher one (late or repeated).
+    pub stale_skipped: u64,
     /// Why the bin failed; empty when every check held.
     pub failures: Vec<String>,
 }
@@ -249,6 +299,8 @@ fn play(
     let mut stopped_since: Option<u64> = None;
     let mut report = None;
     let mut last_tick = None;
+    // A fault on the wire that must stop the cell: (tick, fault, ticks allowed).
+    let mut link_break: Option<(u64, NetFault, u64)> = None;
     while !s.finished() {
         let tick = s.runner.tick;
         let mut on_tick = 0;
@@ -259,6 +311,14 @@ fn play(
             out.faults[kind_index(&f)] += 1;
             out.phases[phase_of(&s, from_buffer)] += 1;
             on_tick += 1;
+            if let Fault::Net(n) = f {
+                let c = s.controller();
+                let working = !matches!(c.phase, Phase::Startup | Phase::Stopped | Phase::Finished);
+                let watchdog = c.config().watchdog_packets;
+                if working && link_break.is_none() && n.breaks_link(watchdog) {
+                    link_break = Some((tick, n, watchdog as u64 + NET_STOP_SLACK_TICKS));
+                }
+            }
             s.cell().inject(f, tick);
             next += 1;
         }
@@ -305,6 +365,22 @@ fn play(
             }
             _ => {}
         }
+        if let Some((at, n, allowed)) = link_break {
+            let c = s.controller();
+            if c.phase == Phase::Stopped {
+                out.link_breaks += 1;
+                out.max_link_stop_ticks = out.max_link_stop_ticks.max(tick - at);
+                link_break = None;
+            } else if matches!(c.phase, Phase::Finished | Phase::Startup) {
+                link_break = None;
+            } else if tick >= at + allowed {
+                out.failures.push(format!(
+                    "{n:?} at tick {at}: no safe stop within {allowed} ticks (the watchdog's \
+                     period and the step that sees it)"
+                ));
+                link_break = None;
+            }
+        }
         if let Some(r) = s.take_report() {
             let c = s.controller();
             report = Some((r, c.last_bin_heights, c.latest_bin_frame().copied()));
@@ -318,6 +394,7 @@ fn play(
         last_tick = Some(tick);
     }
     out.ticks = last_tick.map_or(0, |t| t + 1);
+    out.stale_skipped = s.runner.hw.link.stale_skipped();
     let _ = s.finish_log();
     if s.controller().phase != Phase::Finished {
         out.failures.push(format!(
@@ -449,6 +526,9 @@ pub struct SoakSummary {
     pub uti_sum: f64,
     /// The control period the tick counts are in.
     pub period_s: f64,
+    pub link_breaks: u64,
+    pub max_link_stop_ticks: u64,
+    pub stale_skipped: u64,
 }
 
 impl SoakSummary {
@@ -478,6 +558,9 @@ impl SoakSummary {
         self.unseen_mismatch_bins += u64::from(b.unseen_mismatch > 0);
         self.diverged_bins += u64::from(b.diverged);
         self.uti_sum += b.uti;
+        self.link_breaks += b.link_breaks as u64;
+        self.max_link_stop_ticks = self.max_link_stop_ticks.max(b.max_link_stop_ticks);
+        self.stale_skipped += b.stale_skipped;
         if !b.failures.is_empty() {
             self.failed_bins.push(b.index);
         }
@@ -498,9 +581,9 @@ mod tests {
 
     #[test]
     fn the_schedule_is_a_function_of_seed_and_bin_and_follows_the_rate() {
-        let a = schedule(7, 3, 2.0, 0.002, 30_000 * 60);
-        assert_eq!(a, schedule(7, 3, 2.0, 0.002, 30_000 * 60));
-        assert_ne!(a, schedule(7, 4, 2.0, 0.002, 30_000 * 60));
+        let a = schedule(7, 3, 2.0, 0.002, 30_000 * 60, false);
+        assert_eq!(a, schedule(7, 3, 2.0, 0.002, 30_000 * 60, false));
+        assert_ne!(a, schedule(7, 4, 2.0, 0.002, 30_000 * 60, false));
         // 60 simulated minutes at 2 a minute, doubles aside: about 120 arrivals.
         let ticks: std::collections::BTreeSet<u64> = a.iter().map(|f| f.0).collect();
         assert!(
@@ -513,9 +596,23 @@ mod tests {
         for (_, f) in &a {
             kinds[kind_index(f)] += 1;
         }
-        assert!(kinds.iter().all(|&k| k > 0), "every kind drawn: {kinds:?}");
+        assert!(
+            kinds[..CELL_KINDS].iter().all(|&k| k > 0),
+            "every kind of the cell drawn: {kinds:?}"
+        );
+        assert!(
+            kinds[CELL_KINDS..].iter().all(|&k| k == 0),
+            "none on the wire without net faults: {kinds:?}"
+        );
         assert!(a.len() > ticks.len(), "some ticks have two faults");
-        assert!(schedule(1, 1, 0.0, 0.002, 1000).is_empty());
-        assert!(schedule(1, 1, f64::NAN, 0.002, 1000).is_empty());
+        assert!(schedule(1, 1, 0.0, 0.002, 1000, false).is_empty());
+        assert!(schedule(1, 1, f64::NAN, 0.002, 1000, false).is_empty());
+        // With net faults, the wire's kinds are drawn too, at the same rate.
+        let n = schedule(7, 3, 4.0, 0.002, 30_000 * 60, true);
+        let mut kinds = [0; KINDS.len()];
+        for (_, f) in &n {
+            kinds[kind_index(f)] += 1;
+        }
+        assert!(kinds.iter().all(|&k| k > 0), "every kind drawn: {kinds:?}");
     }
 }
