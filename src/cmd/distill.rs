@@ -114,6 +114,10 @@ pub struct DistillArgs {
     pub soft_weight: f32,
     #[arg(long, default_value_t = distill::SOFT_TEMPERATURE)]
     pub soft_temperature: f32,
+    /// Show each label mirrored at random along x, y or both in every pass (the rules are
+    /// symmetric: four labels for one; `planner::pun::distill::mirrored`).
+    #[arg(long)]
+    pub mirrors: bool,
     /// Trunk widths of a fresh student (comma-separated, five).
     #[arg(long)]
     pub hidden: Option<String>,
@@ -487,6 +491,7 @@ fn fit_only(
             seed: args.seed.wrapping_add(done as u64),
             soft_weight: args.soft_weight,
             soft_temperature: args.soft_temperature,
+            mirrors: args.mirrors,
             ..FitConfig::default()
         };
         let labels = usable(&net, &labels);
@@ -660,6 +665,7 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
             seed: args.seed.wrapping_add(round as u64),
             soft_weight: args.soft_weight,
             soft_temperature: args.soft_temperature,
+            mirrors: args.mirrors,
             ..FitConfig::default()
         };
         let used = usable(&net, &labels);

@@ -92,6 +92,93 @@ impl Label {
     }
 }
 
+/// `l` mirrored along x (`fx`) and / or y (`fy`): the same state seen from the bin's other
+/// side, with its masks, the teacher's action and its alternatives moved to where the mirrored
+/// items' corners are. Every rule and mask is symmetric under these mirrors (footprint areas
+/// and the four corners), so the mirrored label is a true label of the mirrored state: a free
+/// three more labels per label. `None` where a bit cannot be moved (an unpack label without its
+/// footprints, a version-1 file) or the state has rotation (an orientation's bits mirror
+/// differently).
+pub fn mirrored(l: &Label, layout: &LabelLayout, fx: bool, fy: bool) -> Option<Label> {
+    if layout.orientations != 1 {
+        return None;
+    }
+    let d = layout.dims;
+    let (bl, bw) = (d.l as usize, d.w as usize);
+    let cells = d.cells();
+    if l.heights.len() != cells {
+        return None;
+    }
+    let cell = |x: usize, y: usize| x * bw + y;
+    // The mirrored cell of a footprint's corner, given the footprint.
+    let corner = |bit: usize, fl: usize, fw: usize| -> Option<usize> {
+        if bit >= cells || fl == 0 || fw == 0 {
+            return None;
+        }
+        let (x, y) = (bit / bw, bit % bw);
+        let x2 = if fx { bl.checked_sub(x + fl)? } else { x };
+        let y2 = if fy { bw.checked_sub(y + fw)? } else { y };
+        Some(cell(x2, y2))
+    };
+    let item = (l.item[0] as usize, l.item[1] as usize);
+    let pack = |bit: usize| corner(bit, item.0, item.1);
+    let footprint = |bit: usize| -> Option<(usize, usize)> {
+        let v = l.view.as_ref()?;
+        let f = v.corner.get(bit)?;
+        Some((f[0] as usize, f[1] as usize))
+    };
+    let unpack = |bit: usize| footprint(bit).and_then(|(fl, fw)| corner(bit, fl, fw));
+    let mut out = l.clone();
+    for x in 0..bl {
+        for y in 0..bw {
+            let (sx, sy) = (
+                if fx { bl - 1 - x } else { x },
+                if fy { bw - 1 - y } else { y },
+            );
+            out.heights[cell(x, y)] = l.heights[cell(sx, sy)];
+        }
+    }
+    out.pack_mask = CellMask::new();
+    for b in l.pack_mask.iter() {
+        out.pack_mask.set(pack(b)?);
+    }
+    out.unpack_mask = CellMask::new();
+    for b in l.unpack_mask.iter() {
+        out.unpack_mask.set(unpack(b)?);
+    }
+    let moved = |branch: Branch, bit: usize| match branch {
+        Branch::Pack => pack(bit),
+        Branch::Unpack => unpack(bit),
+    };
+    out.bit = u16::try_from(moved(l.branch, l.bit as usize)?).ok()?;
+    for (t, s) in out.soft.iter_mut().zip(&l.soft) {
+        t.bit = u16::try_from(moved(l.branch, s.bit as usize)?).ok()?;
+    }
+    if let (Some(v), Some(src)) = (out.view.as_mut(), l.view.as_ref()) {
+        if src.floor.len() < cells || src.corner.len() < cells {
+            return None;
+        }
+        // The floors are a map over the cells, the footprints sit at the items' corners.
+        for x in 0..bl {
+            for y in 0..bw {
+                let (sx, sy) = (
+                    if fx { bl - 1 - x } else { x },
+                    if fy { bw - 1 - y } else { y },
+                );
+                v.floor[cell(x, y)] = src.floor[cell(sx, sy)];
+            }
+        }
+        v.corner.iter_mut().for_each(|c| *c = [0, 0]);
+        for b in 0..cells {
+            let [fl, fw] = src.corner[b];
+            if let Some(c) = corner(b, fl as usize, fw as usize) {
+                v.corner[c] = src.corner[b];
+            }
+        }
+    }
+    Some(out)
+}
+
 /// The per-cell part of an [`UnpackView`] a label keeps: `L·W` floors and corner footprints.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct LabelView {
@@ -801,6 +888,8 @@ pub struct FitConfig {
     pub soft_weight: f32,
     /// Temperature of that spread, in the teacher's score units.
     pub soft_temperature: f32,
+    /// Each pass shows each label mirrored at random (one of the four views of [`mirrored`]).
+    pub mirrors: bool,
 }
 
 impl Default for FitConfig {
@@ -814,6 +903,7 @@ impl Default for FitConfig {
             seed: 0,
             soft_weight: 0.0,
             soft_temperature: SOFT_TEMPERATURE,
+            mirrors: false,
         }
     }
 }
@@ -953,6 +1043,8 @@ pub fn fit(
     let mut x = Vec::new();
     let mut samples: Vec<Sample> = Vec::new();
     let mut branch_rows: Vec<(usize, bool)> = Vec::new();
+    // The mirrored view of each row shown this batch (`None`: the label itself).
+    let mut shown: Vec<Option<Label>> = Vec::new();
     let mut view = None;
     let mut order: Vec<usize> = (0..labels.len()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xd157_111a);
@@ -971,9 +1063,20 @@ pub fn fit(
         for chunk in order.chunks(cfg.batch.max(1)) {
             x.clear();
             samples.clear();
+            shown.clear();
             branch_rows.clear();
             for &k in chunk {
-                let l = &labels[k];
+                // Drawn only with mirrors: without, the pass order is what it always was.
+                let view_of = if cfg.mirrors {
+                    rng.random_range(0..4u8)
+                } else {
+                    0
+                };
+                let m = (view_of > 0)
+                    .then(|| mirrored(&labels[k], layout, view_of & 1 == 1, view_of & 2 == 2))
+                    .flatten();
+                shown.push(m);
+                let l = shown.last().and_then(Option::as_ref).unwrap_or(&labels[k]);
                 let at = x.len();
                 x.resize(at + ol, 0.0);
                 layout.observe_into(l, ncfg.derived, &mut view, &mut x[at..]);
@@ -987,8 +1090,9 @@ pub fn fit(
             g_out.resize(out.len(), 0.0);
             let mut st = a2c_loss(&head, &space, coefs, &out, &samples, &mut g_out, &mut probs);
             if cfg.soft_weight > 0.0 {
-                for (row, &k) in chunk.iter().enumerate() {
-                    soft_term(&head, &space, &labels[k], cfg, &mut g_out, row, n as f32);
+                for (row, (&k, m)) in chunk.iter().zip(&shown).enumerate() {
+                    let l = m.as_ref().unwrap_or(&labels[k]);
+                    soft_term(&head, &space, l, cfg, &mut g_out, row, n as f32);
                 }
             }
             let mut bl = 0.0;
@@ -1297,11 +1401,17 @@ mod tests {
     /// Labels of a searching teacher that keeps its alternatives (swaps of two offered, the
     /// chain planner on), acting on every step.
     fn searched_labels(n_episodes: usize) -> (EnvConfig, Vec<Label>) {
+        searched_labels_with(
+            EnvConfig {
+                swap_unpacks: 2,
+                ..cfg()
+            },
+            n_episodes,
+        )
+    }
+
+    fn searched_labels_with(c: EnvConfig, n_episodes: usize) -> (EnvConfig, Vec<Label>) {
         use super::super::search::{ItemPrior, Scoring, SearchAgent};
-        let c = EnvConfig {
-            swap_unpacks: 2,
-            ..cfg()
-        };
         let prior = ItemPrior::generated(DatasetKind::Data2, c.dims, 50, 64);
         let mut all = Vec::new();
         for (k, seq) in dataset::generate_many(DatasetKind::Data2, c.dims, 77, n_episodes)
@@ -1324,6 +1434,89 @@ mod tests {
             all.extend(ep.labels);
         }
         (c, all)
+    }
+
+    #[test]
+    fn a_mirrored_label_is_a_label_of_the_mirrored_state() {
+        use crate::feasibility::FeasibilityMask;
+        use crate::geometry::Item;
+        use crate::heightmap::Heightmap;
+        // The masks of the shipped networks (no heuristic masks: those prefer corners).
+        let (c, labels) = searched_labels_with(
+            EnvConfig {
+                swap_unpacks: 2,
+                heuristic_masks: false,
+                ..cfg()
+            },
+            3,
+        );
+        let layout = LabelLayout::of(&c);
+        let d = c.dims;
+        let feasible = |l: &Label| {
+            let mut hm = Heightmap::new(d);
+            for (i, &h) in l.heights.iter().enumerate() {
+                hm.set(i / d.w as usize, i % d.w as usize, h);
+            }
+            let mut m = FeasibilityMask::default();
+            m.compute(
+                &hm,
+                Item::new(l.item[0], l.item[1], l.item[2]),
+                c.rule,
+                false,
+            );
+            m.mask
+        };
+        let (mut checked, mut unpacks) = (0, 0);
+        for l in &labels {
+            for (fx, fy) in [(true, false), (false, true), (true, true)] {
+                let m = mirrored(l, &layout, fx, fy).expect("a version-3 label mirrors");
+                assert_eq!(
+                    mirrored(&m, &layout, fx, fy).as_ref(),
+                    Some(l),
+                    "twice: itself"
+                );
+                // The heights are the mirror image.
+                let (bl, bw) = (d.l as usize, d.w as usize);
+                for x in 0..bl {
+                    for y in 0..bw {
+                        let (sx, sy) = (
+                            if fx { bl - 1 - x } else { x },
+                            if fy { bw - 1 - y } else { y },
+                        );
+                        assert_eq!(m.heights[x * bw + y], l.heights[sx * bw + sy]);
+                    }
+                }
+                // The pack mask is the mirrored state's own.
+                assert_eq!(feasible(l), l.pack_mask);
+                assert_eq!(feasible(&m), m.pack_mask, "{fx} {fy}");
+                checked += 1;
+                // Every liftable corner keeps its footprint; the teacher's action and its
+                // alternatives stay in their branch's mask.
+                assert_eq!(m.unpack_mask.count(), l.unpack_mask.count());
+                let v = m.view.as_ref().expect("view");
+                assert!(m.unpack_mask.iter().all(|b| v.corner[b][0] > 0));
+                assert!(m.branch_mask().get(m.bit as usize));
+                assert!(m.soft.iter().all(|t| m.branch_mask().get(t.bit as usize)));
+                unpacks += usize::from(m.branch == Branch::Unpack);
+            }
+        }
+        assert!(
+            checked > 100 && unpacks > 0,
+            "{checked} mirrors, {unpacks} unpacks"
+        );
+        // With rotation, or without footprints for an unpack label, there is no mirror.
+        let rot = LabelLayout {
+            orientations: 2,
+            ..layout
+        };
+        assert!(mirrored(&labels[0], &rot, true, false).is_none());
+        let mut blind = labels
+            .iter()
+            .find(|l| !l.unpack_mask.is_empty())
+            .expect("an unpack mask")
+            .clone();
+        blind.view = None;
+        assert!(mirrored(&blind, &layout, true, false).is_none());
     }
 
     #[test]
