@@ -12,7 +12,8 @@
 //! observed heightmap is explained by moving the item placed last (it may have slipped), and
 //! whatever is still higher than the model (an unknown obstacle, a bulging lid) is entered as
 //! obstacle columns, so feasibility is judged on what is seen. A cell lower than every
-//! explanation (an item the registry has is not there) is unexplainable.
+//! explanation (an item the registry has is not there) is unexplainable, and so is a frame
+//! with anything above the rim (no model holds it).
 
 use crate::io::HOLE;
 use planner::bin::Bin;
@@ -187,11 +188,21 @@ impl OnlineBin {
     /// Reconciles the model with an observed heightmap (row-major L×W, [`HOLE`] for cells the
     /// camera could not see, which are taken as the model has them). `last` is the item placed
     /// last, the one that may have slipped; it is tried at every position up to `reach` cells
-    /// away.
+    /// away. A frame that shows anything above the rim is [`Reconciled::Unexplained`].
     pub fn reconcile(&mut self, seen: &[u8], last: Option<u32>, reach: u8) -> Reconciled {
         let d = self.env.config().dims;
         let n = d.cells();
         if seen.len() < n {
+            return Reconciled::Unexplained;
+        }
+        // Something stands above the rim (the camera reads up to a cell above it): no model
+        // holds it, since no placement may rise above the bin. It is what an item released a
+        // cell off onto a stack looks like: its true place is out of the model's reach, so no
+        // relocation explains the frame, its raised top reads at the rim and above (not low),
+        // and the few cells it left bare pass for misreadings, which would keep the model
+        // above what the camera sees there. The arm's transit height assumes nothing above the
+        // rim either: unexplainable (the cell stops, the bin is closed as it stands).
+        if seen[..n].iter().any(|&s| s != HOLE && s > d.h) {
             return Reconciled::Unexplained;
         }
         self.work.clone_from(self.env.bin());
@@ -449,11 +460,90 @@ impl OnlineBin {
     }
 }
 
-/// The cell heights of a model, for comparisons.
 /// Items besides the last that a reconciliation tries to relocate.
 const OTHER_CANDIDATES: usize = 8;
 
+/// The cell heights of a model, for comparisons.
 pub fn heights_of(bin: &Bin, out: &mut [u8; MAX_CELLS]) {
     let n = bin.dims().cells();
     out[..n].copy_from_slice(&bin.heightmap().as_slice()[..n]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use planner::geometry::BinDims;
+    use planner::Rule;
+
+    /// Bin 139 of `cell soak --seed 5 --fault-rate 2`, cut down: the item placed last was
+    /// meant for the top of a low stack beside a full one and was released a cell off, onto
+    /// the full stack's edge, where it stands five cells above the rim (the camera reads one
+    /// above). No placement within the rim explains that, its raised top does not read low,
+    /// and the row it was meant to cover, which the camera sees bare, is a few cells of a
+    /// dozen: taken for misreadings, the model kept the item there, above what the camera saw.
+    #[test]
+    fn an_item_released_a_cell_off_above_the_rim_is_not_kept_where_the_camera_sees_lower() {
+        let cfg = EnvConfig {
+            dims: BinDims::STANDARD,
+            rule: Rule::Code,
+            rotation: false,
+            buffer: 2,
+            heuristic_masks: false,
+            ..EnvConfig::default()
+        };
+        let d = cfg.dims;
+        assert_eq!((d.l, d.w, d.h), (10, 10, 10));
+        let box_ = Item::new(4, 3, 5);
+        let Some(policy) = planner::heuristics::by_name("floor", 0, 1) else {
+            panic!("no floor policy");
+        };
+        let mut m = OnlineBin::heuristic(cfg, 4, policy, UnpackRule::Greedy, 0);
+        for k in 0..4 {
+            assert_eq!(m.next_action(), Next::Fetch);
+            assert_eq!(m.arrive(box_), Some(k));
+            assert!(matches!(
+                m.next_action(),
+                Next::Act(Action::Pack { .. }, ..)
+            ));
+        }
+        // The model as planned: a full stack (items 0, 1) at x 0..4, a low one (item 2) at
+        // x 4..8 with item 3 on it, y 0..3.
+        let mut bin = Bin::new(d);
+        for (seq, x, y) in [(0, 0, 0), (1, 0, 0), (2, 4, 0), (3, 4, 0)] {
+            let Some(p) = bin.placement_at(box_, Orientation::Upright, x, y) else {
+                panic!("item {seq} does not fit");
+            };
+            assert!(bin.place(box_, seq, p).is_ok());
+        }
+        assert!(m.env.replace_bin(&bin).is_ok());
+        // The world: item 3 one cell towards x = 0, at x 3..7 on the full stack (top 15,
+        // read as 11); x 7 shows item 2's top, partly hidden behind it.
+        let mut seen = [0u8; MAX_CELLS];
+        for x in 0..10 {
+            for y in 0..3 {
+                seen[d.index(x, y)] = match x {
+                    0..3 => 10,
+                    3..7 => d.h + 1,
+                    7 if y < 2 => HOLE,
+                    7 => 5,
+                    _ => 0,
+                };
+            }
+        }
+        let n = d.cells();
+        let r = m.reconcile(&seen[..n], Some(3), 2);
+        if let Reconciled::Explained { .. } = r {
+            let mut model = [0u8; MAX_CELLS];
+            heights_of(m.bin(), &mut model);
+            for i in 0..n {
+                assert!(
+                    seen[i] == HOLE || model[i] <= seen[i],
+                    "{r:?}: cell {i}: model {} above the camera's {}",
+                    model[i],
+                    seen[i]
+                );
+            }
+        }
+        assert_eq!(r, Reconciled::Unexplained);
+    }
 }

@@ -8,105 +8,29 @@ use crate::io::{BinObs, BinSpot, Decision, DecisionKind, PlanRequest, NO_SEQ};
 use crate::online_bin::{Next, OnlineBin, Reconciled};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Select, Sender, TrySendError};
 use planner::geometry::{Item, Orientation, Placement};
-use planner::heuristics;
-use planner::mdp::{Action, Agent, EnvConfig, HeuristicAgent, UnpackRule};
-use planner::pun::search::{Chain, Scoring};
-use planner::pun::value::ValueModel;
-use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
-use std::sync::Arc;
+use planner::mdp::{Action, Agent, EnvConfig};
+use planner::spec::{PolicySpec, SpecError};
 use std::time::Duration;
 
 /// What the planner plays, one online model per bin, for bins whose orders have `orders[k]`
-/// items: a heuristic packing policy plus the unpacking rule `unpack`, or one of the PUN
-/// policies (`pun`, `pun-random-unpack`, `pun-pack-only`) running `model` through tract (the
-/// rule is then the network's unpack branch). For PUN, `env` must carry the masks the model
+/// items: the planner's [`PolicySpec`] (a heuristic with its unpacking rule, a PUN policy with
+/// its model, `pun-search` with its lookahead). For PUN, `env` must carry the masks the model
 /// was trained under (its `pun.env` metadata).
 #[derive(Clone, Debug)]
 pub struct PlannerSpec {
-    pub policy: String,
-    pub unpack: UnpackRule,
-    pub model: Option<ModelBytes>,
-    /// For `pun-search`: the lookahead's settings.
-    pub search: Option<SearchSpec>,
+    pub policy: PolicySpec,
     pub seed: u64,
     pub env: EnvConfig,
     pub orders: Vec<usize>,
-}
-
-/// The lookahead of `pun-search` ([`planner::pun::search`]).
-#[derive(Clone, Debug)]
-pub struct SearchSpec {
-    pub k: usize,
-    pub scoring: Scoring,
-    pub prior: ItemPrior,
-    /// A learned state value added to the room score, and its weight.
-    pub value: Option<(ValueModel, f32)>,
-    /// Weight of the wasted space after a placement, subtracted from its score.
-    pub waste: f32,
-    /// Proactive swaps and their margin (`None`: off).
-    pub swap_margin: Option<f32>,
-    /// The chain planner's budget and search.
-    pub chain: Chain,
-}
-
-impl SearchSpec {
-    /// `pun` with this lookahead, also trying the placements of `helpers` (heuristic agents
-    /// without an unpacking rule).
-    pub fn agent(&self, pun: PunAgent, helpers: Vec<HeuristicAgent>) -> SearchAgent {
-        let mut a = SearchAgent::new(pun, self.scoring, self.prior.clone(), self.k, helpers)
-            .with_waste(self.waste)
-            .with_chain(self.chain);
-        if let Some(m) = self.swap_margin {
-            a = a.with_swaps(m);
-        }
-        match &self.value {
-            Some((m, w)) => a.with_value(m.clone(), *w),
-            None => a,
-        }
-    }
-}
-
-/// An exported PUN model (ONNX, f32 or int8), shared by the bins' agents.
-#[derive(Clone)]
-pub struct ModelBytes(pub Arc<[u8]>);
-
-impl std::fmt::Debug for ModelBytes {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "ModelBytes({} bytes)", self.0.len())
-    }
 }
 
 impl PlannerSpec {
     /// The agent of bin `bin` (seeded by the spec's seed plus the bin index, as `cell eval`
     /// seeds sequence `k`).
     pub fn agent(&self, bin: u32) -> Result<Box<dyn Agent>, PlannerError> {
-        let seed = self.seed.wrapping_add(bin as u64);
-        let search = self.policy == planner::pun::SEARCH_POLICY;
-        let mode = match UnpackMode::of_policy(&self.policy) {
-            Some(m) => Some(m),
-            None if search => Some(UnpackMode::Learned),
-            None => None,
-        };
-        if let Some(mode) = mode {
-            let model = self
-                .model
-                .as_ref()
-                .ok_or_else(|| PlannerError::NoModel(self.policy.clone()))?;
-            let agent = PunAgent::from_onnx(&model.0, self.env.dims, self.env.rotation)
-                .map_err(|e| PlannerError::Model(e.to_string()))?
-                .with_unpack_mode(mode, seed);
-            if search {
-                let s = self
-                    .search
-                    .as_ref()
-                    .ok_or_else(|| PlannerError::NoSearch(self.policy.clone()))?;
-                return Ok(Box::new(s.agent(agent, Vec::new())));
-            }
-            return Ok(Box::new(agent));
-        }
-        let policy = heuristics::by_name(&self.policy, seed, self.env.min_item_side)
-            .ok_or_else(|| PlannerError::UnknownPolicy(self.policy.clone()))?;
-        Ok(Box::new(HeuristicAgent::new(policy, self.unpack, seed)))
+        Ok(self
+            .policy
+            .agent(&self.env, self.seed.wrapping_add(bin as u64))?)
     }
 }
 
@@ -115,14 +39,8 @@ pub const SLIP_REACH: u8 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerError {
-    #[error("unknown policy {0:?}")]
-    UnknownPolicy(String),
-    #[error("policy {0:?} needs a PUN model")]
-    NoModel(String),
-    #[error("policy {0:?} needs the lookahead's settings")]
-    NoSearch(String),
-    #[error("the PUN model cannot be used: {0}")]
-    Model(String),
+    #[error(transparent)]
+    Policy(#[from] SpecError),
     #[error("bin order {bin} has {len} items; at most {max} are supported")]
     ManifestTooLong { bin: usize, len: usize, max: usize },
     #[error("cannot start the planner thread: {0}")]

@@ -14,9 +14,11 @@ pub mod mdp;
 pub mod metrics;
 pub mod policy;
 pub mod pun;
+pub mod spec;
 
 pub use bin::{Bin, BinError, PlacedItem};
 pub use feasibility::{FeasibilityMask, Rule};
 pub use geometry::{BinDims, Item, Orientation, Placement};
 pub use heightmap::{CellMask, Heightmap};
 pub use policy::{PackContext, Policy};
+pub use spec::{ModelBytes, PolicyKind, PolicySpec, SearchSpec, SpecError};

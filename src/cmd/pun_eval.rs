@@ -11,14 +11,14 @@
 
 use anyhow::{anyhow, bail};
 use clap::Args;
-use controller::planner_thread::{ModelBytes, SearchSpec};
 use planner::dataset::{DatasetKind, Sequence};
 use planner::geometry::BinDims;
-use planner::mdp::{run_episode, Agent as _, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+use planner::mdp::{run_episode, Agent as _, EnvConfig, PackUnpackEnv, UnpackRule};
 use planner::metrics::EpisodeResult;
 use planner::pun::search::{default_chain, default_swap_margin, default_waste, Chain, ChainSearch};
 use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
+use planner::spec::{ModelBytes, PolicySpec, SearchSpec};
 use rayon::prelude::*;
 use std::path::PathBuf;
 
@@ -159,6 +159,12 @@ pub fn search_spec(
                 search: args.chain_search.unwrap_or(d.search),
             }
         },
+        helpers: args
+            .search_with
+            .split(',')
+            .filter(|h| !h.is_empty())
+            .map(str::to_owned)
+            .collect(),
     })
 }
 
@@ -219,13 +225,8 @@ pub fn search_agent(
 ) -> anyhow::Result<SearchAgent> {
     let pun = load_agent(args, kind, env)?;
     let spec = search_spec(args, kind, env.dims)?;
-    let mut helpers = Vec::new();
-    for h in args.search_with.split(',').filter(|h| !h.is_empty()) {
-        let p = planner::heuristics::by_name(h, seed, env.min_item_side)
-            .ok_or_else(|| anyhow!("--search-with {h}: not a heuristic"))?;
-        helpers.push(HeuristicAgent::new(p, UnpackRule::None, seed));
-    }
-    Ok(spec.agent(pun, helpers))
+    spec.agent(pun, seed, env.min_item_side)
+        .map_err(|e| anyhow!("--search-with: {e}"))
 }
 
 /// The models `build.rs` embedded: (file stem, bytes).
@@ -340,12 +341,12 @@ pub fn cell_model(
     if args.quantized && agent.name() != "pun-int8" {
         bail!("--quantized: the model is not an int8 export");
     }
-    Ok((ModelBytes(std::sync::Arc::from(bytes.as_ref())), env))
+    Ok((ModelBytes::from(bytes.as_ref()), env))
 }
 
-/// What the cell's planner needs to play `policy`, for `cell run --sim` and `--config` alike:
-/// for a PUN policy its model (checked to load) and, for `pun-search`, the lookahead; and
-/// `base` with the model's training masks. A heuristic gets no model and `base` as
+/// The planner's spec of `policy` and the MDP settings it plays under, for `cell run --sim`
+/// and `--config` alike: a PUN policy gets its model (checked to load) and, for `pun-search`,
+/// the lookahead, and `base` with the model's training masks; a heuristic gets `base` as
 /// [`super::eval::heuristic_env`] makes it for its unpacking rule.
 pub fn cell_planner(
     policy: &str,
@@ -353,9 +354,10 @@ pub fn cell_planner(
     args: &PunArgs,
     kind: Option<DatasetKind>,
     base: EnvConfig,
-) -> anyhow::Result<(Option<ModelBytes>, Option<SearchSpec>, EnvConfig)> {
+) -> anyhow::Result<(PolicySpec, EnvConfig)> {
     if !is_pun(policy) {
-        return Ok((None, None, super::eval::heuristic_env(base, unpack)));
+        let spec = PolicySpec::parse(policy, unpack, None, None)?;
+        return Ok((spec, super::eval::heuristic_env(base, unpack)));
     }
     let (model, env) = cell_model(args, kind, base)?;
     let search = (policy == planner::pun::SEARCH_POLICY)
@@ -366,12 +368,34 @@ pub fn cell_planner(
     } else {
         env
     };
-    Ok((Some(model), search, env))
+    Ok((PolicySpec::parse(policy, unpack, Some(model), search)?, env))
+}
+
+/// The planner's spec of PUN variant `name` as `cell eval` plays it: the model `args` name (or
+/// the embedded default for `kind`), checked to load, and for `pun-search` the lookahead.
+fn eval_spec(
+    name: &str,
+    args: &PunArgs,
+    kind: Option<DatasetKind>,
+    env: &EnvConfig,
+) -> anyhow::Result<PolicySpec> {
+    // Fail early on a bad model (or a --quantized one that is not int8), before any worker.
+    load_agent(args, kind, env)?;
+    let model = ModelBytes::from(model_bytes(args, kind)?.as_ref());
+    let search = (name == planner::pun::SEARCH_POLICY)
+        .then(|| search_spec(args, kind, env.dims))
+        .transpose()?;
+    Ok(PolicySpec::parse(
+        name,
+        UnpackRule::None,
+        Some(model),
+        search,
+    )?)
 }
 
 /// Runs PUN variant `name` over every sequence on all cores; results in sequence order. Each
-/// worker builds its own agent (one tract state) once; the random-unpack variant is seeded per
-/// sequence.
+/// worker builds its own agent (one tract state) once, from the planner's spec; the
+/// random-unpack variant is seeded per sequence.
 pub fn evaluate(
     name: &str,
     seqs: &[Sequence],
@@ -380,19 +404,21 @@ pub fn evaluate(
     args: &PunArgs,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
     let (search, mode, env) = variant_env(name, s, kind, args)?;
-    // Fail early on a bad model, before spawning workers.
-    load_agent(args, kind, &env)?;
+    let env = if search { search_env(args, env) } else { env };
+    let spec = eval_spec(name, args, kind, &env)?;
     if search {
-        let env = search_env(args, env);
-        search_agent(args, kind, &env, s.seed)?;
+        spec.agent(&env, s.seed)?;
         return seqs
             .par_iter()
             .map_init(
-                || search_agent(args, kind, &env, s.seed).map(|a| (a, PackUnpackEnv::new(env))),
+                || {
+                    spec.agent(&env, s.seed)
+                        .map(|a| (a, PackUnpackEnv::new(env)))
+                },
                 |state, seq| {
                     let (agent, e) = state.as_mut().map_err(|e| anyhow!("{e}"))?;
                     e.reset(seq.clone());
-                    Ok(run_episode(e, agent))
+                    Ok(run_episode(e, agent.as_mut()))
                 },
             )
             .collect();
@@ -400,7 +426,7 @@ pub fn evaluate(
     seqs.par_iter()
         .enumerate()
         .map_init(
-            || load_agent(args, kind, &env).map(|a| (a, PackUnpackEnv::new(env))),
+            || pun_of(&spec, &env, s.seed).map(|a| (a, PackUnpackEnv::new(env))),
             |state, (k, seq)| {
                 let (agent, e) = state.as_mut().map_err(|e| anyhow!("{e}"))?;
                 agent.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));
@@ -409,6 +435,12 @@ pub fn evaluate(
             },
         )
         .collect()
+}
+
+/// The network alone of a PUN spec.
+fn pun_of(spec: &PolicySpec, env: &EnvConfig, seed: u64) -> anyhow::Result<PunAgent> {
+    spec.pun_agent(env, seed)?
+        .ok_or_else(|| anyhow!("{} is not a PUN policy", spec.name()))
 }
 
 /// PUN variant `name`: whether it searches, its unpack mode, and the environment it plays in
@@ -450,20 +482,21 @@ pub fn final_bins(
     args: &PunArgs,
 ) -> anyhow::Result<Vec<super::eval::FinalBin>> {
     let (search, mode, env) = variant_env(name, s, kind, args)?;
+    let env = if search { search_env(args, env) } else { env };
+    let spec = eval_spec(name, args, kind, &env)?;
     let mut out = Vec::with_capacity(seqs.len());
     if search {
-        let env = search_env(args, env);
         for seq in seqs {
             // A fresh agent per sequence, as each worker of `evaluate` starts one.
-            let mut agent = search_agent(args, kind, &env, s.seed)?;
+            let mut agent = spec.agent(&env, s.seed)?;
             let mut e = PackUnpackEnv::new(env);
             e.reset(seq.clone());
-            let r = run_episode(&mut e, &mut agent);
+            let r = run_episode(&mut e, agent.as_mut());
             out.push(super::eval::FinalBin::of(r, &e));
         }
         return Ok(out);
     }
-    let mut agent = load_agent(args, kind, &env)?;
+    let mut agent = pun_of(&spec, &env, s.seed)?;
     let mut e = PackUnpackEnv::new(env);
     for (k, seq) in seqs.iter().enumerate() {
         agent.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));

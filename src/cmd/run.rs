@@ -111,15 +111,11 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
         unpack_depth: args.pun.unpack_depth,
         ..EnvConfig::default()
     };
-    let (model, search, env) =
-        super::pun_eval::cell_planner(&args.policy, unpack, &args.pun, kind, env)?;
+    let (policy, env) = super::pun_eval::cell_planner(&args.policy, unpack, &args.pun, kind, env)?;
     Ok(SimRunSpec {
         cell,
         controller,
-        policy: args.policy.clone(),
-        unpack,
-        model,
-        search,
+        policy,
         seed: args.seed,
         env,
         faults: Vec::new(),

@@ -70,7 +70,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         swap_margin: cfg.planner.swap_margin,
         ..Default::default()
     };
-    let (model, search, env) =
+    let (policy, env) =
         super::pun_eval::cell_planner(&cfg.planner.policy, unpack, &args, None, env)
             .with_context(|| format!("{}: planner.model", path.display()))?;
     // Refuse an unusable camera source before touching the robot.
@@ -174,10 +174,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     };
     let planner = PlannerLink::spawn(
         PlannerSpec {
-            policy: cfg.planner.policy.clone(),
-            unpack,
-            model,
-            search,
+            policy,
             seed: cfg.planner.seed,
             env,
             orders,

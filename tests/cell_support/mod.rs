@@ -5,6 +5,7 @@ use controller::config::ControllerConfig;
 use planner::dataset::{generate_many, DatasetKind, Sequence};
 use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, UnpackRule};
+use planner::spec::PolicySpec;
 use planner::Rule;
 use sim_hw::cell::session::SimRunSpec;
 use sim_hw::cell::SimCellConfig;
@@ -37,14 +38,14 @@ pub fn spec_for(m: Vec<Sequence>, seed: u64, buffer: usize) -> SimRunSpec {
     SimRunSpec {
         cell: SimCellConfig::new(controller.geometry.clone(), m),
         controller,
-        policy: "first-fit".into(),
-        unpack: if buffer > 0 {
-            UnpackRule::Greedy
-        } else {
-            UnpackRule::None
+        policy: PolicySpec::Heuristic {
+            name: "first-fit".into(),
+            unpack: if buffer > 0 {
+                UnpackRule::Greedy
+            } else {
+                UnpackRule::None
+            },
         },
-        model: None,
-        search: None,
         seed,
         env: env(buffer),
         faults: Vec::new(),

@@ -39,6 +39,15 @@ impl UnpackMode {
     /// The PUN policy names: `pun` (learned), `pun-random-unpack`, `pun-pack-only`.
     pub const NAMES: [&'static str; 3] = ["pun", "pun-random-unpack", "pun-pack-only"];
 
+    /// The policy name of the variant (one of [`UnpackMode::NAMES`]).
+    pub fn policy_name(self) -> &'static str {
+        match self {
+            UnpackMode::Learned => Self::NAMES[0],
+            UnpackMode::Random => Self::NAMES[1],
+            UnpackMode::Never => Self::NAMES[2],
+        }
+    }
+
     /// The variant a policy name stands for, `None` if it is not a PUN policy.
     pub fn of_policy(name: &str) -> Option<UnpackMode> {
         match name {

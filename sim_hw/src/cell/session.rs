@@ -5,11 +5,12 @@ use std::path::Path;
 
 use controller::config::ControllerConfig;
 use controller::logger::LogSender;
-use controller::planner_thread::{ModelBytes, PlannerLink, PlannerSpec, SearchSpec};
+use controller::planner_thread::{PlannerLink, PlannerSpec};
 use controller::replay::LogHeader;
 use controller::runner::Runner;
 use controller::step::{BinReport, Controller, Phase};
-use planner::mdp::{EnvConfig, UnpackRule};
+use planner::mdp::EnvConfig;
+use planner::spec::PolicySpec;
 
 use super::{Fault, SimCell, SimCellConfig, SimCellError};
 
@@ -18,12 +19,9 @@ use super::{Fault, SimCell, SimCellConfig, SimCellError};
 pub struct SimRunSpec {
     pub controller: ControllerConfig,
     pub cell: SimCellConfig,
-    pub policy: String,
-    pub unpack: UnpackRule,
-    /// The PUN model, for a PUN policy.
-    pub model: Option<ModelBytes>,
-    /// The lookahead, for `pun-search`.
-    pub search: Option<SearchSpec>,
+    /// What plays the bins (a heuristic and its unpacking rule, PUN and its model, or
+    /// `pun-search` with its lookahead).
+    pub policy: PolicySpec,
     pub seed: u64,
     pub env: EnvConfig,
     /// Faults to inject: (tick, fault).
@@ -70,9 +68,6 @@ impl SimSession {
         let planner = PlannerLink::spawn(
             PlannerSpec {
                 policy: spec.policy.clone(),
-                unpack: spec.unpack,
-                model: spec.model.clone(),
-                search: spec.search.clone(),
                 seed: spec.seed,
                 env: spec.env,
                 // The orders' sizes only: items become known as the conveyor camera measures them.
@@ -84,7 +79,7 @@ impl SimSession {
             let header = LogHeader {
                 config: spec.controller.clone(),
                 run: serde_json::json!({
-                    "policy": spec.policy,
+                    "policy": spec.policy.name(),
                     "seed": spec.seed,
                     "bins": spec.cell.manifests.len(),
                 }),
