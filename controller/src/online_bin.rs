@@ -13,7 +13,7 @@
 //! whatever is still higher than the model (an unknown obstacle, a bulging lid) is entered as
 //! obstacle columns, so feasibility is judged on what is seen. A cell lower than every
 //! explanation (an item the registry has is not there) is unexplainable, and so is a frame
-//! with anything above the rim (no model holds it).
+//! with something above the rim that no relocation explains (no model holds it).
 
 use crate::io::HOLE;
 use planner::bin::Bin;
@@ -188,21 +188,12 @@ impl OnlineBin {
     /// Reconciles the model with an observed heightmap (row-major L×W, [`HOLE`] for cells the
     /// camera could not see, which are taken as the model has them). `last` is the item placed
     /// last, the one that may have slipped; it is tried at every position up to `reach` cells
-    /// away. A frame that shows anything above the rim is [`Reconciled::Unexplained`].
+    /// away. A frame lower than the model somewhere and higher than the rim elsewhere is
+    /// [`Reconciled::Unexplained`] unless a relocation explains it.
     pub fn reconcile(&mut self, seen: &[u8], last: Option<u32>, reach: u8) -> Reconciled {
         let d = self.env.config().dims;
         let n = d.cells();
         if seen.len() < n {
-            return Reconciled::Unexplained;
-        }
-        // Something stands above the rim (the camera reads up to a cell above it): no model
-        // holds it, since no placement may rise above the bin. It is what an item released a
-        // cell off onto a stack looks like: its true place is out of the model's reach, so no
-        // relocation explains the frame, its raised top reads at the rim and above (not low),
-        // and the few cells it left bare pass for misreadings, which would keep the model
-        // above what the camera sees there. The arm's transit height assumes nothing above the
-        // rim either: unexplainable (the cell stops, the bin is closed as it stands).
-        if seen[..n].iter().any(|&s| s != HOLE && s > d.h) {
             return Reconciled::Unexplained;
         }
         self.work.clone_from(self.env.bin());
@@ -233,10 +224,18 @@ impl OnlineBin {
             // Before calling it misreadings: an earlier item that shows low on part of its
             // top may be the one that moved (released a cell off, its top read as expected
             // when it was confirmed and shown up by what came after).
+            // Nor are they misreadings (nor a smaller item) when something stands above the
+            // rim (the camera reads up to a cell above it) and no relocation explains the
+            // frame: an item released a cell off onto a stack rises above the rim, where no
+            // placement may go, so its true place is out of reach; its raised top reads high,
+            // not low, and the few cells it left bare would pass for misreadings, keeping the
+            // model above what the camera sees there.
+            let above_rim = seen[..n].iter().any(|&s| s != HOLE && s > d.h);
             let found = match self.relocation(seen, last, reach, false) {
                 Some(r) => Some(r),
                 None => match self.relocate_another(seen, last, reach) {
                     Some(r) => Some(r),
+                    None if above_rim => return Reconciled::Unexplained,
                     None if self.only_misreadings(seen) => None,
                     None => match self.relocation(seen, last, reach, true) {
                         Some(r) => Some(r),

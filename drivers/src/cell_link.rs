@@ -57,12 +57,20 @@ pub struct UrLink {
     quitting: bool,
 }
 
+/// The least time the set-up replies are waited for, whatever the streaming read timeout: a
+/// timeout of a few control periods suits the data stream, not a busy controller's replies.
+const SETUP_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
+
 fn open(
     addr: SocketAddr,
     cfg: &ClientConfig,
     frequency: f64,
 ) -> Result<(RtdeClient, InputRecipe), RtdeError> {
-    let (mut c, v) = connect_versioned(addr, cfg)?;
+    let setup = ClientConfig {
+        read_timeout: cfg.read_timeout.max(SETUP_TIMEOUT),
+        ..*cfg
+    };
+    let (mut c, v) = connect_versioned(addr, &setup)?;
     // UR's RTDE guide: CB-series controllers serve 1-125 Hz, e-Series up to 500 Hz. A CB3
     // refuses more at setup without saying why; say it here.
     let max = v.max_frequency();
@@ -76,6 +84,7 @@ fn open(
     c.setup_outputs(frequency, &ROBOT_STATE_RECIPE)?;
     let inputs = c.setup_inputs(&HOST_INPUT_RECIPE)?;
     c.start()?;
+    c.set_read_timeout(cfg.read_timeout)?;
     Ok((c, inputs))
 }
 
