@@ -1,0 +1,168 @@
+//! The chain planner: every known item (current, buffer) played out through the MDP's own
+//! masks, depth first or by limited discrepancy, within a node budget.
+
+use super::*;
+
+impl SearchAgent {
+    /// Sets the chain planner's node budget and how it spends it.
+    pub fn with_chain(mut self, chain: Chain) -> Self {
+        self.chain = chain;
+        self
+    }
+
+    /// Sets the node budget of the chain planner (0: off, PUN decides chains).
+    pub fn with_chain_nodes(mut self, nodes: usize) -> Self {
+        self.chain.nodes = nodes;
+        self
+    }
+
+    /// Plans an unpacking chain on `env` (a [`PackUnpackEnv::fork_known`] copy): every item
+    /// known (the current one and the buffer) is played through the MDP's own masks, depth
+    /// first, until all are packed. A plan that packs them all scores [`CHAIN_RESOLVED`] plus
+    /// the room it leaves for the next item; one that runs out of budget 1 plus the
+    /// utilization; a dead end the utilization. Returns the best score and its first action.
+    pub(super) fn chain(
+        &mut self,
+        env: &PackUnpackEnv,
+        budget: &mut usize,
+        depth: usize,
+    ) -> (f32, Option<Action>) {
+        self.chain_root = depth;
+        if self.chain.search == ChainSearch::Dfs {
+            return self.chain_from(env, budget, depth, None, &mut false);
+        }
+        let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
+        for k in 0..=depth {
+            let mut limited = false;
+            let r = self.chain_from(env, budget, depth, Some(k), &mut limited);
+            if r.0 > best.0 {
+                best = r;
+            }
+            if !limited || *budget == 0 {
+                break;
+            }
+        }
+        best
+    }
+
+    /// One pass of [`Self::chain`]: depth first, children best first; with `disc`, only plans
+    /// that leave the best child at most that many times (`limited` set where one was cut).
+    pub(super) fn chain_from(
+        &mut self,
+        env: &PackUnpackEnv,
+        budget: &mut usize,
+        depth: usize,
+        disc: Option<usize>,
+        limited: &mut bool,
+    ) -> (f32, Option<Action>) {
+        let uti = env.bin().utilization() as f32;
+        if env.current().is_none() {
+            return (
+                CHAIN_RESOLVED + self.room(env) - self.waste_of(env.bin(), env.config()),
+                None,
+            );
+        }
+        if env.is_done() {
+            return (uti, None);
+        }
+        if *budget == 0 || depth == 0 {
+            return (1.0 + uti, None);
+        }
+        *budget -= 1;
+        let dims = env.config().dims;
+        let mut children: heapless::Vec<Action, CHAIN_BRANCH> = heapless::Vec::new();
+        if !env.pack_mask().is_empty() {
+            let (last, next) = match env.buffer().last() {
+                Some(top) => (false, Next::BufferTop((top.item, 1.0))),
+                None => (true, Next::Prior),
+            };
+            let mut scored: Vec<(f32, usize)> = Vec::new();
+            for bit in env.pack_mask().iter() {
+                if let Some(v) = self.score(env, bit, next) {
+                    // The last known item: the plan's leaf is the state after it.
+                    let v = if last { v + self.probe_value(env) } else { v };
+                    scored.push((v, bit));
+                }
+            }
+            scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            if last {
+                // Packing the last known item ends the chain: the score is the room left.
+                return scored.first().map_or((uti, None), |&(v, bit)| {
+                    (CHAIN_RESOLVED + v, Some(pack_action_of_bit(dims, bit)))
+                });
+            }
+            for &(_, bit) in scored.iter().take(CHAIN_BRANCH) {
+                let _ = children.push(pack_action_of_bit(dims, bit));
+            }
+        } else {
+            for bit in env.unpack_mask().iter().take(CHAIN_BRANCH) {
+                let _ = children.push(unpack_action_of_bit(dims, bit));
+            }
+        }
+        let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
+        for (i, &a) in children.iter().enumerate() {
+            let d = match disc {
+                None => None,
+                Some(k) if i == 0 => Some(k),
+                Some(0) => {
+                    *limited = true;
+                    break;
+                }
+                Some(k) => Some(k - 1),
+            };
+            let mut child = env.clone();
+            if child.step(a).is_err() {
+                continue;
+            }
+            let (v, _) = self.chain_from(&child, budget, depth - 1, d, limited);
+            if self.keep_alternatives && depth == self.chain_root {
+                // The root's children, each at the best of the passes that reached it.
+                match self.alternatives.iter_mut().find(|(_, b)| *b == a) {
+                    Some(e) => e.0 = e.0.max(v),
+                    None => self.alternatives.push((v, a)),
+                }
+            }
+            if v > best.0 {
+                best = (v, Some(a));
+            }
+        }
+        best
+    }
+}
+
+/// The chain planner's settings ([`SearchAgent::with_chain`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Chain {
+    /// Node budget per decision (0: off, PUN decides chains).
+    pub nodes: usize,
+    pub search: ChainSearch,
+}
+
+/// How the chain planner spends its node budget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChainSearch {
+    /// One depth-first pass, each node's children best first: with a tight budget the first
+    /// child's subtree takes it all.
+    Dfs,
+    /// Limited-discrepancy passes: plans that leave each node's best child at most 0, 1, 2, ...
+    /// times, until the budget is spent or a pass cuts nothing.
+    Lds,
+}
+
+impl std::str::FromStr for ChainSearch {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "dfs" => Ok(ChainSearch::Dfs),
+            "lds" => Ok(ChainSearch::Lds),
+            _ => Err(format!("unknown chain search {s:?} (dfs | lds)")),
+        }
+    }
+}
+
+/// Depth limit of the chain planner (actions).
+pub const CHAIN_DEPTH: usize = 24;
+/// Children tried per node of the chain planner.
+pub const CHAIN_BRANCH: usize = 8;
+/// Score offset of a chain plan that packs every known item.
+pub const CHAIN_RESOLVED: f32 = 10.0;
