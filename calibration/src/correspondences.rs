@@ -39,7 +39,7 @@ fn read(path: &Path) -> Result<String, CalibError> {
 
 fn point(field: String, p: [f64; 3]) -> Result<Point3<f64>, CalibError> {
     for v in p {
-        crate::file::check_finite(&field, v)?;
+        crate::error::check_finite(&field, v)?;
     }
     Ok(Point3::from(p))
 }

@@ -30,3 +30,15 @@ pub enum CalibError {
         needed: usize,
     },
 }
+
+/// `Ok` if `v` is finite, else the error naming `field`.
+pub(crate) fn check_finite(field: &str, v: f64) -> Result<(), CalibError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(CalibError::InvalidField {
+            field: field.to_string(),
+            reason: format!("must be finite, got {v}"),
+        })
+    }
+}

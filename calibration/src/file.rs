@@ -73,19 +73,8 @@ pub struct CalibrationFile {
     pub conveyor_camera: CameraCalibration,
 }
 
-pub(crate) fn check_finite(field: &str, v: f64) -> Result<(), CalibError> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(CalibError::InvalidField {
-            field: field.to_string(),
-            reason: format!("must be finite, got {v}"),
-        })
-    }
-}
-
 fn check_positive(field: &str, v: f64) -> Result<(), CalibError> {
-    check_finite(field, v)?;
+    crate::error::check_finite(field, v)?;
     if v > 0.0 {
         Ok(())
     } else {
@@ -105,10 +94,10 @@ fn validate_intrinsics(field: &str, k: &Intrinsics) -> Result<(), CalibError> {
     }
     check_positive(&format!("{field}.fx"), k.fx)?;
     check_positive(&format!("{field}.fy"), k.fy)?;
-    check_finite(&format!("{field}.ppx"), k.ppx)?;
-    check_finite(&format!("{field}.ppy"), k.ppy)?;
+    crate::error::check_finite(&format!("{field}.ppx"), k.ppx)?;
+    crate::error::check_finite(&format!("{field}.ppy"), k.ppy)?;
     for (i, c) in k.coeffs.iter().enumerate() {
-        check_finite(&format!("{field}.coeffs[{i}]"), *c)?;
+        crate::error::check_finite(&format!("{field}.coeffs[{i}]"), *c)?;
     }
     Ok(())
 }

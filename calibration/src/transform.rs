@@ -42,11 +42,11 @@ impl RigidTransform {
     pub fn validate(&self, field: &str) -> Result<(), CalibError> {
         for (r, row) in self.rotation.iter().enumerate() {
             for (c, v) in row.iter().enumerate() {
-                crate::file::check_finite(&format!("{field}.rotation[{r}][{c}]"), *v)?;
+                crate::error::check_finite(&format!("{field}.rotation[{r}][{c}]"), *v)?;
             }
         }
         for (i, v) in self.translation.iter().enumerate() {
-            crate::file::check_finite(&format!("{field}.translation[{i}]"), *v)?;
+            crate::error::check_finite(&format!("{field}.translation[{i}]"), *v)?;
         }
         let m = self.matrix();
         let dev = (m.transpose() * m - Matrix3::identity()).abs().max();

@@ -212,6 +212,16 @@ impl PolicySpec {
     }
 }
 
+/// The env a heuristic plays in, `cell eval`, `cell run` and the cell alike: greedy unpacking only ever
+/// clears a stuck item's way, so it gets the stuck-only masks, which let it do so through
+/// more than one unpack (`unpack_depth`).
+pub fn heuristic_env(base: EnvConfig, unpack: UnpackRule) -> EnvConfig {
+    EnvConfig {
+        unpack_when_stuck: unpack == UnpackRule::Greedy,
+        ..base
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,6 +9,9 @@ use planner::mdp::{run_episode, EnvConfig, HeuristicAgent, PackUnpackEnv, Unpack
 use planner::metrics::{EpisodeResult, Summary};
 use planner::{BinDims, Rule};
 use rayon::prelude::*;
+
+pub use super::episodes::{EvalSettings, FinalBin};
+use planner::spec::heuristic_env;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 #[derive(Args, Debug, Clone)]
@@ -118,30 +121,6 @@ fn paper_figure(policy: &str, kind: Option<DatasetKind>) -> Option<f64> {
     Some(row[col])
 }
 
-/// The env a heuristic plays in, `cell eval` and the cell alike: greedy unpacking only ever
-/// clears a stuck item's way, so it gets the stuck-only masks, which let it do so through
-/// more than one unpack (`unpack_depth`).
-pub fn heuristic_env(base: EnvConfig, unpack: UnpackRule) -> EnvConfig {
-    EnvConfig {
-        unpack_when_stuck: unpack == UnpackRule::Greedy,
-        ..base
-    }
-}
-
-/// How every sequence of an evaluation is played.
-#[derive(Clone, Copy, Debug)]
-pub struct EvalSettings {
-    pub pack: PackSettings,
-    pub buffer: usize,
-    pub unpack: UnpackRule,
-    pub seed: u64,
-    pub min_side: u8,
-    /// [`EnvConfig::max_unpacks_per_item`].
-    pub max_unpacks_per_item: u8,
-    /// [`EnvConfig::unpack_depth`] of greedy unpacking.
-    pub unpack_depth: u8,
-}
-
 /// The environment a heuristic plays every sequence of an evaluation in.
 fn settings_env(s: &EvalSettings) -> EnvConfig {
     let cfg = EnvConfig {
@@ -182,28 +161,6 @@ fn play_heuristic(
         let mut agent = HeuristicAgent::new(policy, s.unpack, seed);
         let r = run_episode(env, &mut agent);
         FinalBin::of(r, env)
-    }
-}
-
-/// How an episode ended, for its picture.
-pub struct FinalBin {
-    pub result: EpisodeResult,
-    pub bin: planner::bin::Bin,
-    /// Which of the bin's items (in its order) were unpacked and packed again.
-    pub repacked: Vec<bool>,
-    /// What the buffer still held, bottom first (left over: the reject lane's).
-    pub buffer: Vec<planner::mdp::SeqItem>,
-}
-
-impl FinalBin {
-    /// The end of the episode `env` just played.
-    pub fn of(result: EpisodeResult, env: &PackUnpackEnv) -> FinalBin {
-        FinalBin {
-            result,
-            bin: env.bin().clone(),
-            repacked: env.repacked(),
-            buffer: env.buffer().to_vec(),
-        }
     }
 }
 

@@ -2,6 +2,7 @@
 pub mod bench;
 pub mod calibrate;
 pub mod distill;
+pub mod episodes;
 pub mod eval;
 pub mod heightmap;
 pub mod plot;

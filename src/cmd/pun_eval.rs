@@ -347,7 +347,7 @@ pub fn cell_model(
 /// The planner's spec of `policy` and the MDP settings it plays under, for `cell run --sim`
 /// and `--config` alike: a PUN policy gets its model (checked to load) and, for `pun-search`,
 /// the lookahead, and `base` with the model's training masks; a heuristic gets `base` as
-/// [`super::eval::heuristic_env`] makes it for its unpacking rule.
+/// [`planner::spec::heuristic_env`] makes it for its unpacking rule.
 pub fn cell_planner(
     policy: &str,
     unpack: UnpackRule,
@@ -357,7 +357,7 @@ pub fn cell_planner(
 ) -> anyhow::Result<(PolicySpec, EnvConfig)> {
     if !is_pun(policy) {
         let spec = PolicySpec::parse(policy, unpack, None, None)?;
-        return Ok((spec, super::eval::heuristic_env(base, unpack)));
+        return Ok((spec, planner::spec::heuristic_env(base, unpack)));
     }
     let (model, env) = cell_model(args, kind, base)?;
     let search = (policy == planner::pun::SEARCH_POLICY)
@@ -399,7 +399,7 @@ fn eval_spec(
 pub fn evaluate(
     name: &str,
     seqs: &[Sequence],
-    s: &super::eval::EvalSettings,
+    s: &super::episodes::EvalSettings,
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
@@ -447,7 +447,7 @@ fn pun_of(spec: &PolicySpec, env: &EnvConfig, seed: u64) -> anyhow::Result<PunAg
 /// (under the masks its model records).
 fn variant_env(
     name: &str,
-    s: &super::eval::EvalSettings,
+    s: &super::episodes::EvalSettings,
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<(bool, UnpackMode, EnvConfig)> {
@@ -477,10 +477,10 @@ fn variant_env(
 pub fn final_bins(
     name: &str,
     seqs: &[Sequence],
-    s: &super::eval::EvalSettings,
+    s: &super::episodes::EvalSettings,
     kind: Option<DatasetKind>,
     args: &PunArgs,
-) -> anyhow::Result<Vec<super::eval::FinalBin>> {
+) -> anyhow::Result<Vec<super::episodes::FinalBin>> {
     let (search, mode, env) = variant_env(name, s, kind, args)?;
     let env = if search { search_env(args, env) } else { env };
     let spec = eval_spec(name, args, kind, &env)?;
@@ -492,7 +492,7 @@ pub fn final_bins(
             let mut e = PackUnpackEnv::new(env);
             e.reset(seq.clone());
             let r = run_episode(&mut e, agent.as_mut());
-            out.push(super::eval::FinalBin::of(r, &e));
+            out.push(super::episodes::FinalBin::of(r, &e));
         }
         return Ok(out);
     }
@@ -502,7 +502,7 @@ pub fn final_bins(
         agent.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));
         e.reset(seq.clone());
         let r = run_episode(&mut e, &mut agent);
-        out.push(super::eval::FinalBin::of(r, &e));
+        out.push(super::episodes::FinalBin::of(r, &e));
     }
     Ok(out)
 }
