@@ -3,18 +3,21 @@
 //!
 //! Nothing here knows about robots: everything is in integer grid units.
 
-pub mod bin;
-pub mod dataset;
-pub mod episode;
-pub mod feasibility;
-pub mod geometry;
-pub mod heightmap;
+// Bottom to top: the world; the heuristics (the `Policy` interface and pack-only episodes) and
+// the pack-and-unpack MDP on it; PUN (network, learning, the search) on those; the front door.
+pub mod world;
+
 pub mod heuristics;
 pub mod mdp;
-pub mod metrics;
-pub mod policy;
+
 pub mod pun;
+
 pub mod spec;
+
+// The world's modules and the heuristics' interface at the crate root, where every user
+// names them (`planner::bin`, `planner::policy`, ...).
+pub use heuristics::{episode, policy};
+pub use world::{bin, dataset, feasibility, geometry, heightmap, metrics};
 
 pub use bin::{Bin, BinError, PlacedItem};
 pub use feasibility::{FeasibilityMask, Rule};

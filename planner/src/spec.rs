@@ -269,8 +269,8 @@ mod tests {
 
     #[test]
     fn a_heuristic_spec_plays_like_the_heuristic_built_by_hand() {
-        use crate::dataset::{self, DatasetKind};
         use crate::mdp::{run_episode, PackUnpackEnv};
+        use crate::world::dataset::{self, DatasetKind};
         let env = EnvConfig {
             buffer: 2,
             ..EnvConfig::default()

@@ -6,9 +6,9 @@
 //! {0} ∪ {box y-ends}. Every corner point is a candidate corner for the item; the item lands on
 //! the heightmap there, and the feasible candidate with the best DBL score wins.
 
-use crate::geometry::{Orientation, Placement};
-use crate::heightmap::CellMask;
-use crate::policy::{dbl_score, pick_min, PackContext, Policy};
+use crate::heuristics::policy::{dbl_score, pick_min, PackContext, Policy};
+use crate::world::geometry::{Orientation, Placement};
+use crate::world::heightmap::CellMask;
 
 #[derive(Default)]
 pub struct CornerPoint {

@@ -7,9 +7,9 @@
 //! each space it fits in; the item lands on the heightmap there, and the feasible candidate with
 //! the best DBL score wins.
 
-use crate::bin::Bin;
-use crate::geometry::{Orientation, Placement};
-use crate::policy::{dbl_score, pick_min, PackContext, Policy};
+use crate::heuristics::policy::{dbl_score, pick_min, PackContext, Policy};
+use crate::world::bin::Bin;
+use crate::world::geometry::{Orientation, Placement};
 
 /// An axis-aligned empty box `[lo, hi)` in grid units.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

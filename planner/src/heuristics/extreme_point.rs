@@ -6,11 +6,11 @@
 //! incrementally; candidates are its points, the item lands on the heightmap there, and the
 //! feasible candidate with the best DBL score wins.
 
-use crate::bin::Bin;
-use crate::geometry::{Orientation, Placement};
-use crate::heightmap::CellMask;
+use crate::heuristics::policy::{dbl_score, pick_min, PackContext, Policy};
 use crate::heuristics::Space;
-use crate::policy::{dbl_score, pick_min, PackContext, Policy};
+use crate::world::bin::Bin;
+use crate::world::geometry::{Orientation, Placement};
+use crate::world::heightmap::CellMask;
 
 #[derive(Clone, Default)]
 pub struct ExtremePoint {

@@ -1,8 +1,11 @@
-//! The heuristic packing baselines of `BENCHMARKS.md`, each behind [`crate::Policy`].
+//! The heuristic packing baselines of `BENCHMARKS.md`, each behind [`crate::Policy`] (the
+//! interface, [`policy`]), and pack-only episodes played by one ([`episode`]).
 
 mod corner_point;
 mod ems;
+pub mod episode;
 mod extreme_point;
+pub mod policy;
 mod simple;
 
 pub use corner_point::CornerPoint;
@@ -10,7 +13,7 @@ pub use ems::{EmptyMaximalSpaces, Space};
 pub use extreme_point::ExtremePoint;
 pub use simple::{ColumnBuilding, Dbl, FirstFit, FloorBuilding, HeightmapMin, RandomPolicy};
 
-use crate::policy::Policy;
+use crate::heuristics::policy::Policy;
 
 /// Names accepted by [`by_name`], in table order.
 pub const NAMES: [&str; 9] = [

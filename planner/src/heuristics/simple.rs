@@ -1,8 +1,8 @@
 //! Heuristics that score every feasible placement: Random, First Fit, Floor and Column Building,
 //! DBL and heightmap minimisation.
 
-use crate::geometry::Placement;
-use crate::policy::{dbl_score, pick_min, PackContext, Policy};
+use crate::heuristics::policy::{dbl_score, pick_min, PackContext, Policy};
+use crate::world::geometry::Placement;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

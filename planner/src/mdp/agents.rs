@@ -2,8 +2,8 @@
 //! unpacking rule. They are the baselines PUN has to beat.
 
 use super::{pack_action_of_bit, unpack_action_of_bit, Action, PackUnpackEnv};
-use crate::feasibility::{action_index, FeasibilityMask};
-use crate::policy::{PackContext, Policy};
+use crate::heuristics::policy::{PackContext, Policy};
+use crate::world::feasibility::{action_index, FeasibilityMask};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -55,7 +55,7 @@ pub struct HeuristicAgent {
     rng: ChaCha8Rng,
     synced_items: usize,
     synced_removals: u32,
-    probe: Option<crate::bin::Bin>,
+    probe: Option<crate::world::bin::Bin>,
     probe_mask: FeasibilityMask,
     name: String,
 }

@@ -2,12 +2,12 @@
 //! First Fit and Floor Building choose for the current item.
 
 use super::EnvConfig;
-use crate::bin::Bin;
-use crate::feasibility::{action_index, FeasibilityMask};
-use crate::geometry::{Item, Placement};
-use crate::heightmap::CellMask;
+use crate::heuristics::policy::{PackContext, Policy};
 use crate::heuristics::{EmptyMaximalSpaces, ExtremePoint, FirstFit, FloorBuilding};
-use crate::policy::{PackContext, Policy};
+use crate::world::bin::Bin;
+use crate::world::feasibility::{action_index, FeasibilityMask};
+use crate::world::geometry::{Item, Placement};
+use crate::world::heightmap::CellMask;
 
 /// Keeps the incremental state of the heuristics whose choices form the pack mask.
 #[derive(Clone)]

@@ -19,12 +19,12 @@ pub mod wasted;
 pub use agents::{Agent, HeuristicAgent, UnpackRule};
 pub use masks::HeuristicMasker;
 
-use crate::bin::{Bin, BinError};
-use crate::dataset::Sequence;
-use crate::feasibility::{action_index, FeasibilityMask, Rule};
-use crate::geometry::{BinDims, Item, Orientation, MAX_CELLS};
-use crate::heightmap::CellMask;
-use crate::metrics::EpisodeResult;
+use crate::world::bin::{Bin, BinError};
+use crate::world::dataset::Sequence;
+use crate::world::feasibility::{action_index, FeasibilityMask, Rule};
+use crate::world::geometry::{BinDims, Item, Orientation, MAX_CELLS};
+use crate::world::heightmap::CellMask;
+use crate::world::metrics::EpisodeResult;
 
 /// Largest buffer capacity supported (the paper sweeps up to 14).
 pub const MAX_BUFFER: usize = 16;

@@ -15,7 +15,7 @@
 //!
 //! `r_w` is that sum over the bin volume.
 
-use crate::bin::Bin;
+use crate::world::bin::Bin;
 
 /// Wasted voxels of the bin's current state for a smallest item side `s`.
 pub fn wasted_voxels(bin: &Bin, s: u8) -> u32 {
@@ -27,7 +27,7 @@ pub fn wasted_voxels(bin: &Bin, s: u8) -> u32 {
     let trapped = hm.sum() - bin.volume();
     // Window maxima over s × s windows (corner (x, y)).
     let (nx, ny) = (l - s + 1, w - s + 1);
-    let mut winmax = [0u8; crate::geometry::MAX_CELLS];
+    let mut winmax = [0u8; crate::world::geometry::MAX_CELLS];
     for x in 0..nx {
         for y in 0..ny {
             winmax[x * ny + y] = hm.max_under(x, y, s, s);

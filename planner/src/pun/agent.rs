@@ -14,9 +14,9 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::geometry::BinDims;
-use crate::heightmap::CellMask;
 use crate::mdp::{pack_action_of_bit, unpack_action_of_bit, Action, Agent, PackUnpackEnv};
+use crate::world::geometry::BinDims;
+use crate::world::heightmap::CellMask;
 
 use super::features::{DerivedSets, UnpackView};
 use super::infer::{ModelError, TractNet};
@@ -137,7 +137,7 @@ pub fn adapt_observation_with(
     out[..base].copy_from_slice(&env_obs[..base]);
     let start = base + derived * cells;
     if derived > 0 {
-        let mut heights = [0u8; crate::geometry::MAX_CELLS];
+        let mut heights = [0u8; crate::world::geometry::MAX_CELLS];
         let unit = |v: f32, side: u8| (v * side as f32).round().clamp(0.0, 255.0) as u8;
         for (h, &v) in heights.iter_mut().zip(&env_obs[..cells]) {
             *h = unit(v, dims.h);

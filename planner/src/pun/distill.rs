@@ -19,9 +19,9 @@ use std::io::{Read, Write};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::geometry::BinDims;
-use crate::heightmap::CellMask;
 use crate::mdp::{Action, Agent, EnvConfig, PackUnpackEnv};
+use crate::world::geometry::BinDims;
+use crate::world::heightmap::CellMask;
 
 use super::agent::PunAgent;
 use super::features::{DerivedSets, UnpackView};
@@ -668,7 +668,7 @@ fn branch_bit(d: BinDims, a: Action) -> (Branch, usize) {
     match a {
         Action::Pack { x, y, o } => (
             Branch::Pack,
-            crate::feasibility::action_index(o, d.index(x as usize, y as usize)),
+            crate::world::feasibility::action_index(o, d.index(x as usize, y as usize)),
         ),
         Action::Unpack { x, y } => (Branch::Unpack, d.index(x as usize, y as usize)),
     }
@@ -819,7 +819,7 @@ pub fn mixed_episode(
     teacher: &mut dyn Agent,
     student: &mut PunAgent,
     mix: Mix,
-) -> (crate::metrics::EpisodeResult, f32) {
+) -> (crate::world::metrics::EpisodeResult, f32) {
     teacher.reset(env);
     student.reset(env);
     let (mut steps, mut own) = (0usize, 0usize);
@@ -1212,8 +1212,8 @@ pub fn stats(net: &Net, layout: &LabelLayout, labels: &[Label]) -> FitStats {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::{self, DatasetKind};
     use crate::mdp::{HeuristicAgent, UnpackRule};
+    use crate::world::dataset::{self, DatasetKind};
 
     fn cfg() -> EnvConfig {
         EnvConfig {
@@ -1438,9 +1438,9 @@ mod tests {
 
     #[test]
     fn a_mirrored_label_is_a_label_of_the_mirrored_state() {
-        use crate::feasibility::FeasibilityMask;
-        use crate::geometry::Item;
-        use crate::heightmap::Heightmap;
+        use crate::world::feasibility::FeasibilityMask;
+        use crate::world::geometry::Item;
+        use crate::world::heightmap::Heightmap;
         // The masks of the shipped networks (no heuristic masks: those prefer corners).
         let (c, labels) = searched_labels_with(
             EnvConfig {

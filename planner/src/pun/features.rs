@@ -19,9 +19,9 @@
 //! `L × W` in the cell order `x·W + y`. Every value is a ratio of small integers, so the f32
 //! observation rebuilds them exactly, and the work is a fixed `L·W` loop without allocation.
 
-use crate::bin::Bin;
-use crate::geometry::{BinDims, MAX_CELLS};
-use crate::heightmap::CellMask;
+use crate::world::bin::Bin;
+use crate::world::geometry::{BinDims, MAX_CELLS};
+use crate::world::heightmap::CellMask;
 
 /// Derived planes per orientation.
 pub const PER_ORIENT: usize = 5;
@@ -521,9 +521,9 @@ mod tests {
     }
 
     fn put(bin: &mut Bin, seq: u32, size: [u8; 3], x: u8, y: u8) {
-        let item = crate::geometry::Item::new(size[0], size[1], size[2]);
+        let item = crate::world::geometry::Item::new(size[0], size[1], size[2]);
         let p = bin
-            .placement_at(item, crate::geometry::Orientation::Upright, x, y)
+            .placement_at(item, crate::world::geometry::Orientation::Upright, x, y)
             .expect("inside");
         bin.place(item, seq, p).expect("placed");
     }
@@ -601,9 +601,9 @@ mod tests {
     /// cell, over the states of a few heuristic episodes.
     #[test]
     fn swap_planes_agree_with_the_bins_own_moves() {
-        use crate::dataset::{self, DatasetKind};
-        use crate::geometry::Orientation;
         use crate::mdp::{Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, UnpackRule};
+        use crate::world::dataset::{self, DatasetKind};
+        use crate::world::geometry::Orientation;
         let cfg = EnvConfig {
             buffer: 4,
             unpack_when_stuck: true,

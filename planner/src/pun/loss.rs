@@ -12,8 +12,8 @@
 //! mean over samples. A sample only reaches its own branch's head columns (and the shared trunk):
 //! the other branch's gradient is zero, as in the paper (§4.1).
 
-use crate::geometry::MAX_CELLS;
-use crate::heightmap::CellMask;
+use crate::world::geometry::MAX_CELLS;
+use crate::world::heightmap::CellMask;
 
 use super::net::HeadLayout;
 

@@ -618,8 +618,8 @@ pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
     if let Some(c) = cfg.conv {
         let sides = c.l >= 1
             && c.w >= 1
-            && c.l <= crate::geometry::MAX_SIDE
-            && c.w <= crate::geometry::MAX_SIDE;
+            && c.l <= crate::world::geometry::MAX_SIDE
+            && c.w <= crate::world::geometry::MAX_SIDE;
         if !sides
             || c.channels == 0
             || c.channels > 1024

@@ -18,11 +18,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{self, DatasetKind, Sequence};
 use crate::mdp::{
     run_episode, Action, Agent, EnvConfig, HeuristicAgent, PackUnpackEnv, RewardKind, UnpackRule,
 };
-use crate::metrics::{EpisodeResult, Summary};
+use crate::world::dataset::{self, DatasetKind, Sequence};
+use crate::world::metrics::{EpisodeResult, Summary};
 
 use super::agent::{choose_branch, sample_index, PunAgent};
 use super::loss::{a2c_loss, masked_softmax, ActionSpace, Branch, LossCoefs, LossStats, Sample};
@@ -250,7 +250,7 @@ impl Trainer {
         self.dones.clear();
         let mut valid_row = vec![true; ns * ne];
         // (row, the unpack mask) of rows that also get a critic-only unpack sample.
-        let mut both: Vec<(usize, crate::heightmap::CellMask)> = Vec::new();
+        let mut both: Vec<(usize, crate::world::heightmap::CellMask)> = Vec::new();
         for t in 0..ns {
             for e in 0..ne {
                 let i = t * ne + e;
@@ -278,7 +278,7 @@ impl Trainer {
                 let (branch, bit, mask) = match a {
                     Action::Pack { x, y, o } => (
                         Branch::Pack,
-                        crate::feasibility::action_index(o, d.index(x as usize, y as usize)),
+                        crate::world::feasibility::action_index(o, d.index(x as usize, y as usize)),
                         *env.pack_mask(),
                     ),
                     Action::Unpack { x, y } => (
@@ -581,7 +581,7 @@ fn dummy_sample() -> Sample {
         action: 0,
         ret: 0.0,
         adv: 0.0,
-        mask: crate::heightmap::CellMask::new(),
+        mask: crate::world::heightmap::CellMask::new(),
     }
 }
 

@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::heightmap::Heightmap;
+use crate::world::heightmap::Heightmap;
 
 use super::net::{backward, forward, Net, NetConfig, Workspace, N_TRUNK};
 use super::optim::Adam;
@@ -419,7 +419,7 @@ impl ValueFile {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::BinDims;
+    use crate::world::geometry::BinDims;
 
     /// Random heightmaps whose target is a nonlinear function of them.
     fn toy(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {

@@ -12,16 +12,16 @@
 
 use std::collections::HashMap;
 
-use crate::bin::Bin;
-use crate::dataset::{generate_many, DatasetKind, Sequence};
-use crate::feasibility::{action_index, FitCounter};
-use crate::geometry::{BinDims, Item};
 use crate::mdp::wasted::wasted_ratio;
 use crate::mdp::EnvConfig;
 use crate::mdp::{
     observe_state, pack_action_of_bit, unpack_action_of_bit, Action, Agent, HeuristicAgent,
     PackUnpackEnv, SeqItem,
 };
+use crate::world::bin::Bin;
+use crate::world::dataset::{generate_many, DatasetKind, Sequence};
+use crate::world::feasibility::{action_index, FitCounter};
+use crate::world::geometry::{BinDims, Item};
 
 use super::agent::PunAgent;
 use super::loss::Branch;

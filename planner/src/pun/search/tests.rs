@@ -1,7 +1,7 @@
 //! The search's tests.
 use super::*;
-use crate::feasibility::Rule;
 use crate::mdp::run_episode;
+use crate::world::feasibility::Rule;
 
 #[test]
 fn the_prior_is_the_item_frequencies() {
@@ -289,7 +289,7 @@ fn pack00() -> Action {
     Action::Pack {
         x: 0,
         y: 0,
-        o: crate::geometry::Orientation::Upright,
+        o: crate::world::geometry::Orientation::Upright,
     }
 }
 

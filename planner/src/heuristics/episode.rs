@@ -1,12 +1,12 @@
 //! Pack-only episodes: every item of a sequence goes where the policy says until it has no
 //! feasible place.
 
-use crate::bin::Bin;
-use crate::dataset::Sequence;
-use crate::feasibility::{FeasibilityMask, Rule};
-use crate::geometry::BinDims;
-use crate::metrics::EpisodeResult;
-use crate::policy::{PackContext, Policy};
+use crate::heuristics::policy::{PackContext, Policy};
+use crate::world::bin::Bin;
+use crate::world::dataset::Sequence;
+use crate::world::feasibility::{FeasibilityMask, Rule};
+use crate::world::geometry::BinDims;
+use crate::world::metrics::EpisodeResult;
 
 /// Settings shared by every episode of an evaluation.
 #[derive(Clone, Copy, Debug)]

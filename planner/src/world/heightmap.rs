@@ -1,6 +1,6 @@
 //! The integer heightmap of a bin: one height per cell, fixed-size storage.
 
-use crate::geometry::{BinDims, MAX_CELLS};
+use crate::world::geometry::{BinDims, MAX_CELLS};
 
 /// Heights of the stacks in each cell, row-major (x along L, y along W), in grid units.
 #[derive(Clone, PartialEq, Eq)]

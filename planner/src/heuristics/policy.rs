@@ -1,8 +1,8 @@
 //! The `Policy` trait: what every packing heuristic (and PUN's packing branch) answers.
 
-use crate::bin::Bin;
-use crate::feasibility::{FeasibilityMask, Rule};
-use crate::geometry::{Item, Orientation, Placement, MAX_CELLS};
+use crate::world::bin::Bin;
+use crate::world::feasibility::{FeasibilityMask, Rule};
+use crate::world::geometry::{Item, Orientation, Placement, MAX_CELLS};
 
 /// What a packing policy sees when asked where the current item goes.
 pub struct PackContext<'a> {
@@ -27,7 +27,7 @@ impl PackContext<'_> {
         if x >= d.l || y >= d.w {
             return None;
         }
-        let bit = crate::feasibility::action_index(o, d.index(x as usize, y as usize));
+        let bit = crate::world::feasibility::action_index(o, d.index(x as usize, y as usize));
         self.feasible.mask.get(bit).then(|| self.placement_of(bit))
     }
 }

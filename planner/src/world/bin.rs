@@ -1,7 +1,7 @@
 //! A bin being packed: its heightmap and the registry of placed items.
 
-use crate::geometry::{BinDims, Item, Placement};
-use crate::heightmap::Heightmap;
+use crate::world::geometry::{BinDims, Item, Placement};
+use crate::world::heightmap::Heightmap;
 
 /// An item in the bin: where it is, and which conveyor item it was (`seq`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -80,7 +80,7 @@ impl Bin {
     pub fn placement_at(
         &self,
         size: Item,
-        orientation: crate::geometry::Orientation,
+        orientation: crate::world::geometry::Orientation,
         x: u8,
         y: u8,
     ) -> Option<Placement> {

@@ -6,7 +6,7 @@
 //! position in `[low, side − low]`. `low = 1, high = L/2` for DATA-1; `low = 2, high = 5` for
 //! DATA-2/3. The pieces keep their positions, which CUT-1 and CUT-2 use to order them.
 
-use crate::geometry::{BinDims, Item};
+use crate::world::geometry::{BinDims, Item};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -122,7 +122,7 @@ pub fn stacking_order(
     mut pieces: Vec<CutPiece>,
     rng: &mut impl Rng,
 ) -> Vec<CutPiece> {
-    let mut hm = crate::heightmap::Heightmap::new(dims);
+    let mut hm = crate::world::heightmap::Heightmap::new(dims);
     let mut out = Vec::with_capacity(pieces.len());
     let mut ready = Vec::with_capacity(pieces.len());
     while !pieces.is_empty() {

@@ -12,8 +12,8 @@
 //!   corners at `z0` and `r > 0.80`), or (four corners at `z0` and `r > 0.60`).
 //! * [`Rule::Support`] — support area only: feasible iff `r ≥ threshold`.
 
-use crate::geometry::{BinDims, Item, Orientation};
-use crate::heightmap::{CellMask, Heightmap};
+use crate::world::geometry::{BinDims, Item, Orientation};
+use crate::world::heightmap::{CellMask, Heightmap};
 use std::str::FromStr;
 
 /// A stability rule, selectable by name: `code`, `paper` or `support:<threshold>`.
@@ -168,7 +168,7 @@ impl Default for FeasibilityMask {
 /// Offset of orientation `o` in a [`FeasibilityMask`].
 #[inline]
 pub fn action_index(o: Orientation, cell: usize) -> usize {
-    o.index() * crate::geometry::MAX_CELLS + cell
+    o.index() * crate::world::geometry::MAX_CELLS + cell
 }
 
 impl FeasibilityMask {
@@ -194,7 +194,7 @@ impl FeasibilityMask {
         if size.h > d.h {
             return;
         }
-        let base = oi * crate::geometry::MAX_CELLS;
+        let base = oi * crate::world::geometry::MAX_CELLS;
         let (mask, z0s) = (&mut self.mask, &mut self.z0);
         scan_stable(hm, size.l, size.w, d.h - size.h, rule, |cell, z0| {
             mask.set(base + cell);
@@ -244,7 +244,7 @@ fn scan_stable(hm: &Heightmap, l: u8, w: u8, hmax: u8, rule: Rule, mut f: impl F
     // Row maxima over windows of width w: rowmax[x][y] = max(h[x][y..y+w]).
     let ny = bw - w + 1;
     let nx = bl - l + 1;
-    let mut rowmax = [0u8; crate::geometry::MAX_CELLS];
+    let mut rowmax = [0u8; crate::world::geometry::MAX_CELLS];
     for x in 0..bl {
         let row = &cells[x * bw..x * bw + bw];
         for y in 0..ny {
@@ -358,7 +358,7 @@ impl Default for FitCounter {
             level_of: [0; 256],
             above: [0; 256],
             sums: Vec::with_capacity((BinDims::STANDARD.h as usize + 1) * side * side),
-            slot: vec![(0, 0); crate::geometry::MAX_CELLS],
+            slot: vec![(0, 0); crate::world::geometry::MAX_CELLS],
             gen: 0,
         }
     }
@@ -451,7 +451,7 @@ impl FitCounter {
         if l == 0 || w == 0 || l > d.l || w > d.w {
             return 0;
         }
-        let key = (l as usize - 1) * crate::geometry::MAX_SIDE + (w as usize - 1);
+        let key = (l as usize - 1) * crate::world::geometry::MAX_SIDE + (w as usize - 1);
         let (g, i) = self.slot[key];
         if g == self.gen && i > 0 {
             return self.below[i as usize - 1][z as usize] as usize;
