@@ -131,9 +131,15 @@ fn real_time_streams_ten_seconds_and_counts_missed_packages() {
         first.get_or_insert(s.state.timestamp);
     }
     let span = ((s.state.timestamp - first.unwrap()) / 0.002).round() as u64 + 1;
-    let missed = span - received;
-    println!("real time: {received} packages received over {span} ticks, {missed} missed");
-    // Every tick of the span was either received or missed, and TCP loses nothing.
+    // A reader that fell behind takes the freshest of what is already there and counts the
+    // packages it passed over.
+    let skipped = s.client.stale_skipped();
+    let missed = span - received - skipped;
+    println!(
+        "real time: {received} packages taken and {skipped} passed over for fresher ones over \
+         {span} ticks, {missed} missed"
+    );
+    // Every tick of the span was received (taken or passed over), and TCP loses nothing.
     assert_eq!(missed, 0);
     assert!(received > 100);
 }
