@@ -57,17 +57,25 @@ pub struct UrLink {
     quitting: bool,
 }
 
-/// The least time the set-up replies are waited for, whatever the streaming read timeout: a
-/// timeout of a few control periods suits the data stream, not a busy controller's replies.
+/// The least time the set-up replies of the first connection are waited for, whatever the
+/// streaming read timeout: a timeout of a few control periods suits the data stream, not a busy
+/// controller's replies.
 const SETUP_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
+/// The same for a reconnect, which the control thread makes within a cycle (in its safe stop):
+/// short, so that a controller slow to answer costs a few cycles, not seconds; a reconnect that
+/// times out is tried again the next cycle.
+const RECONNECT_SETUP_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(100);
+/// After a send of the program, how many seconds it has to start playing before it is sent again.
+const RESEND_GRACE_S: u64 = 3;
 
 fn open(
     addr: SocketAddr,
     cfg: &ClientConfig,
     frequency: f64,
+    setup_timeout: std::time::Duration,
 ) -> Result<(RtdeClient, InputRecipe), RtdeError> {
     let setup = ClientConfig {
-        read_timeout: cfg.read_timeout.max(SETUP_TIMEOUT),
+        read_timeout: cfg.read_timeout.max(setup_timeout),
         ..*cfg
     };
     let (mut c, v) = connect_versioned(addr, &setup)?;
@@ -119,7 +127,7 @@ impl UrLink {
         frequency: f64,
         move_timeout_ticks: u32,
     ) -> Result<UrLink, RtdeError> {
-        let client = open(addr, &cfg, frequency)?;
+        let client = open(addr, &cfg, frequency, SETUP_TIMEOUT)?;
         Ok(UrLink {
             addr,
             cfg,
@@ -214,6 +222,10 @@ impl UrLink {
     }
 
     fn resend_if_stopped(&mut self, tick: u64) {
+        if self.quitting {
+            self.resend = false;
+            return;
+        }
         let s = &self.state;
         if s.runtime_state == runtime_state::PLAYING {
             self.resend = false;
@@ -241,6 +253,8 @@ impl UrLink {
             Ok(()) => {
                 self.resends += 1;
                 self.host = self.host.restart();
+                // A sent program gets a few seconds to compile and start before the next try.
+                self.resend_tried = Some(tick + (RESEND_GRACE_S - 1) * every);
                 log::info!("program {} sent again", params.name);
             }
             Err(e) => log::warn!("sending the program again (tried again in a second): {e}"),
@@ -284,11 +298,17 @@ impl UrLink {
 impl RobotLink for UrLink {
     fn read_state(&mut self, tick: u64, out: &mut RobotInputs) {
         if self.client.is_none() {
-            match open(self.addr, &self.cfg, self.frequency) {
+            match open(
+                self.addr,
+                &self.cfg,
+                self.frequency,
+                RECONNECT_SETUP_TIMEOUT,
+            ) {
                 Ok(c) => {
                     self.client = Some(c);
                     self.reconnects += 1;
-                    self.resend = self.program.is_some();
+                    // A program the cell asked to quit is never sent again.
+                    self.resend = self.program.is_some() && !self.quitting;
                     // A new connection: the sequence and the move timeout carry on.
                     self.host = self.host.restart();
                 }

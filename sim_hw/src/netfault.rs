@@ -42,13 +42,15 @@ pub enum NetFault {
     /// The controller's next `n` data packages are lost (the lockstep robot then sends
     /// nothing either: it answers inputs).
     DropCommands(u32),
-    /// The robot's next data package is held this many milliseconds.
+    /// The robot's next data package is held this many milliseconds (bytes framing: the
+    /// controller's next write).
     Delay(u32),
     /// The controller's next package arrives twice, and so does the robot's next one.
     Duplicate,
     /// The next package each way arrives in pieces, a millisecond apart.
     Split,
-    /// Part of the robot's next package arrives, then the connection is cut.
+    /// Part of the robot's next package arrives, then the connection is cut (bytes framing:
+    /// half of the controller's next write reaches the robot).
     Truncate,
     /// The connection is cut now, and the next `refuse` connections are closed as soon as they
     /// are accepted.
@@ -114,8 +116,10 @@ impl Shared {
     }
 
     fn cut(&self) {
+        // Under the connection's lock: a connection stored meanwhile gets the new generation.
+        let mut live = lock(&self.live);
         self.generation.fetch_add(1, Ordering::SeqCst);
-        if let Some((a, b)) = lock(&self.live).take() {
+        if let Some((a, b)) = live.take() {
             let _ = a.shutdown(Shutdown::Both);
             let _ = b.shutdown(Shutdown::Both);
         }
@@ -203,14 +207,6 @@ fn accept_loop(listener: TcpListener, upstream: SocketAddr, framing: Framing, sh
         };
         let _ = client.set_nodelay(true);
         let _ = up.set_nodelay(true);
-        // One connection at a time: a new one replaces (cuts) the old.
-        if lock(&sh.live).is_some() {
-            sh.generation.fetch_add(1, Ordering::SeqCst);
-            if let Some((a, b)) = lock(&sh.live).take() {
-                let _ = a.shutdown(Shutdown::Both);
-                let _ = b.shutdown(Shutdown::Both);
-            }
-        }
         let clones = (|| {
             Some((
                 client.try_clone().ok()?,
@@ -222,8 +218,18 @@ fn accept_loop(listener: TcpListener, upstream: SocketAddr, framing: Framing, sh
         let Some((c_read, u_write, c_write, u_read)) = clones else {
             continue;
         };
-        let generation = sh.generation.load(Ordering::SeqCst);
-        *lock(&sh.live) = Some((client, up));
+        // One connection at a time: a new one replaces (cuts) the old. The generation is read
+        // and the connection stored under one lock, so a cut cannot fall between them.
+        let generation = {
+            let mut live = lock(&sh.live);
+            if let Some((a, b)) = live.take() {
+                let _ = a.shutdown(Shutdown::Both);
+                let _ = b.shutdown(Shutdown::Both);
+            }
+            let g = sh.generation.fetch_add(1, Ordering::SeqCst) + 1;
+            *live = Some((client, up));
+            g
+        };
         sh.stats(|s| s.connections += 1);
         let a = Arc::clone(&sh);
         let b = Arc::clone(&sh);
@@ -296,6 +302,8 @@ fn pump_to_robot(
     let mut dropping = 0u32;
     while let Some(kind) = next_unit(&mut from, framing, &mut buf) {
         if !live(sh, generation) {
+            let _ = from.shutdown(Shutdown::Both);
+            let _ = to.shutdown(Shutdown::Both);
             return;
         }
         let data = framing == Framing::Bytes || kind == DATA_PACKAGE;
@@ -376,20 +384,25 @@ fn pump_to_client(
     let mut buf = Vec::new();
     while let Some(kind) = next_unit(&mut from, framing, &mut buf) {
         if !live(sh, generation) {
+            let _ = from.shutdown(Shutdown::Both);
+            let _ = to.shutdown(Shutdown::Both);
             return;
         }
         let data = framing == Framing::Bytes || kind == DATA_PACKAGE;
         let f = if data {
-            std::mem::take(&mut *lock(&sh.to_client))
+            let mut g = lock(&sh.to_client);
+            if g.drop > 0 {
+                // A drop uses up its count one package at a time; what else was handed over
+                // meanwhile waits for the packages after it.
+                g.drop -= 1;
+                drop(g);
+                sh.stats(|s| s.dropped += 1);
+                continue;
+            }
+            std::mem::take(&mut *g)
         } else {
             ToClient::default()
         };
-        if f.drop > 0 {
-            // The rest of the count carries to the next packages.
-            lock(&sh.to_client).drop += f.drop - 1;
-            sh.stats(|s| s.dropped += 1);
-            continue;
-        }
         if f.truncate {
             let half = (buf.len() / 2).max(1);
             let _ = to.write_all(&buf[..half]);

@@ -184,11 +184,20 @@ fn a_program_cut_short_on_the_script_port_is_sent_again() {
     );
     // The cut-short send counts as sent when the robot's greeting got through before the cut.
     assert!((1..=2).contains(&d.link.resends), "{}", d.link.resends);
+    // The link sees it playing (and stops trying).
+    d.cycle(5);
     // Refused outright the next time: tried again a second later.
     script.arm(NetFault::Cut { refuse: 1 });
     h.drop_rtde_connections();
     h.with_robot(|r| r.stop_program());
-    assert!(d.until_running(&h, 2000), "the program runs again");
+    let ran = d.until_running(&h, 2000);
+    assert!(
+        ran,
+        "the program runs again: resends {}, {:?}, error {:?}",
+        d.link.resends,
+        script.stats(),
+        h.with_robot(|r| r.program_error.clone())
+    );
     assert_eq!(script.stats().refused, 1);
 }
 
@@ -217,4 +226,36 @@ fn a_dashboard_refused_once_still_stops_the_paused_program() {
     );
     assert_eq!(h.state().runtime_state, 1, "stopped, not paused");
     assert_eq!(dash.stats().refused, 1);
+}
+
+#[test]
+fn a_program_the_cell_told_to_quit_is_not_sent_again_after_a_reconnect() {
+    let h = sim();
+    let params = start_program(&h);
+    let mut d = Driven {
+        link: link_to(h.rtde_addr()).resend_program_to(h.script_addr(), params),
+        inputs: RobotInputs::default(),
+        tick: 0,
+    };
+    d.cycle(20);
+    use controller::hw::RobotLink;
+    let quit = Outputs {
+        stop_program: true,
+        ..Outputs::none()
+    };
+    for _ in 0..5 {
+        d.link.read_state(d.tick, &mut d.inputs);
+        d.link.write_command(&quit);
+        d.tick += 1;
+    }
+    for _ in 0..50 {
+        d.cycle(1);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(!h.state().program_running, "the program quit");
+    // The link drops and comes back: the quit program stays quit.
+    h.drop_rtde_connections();
+    assert!(!d.until_running(&h, 1200), "sent again after a quit");
+    assert!(d.link.reconnects >= 1);
+    assert_eq!(d.link.resends, 0);
 }

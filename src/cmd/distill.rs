@@ -533,6 +533,9 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
     }
     let shares = shares(&args.teacher_share)?;
     let env = distill_env(kind, args.buffer, &args.pun)?;
+    if args.mirrors && env.heuristic_masks {
+        bail!("--mirrors: the heuristic masks favour the origin, a mirrored label is no label");
+    }
     let layout = LabelLayout::of(&env);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

@@ -94,9 +94,10 @@ impl Label {
 
 /// `l` mirrored along x (`fx`) and / or y (`fy`): the same state seen from the bin's other
 /// side, with its masks, the teacher's action and its alternatives moved to where the mirrored
-/// items' corners are. Every rule and mask is symmetric under these mirrors (footprint areas
-/// and the four corners), so the mirrored label is a true label of the mirrored state: a free
-/// three more labels per label. `None` where a bit cannot be moved (an unpack label without its
+/// items' corners are. The feasibility rules and the MDP's unpack masks are symmetric under
+/// these mirrors (footprint areas and the four corners), so without heuristic masks (which
+/// favour the origin; the distilled networks are trained without them) the mirrored label is a
+/// true label of the mirrored state: a free three more labels per label. `None` where a bit cannot be moved (an unpack label without its
 /// footprints, a version-1 file) or the state has rotation (an orientation's bits mirror
 /// differently).
 pub fn mirrored(l: &Label, layout: &LabelLayout, fx: bool, fy: bool) -> Option<Label> {
