@@ -286,6 +286,18 @@ fn write_split(w: &mut TcpStream, unit: &[u8]) -> io::Result<()> {
     Ok(())
 }
 
+/// Writes `unit` `copies` times, each in pieces with `split`.
+fn forward(to: &mut TcpStream, unit: &[u8], copies: u32, split: bool) -> io::Result<()> {
+    for _ in 0..copies {
+        if split {
+            write_split(to, unit)?;
+        } else {
+            to.write_all(unit)?;
+        }
+    }
+    Ok(())
+}
+
 fn live(sh: &Shared, generation: u64) -> bool {
     sh.generation.load(Ordering::SeqCst) == generation && !sh.stop.load(Ordering::SeqCst)
 }
@@ -356,15 +368,8 @@ fn pump_to_robot(
             sh.stats(|s| s.dropped += 1);
             continue;
         }
-        for _ in 0..copies {
-            let sent = if split {
-                write_split(&mut to, &buf)
-            } else {
-                to.write_all(&buf)
-            };
-            if sent.is_err() {
-                return;
-            }
+        if forward(&mut to, &buf, copies, split).is_err() {
+            return;
         }
     }
     // The client closed: close the robot's side too.
@@ -418,15 +423,8 @@ fn pump_to_client(
             }
         }
         let copies = if f.duplicate { 2 } else { 1 };
-        for _ in 0..copies {
-            let sent = if f.split {
-                write_split(&mut to, &buf)
-            } else {
-                to.write_all(&buf)
-            };
-            if sent.is_err() {
-                return;
-            }
+        if forward(&mut to, &buf, copies, f.split).is_err() {
+            return;
         }
     }
     if live(sh, generation) {
