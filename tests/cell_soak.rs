@@ -154,3 +154,50 @@ fn a_fetch_stopped_twice_resumes_as_a_fetch() {
     let l = &c.ledger;
     assert_eq!((l.shipped + l.rejected_total + l.returned) as usize, total);
 }
+
+/// Found by the soak (`cell soak --seed 5 --fault-rate 2 --only-bin 378`): an item landed
+/// overhanging empty floor, the reconciliation accepted obstacle columns under the overhang,
+/// and after the item was unpacked the controller kept expecting them (its accepted obstacles
+/// only ever rose), so the closed bin's model stood above what the camera saw. The bins that
+/// failed the model check before the above-rim fix (139, 259) are played too.
+#[test]
+fn soak_bins_that_once_closed_with_the_model_above_the_camera_pass() {
+    for bin in ["378", "139", "259"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args([
+                "soak",
+                "--seed",
+                "5",
+                "--fault-rate",
+                "2",
+                "--only-bin",
+                bin,
+            ])
+            .args([
+                "--out",
+                std::env::temp_dir()
+                    .join("cell-soak-regress")
+                    .to_str()
+                    .unwrap_or("."),
+            ])
+            .output()
+            .expect("cell soak runs");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let line: serde_json::Value = serde_json::from_str(stdout.lines().next().unwrap_or(""))
+            .unwrap_or_else(|e| panic!("bin {bin}: no outcome line ({e}): {stdout}"));
+        assert_eq!(
+            line["failures"],
+            serde_json::json!([]),
+            "bin {bin}: {}",
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
+        assert!(out.status.success(), "bin {bin}");
+        assert!(
+            line["shipped"].as_u64().unwrap_or(0) > 0,
+            "bin {bin}: {line}"
+        );
+    }
+}

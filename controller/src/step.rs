@@ -744,10 +744,17 @@ impl Controller {
                 if let Some(f) = self.plan_frame.take() {
                     let mut expected = [0u8; MAX_CELLS];
                     self.expected_into(&mut expected);
-                    let n = self.cfg.geometry.bin.l as usize * self.cfg.geometry.bin.w as usize;
+                    let d = self.cfg.geometry.bin;
+                    let n = d.l as usize * d.w as usize;
                     let cells = f.heights[..n].iter().zip(&expected[..n]);
                     for (fl, (&s, &e)) in self.floor.iter_mut().zip(cells) {
                         if s != HOLE && s > e {
+                            *fl = s;
+                        } else if s != HOLE && s < *fl && *fl <= d.h {
+                            // The planner explained a frame that sees lower than an obstacle
+                            // accepted before (one entered under an item since unpacked): it
+                            // is gone. Never below the rim's height from above it (the
+                            // transit height keeps clear of what stood above the rim).
                             *fl = s;
                         }
                     }
