@@ -298,6 +298,12 @@ fn forward(to: &mut TcpStream, unit: &[u8], copies: u32, split: bool) -> io::Res
     Ok(())
 }
 
+/// Shuts a replaced connection's two streams (its pumps stop forwarding).
+fn close_both(a: &TcpStream, b: &TcpStream) {
+    let _ = a.shutdown(Shutdown::Both);
+    let _ = b.shutdown(Shutdown::Both);
+}
+
 fn live(sh: &Shared, generation: u64) -> bool {
     sh.generation.load(Ordering::SeqCst) == generation && !sh.stop.load(Ordering::SeqCst)
 }
@@ -314,8 +320,7 @@ fn pump_to_robot(
     let mut dropping = 0u32;
     while let Some(kind) = next_unit(&mut from, framing, &mut buf) {
         if !live(sh, generation) {
-            let _ = from.shutdown(Shutdown::Both);
-            let _ = to.shutdown(Shutdown::Both);
+            close_both(&from, &to);
             return;
         }
         let data = framing == Framing::Bytes || kind == DATA_PACKAGE;
@@ -389,8 +394,7 @@ fn pump_to_client(
     let mut buf = Vec::new();
     while let Some(kind) = next_unit(&mut from, framing, &mut buf) {
         if !live(sh, generation) {
-            let _ = from.shutdown(Shutdown::Both);
-            let _ = to.shutdown(Shutdown::Both);
+            close_both(&from, &to);
             return;
         }
         let data = framing == Framing::Bytes || kind == DATA_PACKAGE;

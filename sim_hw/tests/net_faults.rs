@@ -28,6 +28,14 @@ struct Driven {
 }
 
 impl Driven {
+    fn new(link: UrLink) -> Driven {
+        Driven {
+            link,
+            inputs: RobotInputs::default(),
+            tick: 0,
+        }
+    }
+
     fn cycle(&mut self, n: u32) {
         let out = Outputs::none();
         for _ in 0..n {
@@ -85,11 +93,7 @@ fn start_program(h: &SimHandle) -> ProgramParams {
 fn late_and_repeated_state_packages_leave_the_link_on_the_freshest() {
     let h = sim();
     let proxy = FaultProxy::spawn(h.rtde_addr(), Framing::Rtde).expect("proxy");
-    let mut d = Driven {
-        link: link_to(proxy.addr()),
-        inputs: RobotInputs::default(),
-        tick: 0,
-    };
+    let mut d = Driven::new(link_to(proxy.addr()));
     d.cycle(20);
     let lag0 = d.lag(&h);
     assert!(
@@ -127,11 +131,7 @@ fn late_and_repeated_state_packages_leave_the_link_on_the_freshest() {
 fn a_cut_or_truncated_link_reads_as_disconnected_and_reconnects() {
     let h = sim();
     let proxy = FaultProxy::spawn(h.rtde_addr(), Framing::Rtde).expect("proxy");
-    let mut d = Driven {
-        link: link_to(proxy.addr()),
-        inputs: RobotInputs::default(),
-        tick: 0,
-    };
+    let mut d = Driven::new(link_to(proxy.addr()));
     d.cycle(10);
     assert!(d.inputs.fresh);
     proxy.arm(NetFault::Truncate);
@@ -160,11 +160,7 @@ fn a_program_cut_short_on_the_script_port_is_sent_again() {
     let h = sim();
     let params = start_program(&h);
     let script = FaultProxy::spawn(h.script_addr(), Framing::Bytes).expect("proxy");
-    let mut d = Driven {
-        link: link_to(h.rtde_addr()).resend_program_to(script.addr(), params),
-        inputs: RobotInputs::default(),
-        tick: 0,
-    };
+    let mut d = Driven::new(link_to(h.rtde_addr()).resend_program_to(script.addr(), params));
     d.cycle(20);
     // The network drops and the robot's watchdog stops the program; the first send of it
     // again arrives cut in half.
@@ -206,13 +202,11 @@ fn a_dashboard_refused_once_still_stops_the_paused_program() {
     let h = sim();
     let params = start_program(&h);
     let dash = FaultProxy::spawn(h.dashboard_addr(), Framing::Bytes).expect("proxy");
-    let mut d = Driven {
-        link: link_to(h.rtde_addr())
+    let mut d = Driven::new(
+        link_to(h.rtde_addr())
             .resend_program_to(h.script_addr(), params)
             .stop_paused_program_via(dash.addr()),
-        inputs: RobotInputs::default(),
-        tick: 0,
-    };
+    );
     d.cycle(20);
     dash.arm(NetFault::Cut { refuse: 1 });
     h.protective_stop();
@@ -232,11 +226,7 @@ fn a_dashboard_refused_once_still_stops_the_paused_program() {
 fn a_program_the_cell_told_to_quit_is_not_sent_again_after_a_reconnect() {
     let h = sim();
     let params = start_program(&h);
-    let mut d = Driven {
-        link: link_to(h.rtde_addr()).resend_program_to(h.script_addr(), params),
-        inputs: RobotInputs::default(),
-        tick: 0,
-    };
+    let mut d = Driven::new(link_to(h.rtde_addr()).resend_program_to(h.script_addr(), params));
     d.cycle(20);
     use controller::hw::RobotLink;
     let quit = Outputs {
