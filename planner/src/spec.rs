@@ -8,7 +8,7 @@ use crate::heuristics;
 use crate::mdp::{Agent, EnvConfig, HeuristicAgent, UnpackRule};
 use crate::pun::search::{Chain, ItemPrior, Scoring, SearchAgent};
 use crate::pun::value::ValueModel;
-use crate::pun::{PunAgent, UnpackMode, SEARCH_POLICY};
+use crate::pun::{PunAgent, RolloutAgent, RolloutSpec, UnpackMode, ROLLOUT_POLICY, SEARCH_POLICY};
 
 /// An exported PUN model (ONNX, f32 or int8), shared by every agent built from it.
 #[derive(Clone)]
@@ -78,6 +78,7 @@ pub enum PolicyKind {
     Heuristic,
     Pun(UnpackMode),
     Search,
+    Rollout,
 }
 
 impl PolicyKind {
@@ -87,6 +88,7 @@ impl PolicyKind {
         match UnpackMode::of_policy(name) {
             Some(m) => PolicyKind::Pun(m),
             None if name == SEARCH_POLICY => PolicyKind::Search,
+            None if name == ROLLOUT_POLICY => PolicyKind::Rollout,
             None => PolicyKind::Heuristic,
         }
     }
@@ -109,6 +111,11 @@ pub enum PolicySpec {
         model: ModelBytes,
         search: Box<SearchSpec>,
     },
+    /// The PUN network improved by its own rollouts ([`crate::pun::rollout`]).
+    Rollout {
+        model: ModelBytes,
+        rollout: RolloutSpec,
+    },
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -121,6 +128,8 @@ pub enum SpecError {
     NoModel(String),
     #[error("policy `{0}` needs its lookahead's settings")]
     NoSearch(String),
+    #[error("policy `{0}` needs its rollouts' settings")]
+    NoRollout(String),
     #[error("PUN model: {0}")]
     Model(String),
 }
@@ -133,6 +142,17 @@ impl PolicySpec {
         unpack: UnpackRule,
         model: Option<ModelBytes>,
         search: Option<SearchSpec>,
+    ) -> Result<PolicySpec, SpecError> {
+        Self::parse_with(name, unpack, model, search, None)
+    }
+
+    /// [`Self::parse`], with the rollouts' settings for `pun-rollout`.
+    pub fn parse_with(
+        name: &str,
+        unpack: UnpackRule,
+        model: Option<ModelBytes>,
+        search: Option<SearchSpec>,
+        rollout: Option<RolloutSpec>,
     ) -> Result<PolicySpec, SpecError> {
         let need_model = || model.clone().ok_or_else(|| SpecError::NoModel(name.into()));
         Ok(match PolicyKind::of(name) {
@@ -153,6 +173,10 @@ impl PolicySpec {
                 model: need_model()?,
                 search: Box::new(search.ok_or_else(|| SpecError::NoSearch(name.into()))?),
             },
+            PolicyKind::Rollout => PolicySpec::Rollout {
+                model: need_model()?,
+                rollout: rollout.ok_or_else(|| SpecError::NoRollout(name.into()))?,
+            },
         })
     }
 
@@ -162,6 +186,7 @@ impl PolicySpec {
             PolicySpec::Heuristic { name, .. } => name,
             PolicySpec::Pun { mode, .. } => mode.policy_name(),
             PolicySpec::Search { .. } => SEARCH_POLICY,
+            PolicySpec::Rollout { .. } => ROLLOUT_POLICY,
         }
     }
 
@@ -173,7 +198,9 @@ impl PolicySpec {
     pub fn model(&self) -> Option<&ModelBytes> {
         match self {
             PolicySpec::Heuristic { .. } => None,
-            PolicySpec::Pun { model, .. } | PolicySpec::Search { model, .. } => Some(model),
+            PolicySpec::Pun { model, .. }
+            | PolicySpec::Search { model, .. }
+            | PolicySpec::Rollout { model, .. } => Some(model),
         }
     }
 
@@ -182,7 +209,9 @@ impl PolicySpec {
         let (model, mode) = match self {
             PolicySpec::Heuristic { .. } => return Ok(None),
             PolicySpec::Pun { model, mode } => (model, *mode),
-            PolicySpec::Search { model, .. } => (model, UnpackMode::Learned),
+            PolicySpec::Search { model, .. } | PolicySpec::Rollout { model, .. } => {
+                (model, UnpackMode::Learned)
+            }
         };
         let a = PunAgent::from_onnx(&model.0, env.dims, env.rotation)
             .map_err(|e| SpecError::Model(e.to_string()))?;
@@ -202,6 +231,10 @@ impl PolicySpec {
             PolicySpec::Search { search, .. } => {
                 let pun = self.pun_or_err(env, seed)?;
                 Ok(Box::new(search.agent(pun, seed, env.min_item_side)?))
+            }
+            PolicySpec::Rollout { rollout, .. } => {
+                let pun = self.pun_or_err(env, seed)?;
+                Ok(Box::new(RolloutAgent::new(pun, rollout.clone(), seed)))
             }
         }
     }

@@ -121,6 +121,12 @@ pub struct DistillArgs {
     /// Trunk widths of a fresh student (comma-separated, five).
     #[arg(long)]
     pub hidden: Option<String>,
+    /// Who labels the states: `pun-search` (the lookahead over the shipped network), or
+    /// `pun-rollout` (the round's own student improved by its rollouts,
+    /// `planner::pun::rollout`: every label is a choice the student can follow; its settings
+    /// are `--rollout-k` and `--rollout-futures`).
+    #[arg(long, default_value = planner::pun::SEARCH_POLICY)]
+    pub teacher: String,
     /// The teacher's settings (pun-search's flags; defaults are the dataset's).
     #[command(flatten)]
     pub pun: PunArgs,
@@ -160,6 +166,13 @@ pub struct RunState {
     /// The network alone before the first round.
     pub start_uti: f64,
     pub history: Vec<RoundRecord>,
+    /// The teacher's policy name (runs before it was recorded: `pun-search`).
+    #[serde(default = "search_teacher")]
+    pub teacher: String,
+}
+
+fn search_teacher() -> String {
+    planner::pun::SEARCH_POLICY.into()
 }
 
 fn shares(s: &str) -> anyhow::Result<Vec<f32>> {
@@ -556,6 +569,14 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
                 .with_context(|| format!("--resume: reading {}", state_path.display()))?,
         )
         .with_context(|| format!("--resume: {}", state_path.display()))?;
+        if st.teacher != args.teacher {
+            bail!(
+                "--resume: {} was labelled by {}, not {}",
+                args.out.display(),
+                st.teacher,
+                args.teacher
+            );
+        }
         if st.dataset != kind.name() || st.buffer != args.buffer || st.seed != args.seed {
             bail!(
                 "--resume: {} is a run of {} B={} seed {}, not this one",
@@ -602,6 +623,7 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
             best_uti: start.uti,
             start_uti: start.uti,
             history: Vec::new(),
+            teacher: args.teacher.clone(),
         };
         let labels = match &args.seed_labels {
             Some(p) => LabelFile::read(p, &layout).map_err(|e| anyhow!("--seed-labels: {e}"))?,
@@ -609,8 +631,16 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         };
         (net, adam, labels, st)
     };
+    let rollout = match args.teacher.as_str() {
+        planner::pun::SEARCH_POLICY => false,
+        planner::pun::ROLLOUT_POLICY => true,
+        t => bail!("--teacher {t}: pun-search or pun-rollout"),
+    };
     // Fail early on a teacher that does not load.
-    pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)?;
+    if !rollout {
+        pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)?;
+    }
+    let rollouts = pun_eval::rollout_spec(&args.pun, Some(kind), env.dims);
 
     while state.rounds_done < args.rounds {
         let round = state.rounds_done + 1;
@@ -618,12 +648,33 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         let t0 = Instant::now();
         let first = (state.rounds_done * args.episodes) as u64;
         let student_net = net.clone();
+        // The rollout teacher plays the round's student through tract (its f32 export).
+        let student_onnx = if rollout {
+            Some(export(&net, &env)?)
+        } else {
+            None
+        };
+        let teacher_of = || -> anyhow::Result<Box<dyn planner::mdp::Agent>> {
+            Ok(match &student_onnx {
+                Some(bytes) => Box::new(
+                    planner::pun::RolloutAgent::new(
+                        PunAgent::from_onnx(bytes, env.dims, env.rotation)?,
+                        rollouts.clone(),
+                        args.seed,
+                    )
+                    .keeping_alternatives(),
+                ),
+                None => Box::new(
+                    pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)?
+                        .keeping_alternatives(),
+                ),
+            })
+        };
         let eps: Vec<distill::EpisodeLabels> = (0..args.episodes as u64)
             .into_par_iter()
             .map_init(
                 || {
-                    let teacher = pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)
-                        .map(|t| t.keeping_alternatives());
+                    let teacher = teacher_of();
                     let student = PunAgent::native(student_net.clone(), env.dims, env.rotation);
                     (teacher, student)
                 },
@@ -638,7 +689,12 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
                     let mut pe = PackUnpackEnv::new(env);
                     pe.reset(dataset::generate(kind, env.dims, seed));
                     Ok(distill::dagger_episode(
-                        &mut pe, teacher, student, share, seed, e as u32,
+                        &mut pe,
+                        teacher.as_mut(),
+                        student,
+                        share,
+                        seed,
+                        e as u32,
                     ))
                 },
             )

@@ -18,6 +18,7 @@ use planner::metrics::EpisodeResult;
 use planner::pun::search::{default_chain, default_swap_margin, default_waste, Chain, ChainSearch};
 use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
+use planner::pun::{RolloutSpec, ROLLOUT_POLICY};
 use planner::spec::{ModelBytes, PolicySpec, SearchSpec};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -98,6 +99,17 @@ pub struct PunArgs {
     /// DATA-3 and RS).
     #[arg(long)]
     pub chain_search: Option<ChainSearch>,
+    /// pun-rollout: the network's best-rated placements tried beside its own action (every
+    /// allowed unpack is tried too).
+    #[arg(long, default_value_t = 4)]
+    pub rollout_k: usize,
+    /// pun-rollout: imagined continuations of the conveyor each candidate is played out on.
+    #[arg(long, default_value_t = 2)]
+    pub rollout_futures: usize,
+    /// pun-rollout: how much better (mean final utilization) another candidate must play than
+    /// the network's own action to be taken.
+    #[arg(long, default_value_t = 0.0)]
+    pub rollout_margin: f32,
 }
 
 impl Default for PunArgs {
@@ -122,6 +134,9 @@ impl Default for PunArgs {
             swap_depth: planner::pun::search::SWAP_DEPTH,
             chain_nodes: None,
             chain_search: None,
+            rollout_k: 4,
+            rollout_futures: 2,
+            rollout_margin: 0.0,
         }
     }
 }
@@ -166,6 +181,24 @@ pub fn search_spec(
             .map(str::to_owned)
             .collect(),
     })
+}
+
+/// The rollouts of `pun-rollout`: their continuations are cut from generated sequences of the
+/// dataset (DATA-1 for a file of sequences or the real cell).
+pub fn rollout_spec(args: &PunArgs, kind: Option<DatasetKind>, dims: BinDims) -> RolloutSpec {
+    let kind = kind.unwrap_or(DatasetKind::Data1);
+    RolloutSpec {
+        pack_k: args.rollout_k,
+        futures: args.rollout_futures.max(1),
+        margin: args.rollout_margin,
+        bank: planner::dataset::generate_many(
+            kind,
+            dims,
+            planner::pun::rollout::BANK_SEED,
+            planner::pun::rollout::BANK_SIZE,
+        )
+        .into(),
+    }
 }
 
 /// The learned value `args` name, or the embedded one for `kind`; none with `--no-value` or
@@ -368,7 +401,11 @@ pub fn cell_planner(
     } else {
         env
     };
-    Ok((PolicySpec::parse(policy, unpack, Some(model), search)?, env))
+    let rollout = (policy == ROLLOUT_POLICY).then(|| rollout_spec(args, kind, env.dims));
+    Ok((
+        PolicySpec::parse_with(policy, unpack, Some(model), search, rollout)?,
+        env,
+    ))
 }
 
 /// The planner's spec of PUN variant `name` as `cell eval` plays it: the model `args` name (or
@@ -385,11 +422,13 @@ fn eval_spec(
     let search = (name == planner::pun::SEARCH_POLICY)
         .then(|| search_spec(args, kind, env.dims))
         .transpose()?;
-    Ok(PolicySpec::parse(
+    let rollout = (name == ROLLOUT_POLICY).then(|| rollout_spec(args, kind, env.dims));
+    Ok(PolicySpec::parse_with(
         name,
         UnpackRule::None,
         Some(model),
         search,
+        rollout,
     )?)
 }
 
@@ -406,7 +445,7 @@ pub fn evaluate(
     let (search, mode, env) = variant_env(name, s, kind, args)?;
     let env = if search { search_env(args, env) } else { env };
     let spec = eval_spec(name, args, kind, &env)?;
-    if search {
+    if search || name == ROLLOUT_POLICY {
         spec.agent(&env, s.seed)?;
         return seqs
             .par_iter()
@@ -454,7 +493,7 @@ fn variant_env(
     let search = name == planner::pun::SEARCH_POLICY;
     let mode = match UnpackMode::of_policy(name) {
         Some(m) => m,
-        None if search => UnpackMode::Learned,
+        None if search || name == ROLLOUT_POLICY => UnpackMode::Learned,
         None => bail!("unknown PUN variant {name:?}"),
     };
     let base = EnvConfig {
