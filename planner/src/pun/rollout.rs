@@ -263,3 +263,141 @@ impl Agent for RolloutAgent {
         &self.alternatives
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mdp::EnvConfig;
+    use crate::world::dataset::{generate_many, DatasetKind};
+    use crate::world::feasibility::Rule;
+    use crate::world::geometry::BinDims;
+
+    fn cfg() -> EnvConfig {
+        EnvConfig {
+            dims: BinDims::STANDARD,
+            rule: Rule::Code,
+            buffer: 4,
+            heuristic_masks: false,
+            unpack_when_stuck: true,
+            swap_unpacks: 2,
+            ..EnvConfig::default()
+        }
+    }
+
+    fn spec(margin: f32) -> RolloutSpec {
+        RolloutSpec {
+            pack_k: 3,
+            futures: 2,
+            margin,
+            bank: generate_many(DatasetKind::Data2, BinDims::STANDARD, BANK_SEED, 50).into(),
+        }
+    }
+
+    /// Plays `agent` on `seqs`, every action checked by the env: the mean utilization, the
+    /// unpacks, and the actions in order.
+    fn play(agent: &mut dyn Agent, seqs: &[Sequence]) -> (f64, u32, Vec<Action>) {
+        let mut env = PackUnpackEnv::new(cfg());
+        let (mut uti, mut unpacks, mut actions) = (0.0, 0, Vec::new());
+        for s in seqs {
+            env.reset(s.clone());
+            agent.reset(&env);
+            while !env.is_done() {
+                let Some(a) = agent.act(&env) else { break };
+                env.step(a).expect("the agent acts within the masks");
+                actions.push(a);
+            }
+            uti += env.result().uti;
+            unpacks += env.result().unpacks;
+        }
+        (uti / seqs.len() as f64, unpacks, actions)
+    }
+
+    fn untrained() -> PunAgent {
+        PunAgent::untrained(&cfg(), 32, 5)
+    }
+
+    /// The rollouts keep to the masks, unpack where the network alone would not, and pack
+    /// more than the network they wrap (an untrained one, whose unpacks are arbitrary). With a
+    /// margin no rollout can clear they play exactly as the network alone.
+    #[test]
+    fn rollouts_improve_on_the_network_and_an_unreachable_margin_changes_nothing() {
+        let seqs = generate_many(DatasetKind::Data2, BinDims::STANDARD, 4_400, 3);
+        let (plain, plain_unpacks, plain_actions) = play(&mut untrained(), &seqs);
+        let (rolled, _, _) = play(&mut RolloutAgent::new(untrained(), spec(0.0), 1), &seqs);
+        let (same, same_unpacks, same_actions) =
+            play(&mut RolloutAgent::new(untrained(), spec(2.0), 1), &seqs);
+        println!("untrained PUN {plain:.3} ({plain_unpacks} unpacks), with rollouts {rolled:.3}");
+        assert!(rolled > plain + 0.02, "{rolled} vs {plain}");
+        assert_eq!(same_actions, plain_actions);
+        assert_eq!((same, same_unpacks), (plain, plain_unpacks));
+    }
+
+    /// The same seed plays the same episodes, however many agents were built before; the
+    /// alternatives kept are the played-out candidates of the branch taken, the action among
+    /// them.
+    #[test]
+    fn rollouts_are_reproducible_and_keep_their_branch_alternatives() {
+        let seqs = generate_many(DatasetKind::Data2, BinDims::STANDARD, 4_500, 2);
+        let a = play(&mut RolloutAgent::new(untrained(), spec(0.0), 9), &seqs);
+        let b = play(&mut RolloutAgent::new(untrained(), spec(0.0), 9), &seqs);
+        assert_eq!(a.2, b.2);
+        let mut agent = RolloutAgent::new(untrained(), spec(0.0), 9).keeping_alternatives();
+        let mut env = PackUnpackEnv::new(cfg());
+        env.reset(seqs[0].clone());
+        let mut kept = 0;
+        while !env.is_done() {
+            let Some(act) = agent.act(&env) else { break };
+            let alts = agent.last_alternatives();
+            if !alts.is_empty() {
+                kept += 1;
+                assert!(alts.iter().any(|&(_, x)| x == act), "{act:?} in {alts:?}");
+                let unpack = |x: &Action| matches!(x, Action::Unpack { .. });
+                assert!(alts.iter().all(|(_, x)| unpack(x) == unpack(&act)));
+            }
+            env.step(act).expect("within the masks");
+        }
+        assert!(kept > 0, "no decision was played out");
+    }
+
+    /// A continuation has the items still to come and starts, in its bank sequence, where
+    /// the volume seen so far is reached.
+    #[test]
+    fn continuations_hold_the_items_still_to_come() {
+        let seq = generate_many(DatasetKind::Data2, BinDims::STANDARD, 4_600, 1).remove(0);
+        let mut env = PackUnpackEnv::new(cfg());
+        env.reset(seq.clone());
+        let mut agent = RolloutAgent::new(untrained(), spec(0.0), 2);
+        for _ in 0..6 {
+            if env.is_done() {
+                break;
+            }
+            let Some(a) = agent.act(&env) else { break };
+            env.step(a).expect("within the masks");
+        }
+        agent.draw_futures(&env);
+        let remaining = env.expected() - env.next_index();
+        assert!(remaining > 0 && env.next_index() > 0);
+        let seen: u64 = seq[..env.next_index()]
+            .iter()
+            .map(|i| i.volume() as u64)
+            .sum();
+        for f in &agent.futures {
+            assert_eq!(f.len(), remaining);
+            let from_bank = agent.spec.bank.iter().any(|s| {
+                let mut v = 0u64;
+                let mut start = 0;
+                while start < s.len() && v < seen {
+                    v += s[start].volume() as u64;
+                    start += 1;
+                }
+                let tail = &s[start..];
+                tail.len() >= f.len().min(tail.len())
+                    && tail[..tail.len().min(f.len())] == f[..tail.len().min(f.len())]
+            });
+            assert!(
+                from_bank,
+                "a continuation starts where a bank sequence passes {seen}"
+            );
+        }
+    }
+}
