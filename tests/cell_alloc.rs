@@ -180,7 +180,7 @@ fn the_control_thread_allocates_nothing_after_warm_up() {
         cycles += 1;
         s.cycle();
         let c = s.controller();
-        if let Some(t) = c.task {
+        if let Some(t) = c.task() {
             match t.kind {
                 controller::step::TaskKind::Unpack => unpack_ticks += 1,
                 // Picked from a buffer slot (the buffer lies at y < −0.2 in the simulated cell).

@@ -40,7 +40,7 @@ fn same_seed_same_log_replay_passes_and_an_altered_log_is_caught() {
         la == lb,
         "logs of two runs with the same seed are byte-identical"
     );
-    assert!(s1.controller().bins_done == 1);
+    assert!(s1.controller().bins_done() == 1);
     drop(s1);
     let outcome = replay(std::io::Cursor::new(&la)).unwrap();
     assert!(
@@ -112,7 +112,7 @@ fn without_noise_or_faults_each_bin_matches_cell_eval() {
         let r = run_episode(&mut env, &mut agent);
         assert_eq!(utis[k], r.uti, "bin {k}");
     }
-    assert_eq!(s.controller().trips, 0);
+    assert_eq!(s.controller().trips(), 0);
 }
 
 /// Runs one short bin with a fault; the cell stops safely with `why`, the operator recovers,
@@ -124,16 +124,16 @@ fn fault_run(fault: Fault, at: u64, why: Interlock) -> SimSession {
     let (s, utis) = run(spec, None);
     let c = s.controller();
     assert!(
-        c.trip_log.iter().any(|&(_, r)| r == why),
+        c.trip_log().iter().any(|&(_, r)| r == why),
         "{fault:?}: expected {why:?}, got {:?}",
-        c.trip_log
+        c.trip_log()
     );
     assert_eq!(
         utis.len(),
         1,
         "{fault:?}: the bin was finished after recovery"
     );
-    let l = &c.ledger;
+    let l = &c.ledger();
     assert_eq!(
         (l.shipped + l.rejected_total + l.returned) as usize,
         total,
@@ -185,7 +185,7 @@ fn vacuum_loss_while_carrying() {
     // The fallen item went to the reject lane and the planner dropped it from its model: the
     // bin was packed on (not closed at the loss) with every other item of the order.
     let c = s.controller();
-    let l = &c.ledger;
+    let l = &c.ledger();
     assert_eq!(l.rejected_total, 1, "only the fallen item is rejected");
     assert_eq!(l.shipped + l.returned, 7);
     assert!(
@@ -204,8 +204,8 @@ fn target_outside_the_zones_stops_before_moving() {
     spec.max_ticks = 5000;
     let (s, _) = run(spec, None);
     let c = s.controller();
-    assert_eq!(c.interlock, Some(Interlock::TargetOutsideZone));
-    assert_eq!(c.ledger.census().total(), 4);
+    assert_eq!(c.interlock(), Some(Interlock::TargetOutsideZone));
+    assert_eq!(c.ledger().census().total(), 4);
 }
 
 #[test]
@@ -223,7 +223,7 @@ fn camera_noise_runs_through_fusion() {
     let total: usize = spec.cell.manifests.iter().map(|m| m.len()).sum();
     let (s, utis) = run(spec, None);
     assert_eq!(utis.len(), 1);
-    let l = &s.controller().ledger;
+    let l = &s.controller().ledger();
     assert_eq!((l.shipped + l.rejected_total + l.returned) as usize, total);
     let p = s.runner.hw.perception;
     // Fresh frames after every change of the bin and every few frames in between.
@@ -247,9 +247,9 @@ fn heavy_depth_holes_are_packed_through_without_a_stop() {
     let total: usize = spec.cell.manifests.iter().map(|m| m.len()).sum();
     let (s, utis) = run(spec, None);
     let c = s.controller();
-    assert!(c.trip_log.is_empty(), "no safe stop: {:?}", c.trip_log);
+    assert!(c.trip_log().is_empty(), "no safe stop: {:?}", c.trip_log());
     assert_eq!(utis.len(), 1);
-    let l = &c.ledger;
+    let l = &c.ledger();
     assert_eq!((l.shipped + l.rejected_total + l.returned) as usize, total);
     assert!(l.shipped >= 6, "{} packed", l.shipped);
 }
@@ -269,12 +269,12 @@ fn a_displaced_item_is_reconciled_and_packing_continues_on_the_observed_bin() {
     let w = &s.runner.hw.world;
     assert_eq!(w.displaced, 1);
     assert!(
-        c.reconciles >= 1,
+        c.reconciles() >= 1,
         "the model was reconciled with the camera"
     );
-    assert!(c.trip_log.is_empty(), "no safe stop: {:?}", c.trip_log);
+    assert!(c.trip_log().is_empty(), "no safe stop: {:?}", c.trip_log());
     assert_eq!(utis.len(), 1);
-    let l = &c.ledger;
+    let l = &c.ledger();
     assert_eq!(
         (l.shipped + l.rejected_total + l.returned) as usize,
         total,

@@ -119,7 +119,7 @@ fn a_fetch_stopped_twice_resumes_as_a_fetch() {
     let mut last = Phase::Startup;
     while fetches < 2 {
         probe.cycle();
-        let p = probe.controller().phase;
+        let p = probe.controller().phase();
         if p == Phase::Fetch && last != Phase::Fetch {
             fetches += 1;
             at = probe.runner.tick;
@@ -136,22 +136,22 @@ fn a_fetch_stopped_twice_resumes_as_a_fetch() {
     let mut session = SimSession::start(s, None).unwrap();
     session.run(|_| {});
     let c = session.controller();
-    assert_eq!(c.phase, Phase::Finished, "trips: {:?}", c.trip_log);
+    assert_eq!(c.phase(), Phase::Finished, "trips: {:?}", c.trip_log());
     assert!(
-        c.trip_log
+        c.trip_log()
             .iter()
             .any(|&(_, r)| r == Interlock::StaleCamera || r == Interlock::CameraHoles),
         "the blind cameras stopped the cell: {:?}",
-        c.trip_log
+        c.trip_log()
     );
     assert!(
-        c.trip_log
+        c.trip_log()
             .iter()
             .all(|&(_, r)| r != Interlock::LedgerInconsistent),
         "{:?}",
-        c.trip_log
+        c.trip_log()
     );
-    let l = &c.ledger;
+    let l = &c.ledger();
     assert_eq!((l.shipped + l.rejected_total + l.returned) as usize, total);
 }
 

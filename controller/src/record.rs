@@ -88,11 +88,11 @@ impl CycleRecord {
             ]),
             plan_kind,
             plan_args,
-            phase: c.phase.code(),
-            interlock: c.interlock.map_or(0, |i| i.code()),
-            waypoint: c.waypoint,
-            ledger: c.ledger.digest(),
-            bins_done: c.bins_done,
+            phase: c.phase().code(),
+            interlock: c.interlock().map_or(0, |i| i.code()),
+            waypoint: c.task_step().code(),
+            ledger: c.ledger().digest(),
+            bins_done: c.bins_done(),
             missed: c.missed_packets(),
         }
     }

@@ -68,16 +68,51 @@ pub struct Task {
     pub transit_z: f64,
 }
 
-/// Steps of a task.
-pub const W_ABOVE_FROM: u8 = 0;
-pub const W_AT_FROM: u8 = 1;
-pub const W_GRIP: u8 = 2;
-pub const W_LIFT: u8 = 3;
-pub const W_ABOVE_TO: u8 = 4;
-pub const W_AT_TO: u8 = 5;
-pub const W_RELEASE: u8 = 6;
-pub const W_RETREAT: u8 = 7;
-pub const W_DONE: u8 = 8;
+/// Steps of a task, in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum TaskStep {
+    /// Above the pick, at the transit height.
+    AboveFrom = 0,
+    /// Down onto the item.
+    AtFrom = 1,
+    /// Suction on until the vacuum holds.
+    Grip = 2,
+    /// Back up to the transit height.
+    Lift = 3,
+    /// Above the place.
+    AboveTo = 4,
+    /// Down to the place.
+    AtTo = 5,
+    /// Suction off until the vacuum is gone.
+    Release = 6,
+    /// Back up.
+    Retreat = 7,
+    /// Finished.
+    Done = 8,
+}
+
+impl TaskStep {
+    /// The step's number in the cycle log.
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    /// The step after this one (`Done` stays).
+    fn next(self) -> TaskStep {
+        use TaskStep::*;
+        match self {
+            AboveFrom => AtFrom,
+            AtFrom => Grip,
+            Grip => Lift,
+            Lift => AboveTo,
+            AboveTo => AtTo,
+            AtTo => Release,
+            Release => Retreat,
+            Retreat | Done => Done,
+        }
+    }
+}
 
 /// One finished bin.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -93,20 +128,43 @@ pub struct BinReport {
     pub diverged: bool,
 }
 
-/// The controller state.
+/// The controller state, grouped by what each part is about. Every part is fixed-size and
+/// set up by [`Controller::new`]; the step only overwrites it.
 #[derive(Clone, Debug)]
 pub struct Controller {
     cfg: ControllerConfig,
-    pub phase: Phase,
-    pub interlock: Option<Interlock>,
+    seq: Sequencing,
+    link: RobotLink,
+    plan: PlannerLink,
+    seen: Perception,
+    order: Order,
+    motion: Motion,
+    held: HeldOutputs,
+    ledger: Ledger,
+    bins: BinProgress,
+    safety: Safety,
+}
+
+/// Where the sequencer is, and the time (ticks) it has been there.
+#[derive(Clone, Debug)]
+struct Sequencing {
+    phase: Phase,
     /// Phase to go back to after a documented recovery.
     resume_phase: Phase,
-    pub tick: u64,
+    tick: u64,
     ticks_in_phase: u32,
-    // Robot link
+}
+
+/// The robot's data stream as the watchdog sees it.
+#[derive(Clone, Debug)]
+struct RobotLink {
     last_ts: Option<f64>,
     missed: u32,
-    // Planner
+}
+
+/// The exchange with the planner thread.
+#[derive(Clone, Debug)]
+struct PlannerLink {
     next_request: u32,
     pending: Option<PlanRequest>,
     decision: Option<Decision>,
@@ -115,7 +173,11 @@ pub struct Controller {
     /// An item that fell from the gripper (now in the reject lane) the planner has yet to drop
     /// from its model.
     lost: Option<u32>,
-    // Perception
+}
+
+/// What the cameras showed, and what the bin camera is expected to show.
+#[derive(Clone, Debug)]
+struct Perception {
     latest_bin: Option<BinObs>,
     observe_since: u64,
     latest_item: Option<ItemObs>,
@@ -131,6 +193,11 @@ pub struct Controller {
     holes_acknowledged: bool,
     /// The frame a reconciliation is about.
     plan_frame: Option<BinObs>,
+}
+
+/// The conveyor's items of this bin's order.
+#[derive(Clone, Debug)]
+struct Order {
     /// The measured conveyor item the planner has not been told of yet.
     arrived: Option<(u32, planner::geometry::Item)>,
     /// Conveyor items delivered into this bin's order.
@@ -139,36 +206,54 @@ pub struct Controller {
     fetch_seq: u32,
     /// The item the last finished pack placed.
     last_placed: u32,
-    /// Reconciliations of the model with the bin camera so far.
-    pub reconciles: u32,
-    // Task
-    pub task: Option<Task>,
-    pub waypoint: u8,
+}
+
+/// The pick-and-place under way.
+#[derive(Clone, Debug)]
+struct Motion {
+    task: Option<Task>,
+    step: TaskStep,
+    /// A move was sent and has not finished.
     awaiting: bool,
     gripped: bool,
-    // Outputs held from tick to tick
+}
+
+/// Outputs held from tick to tick.
+#[derive(Clone, Debug)]
+struct HeldOutputs {
     suction: bool,
     conveyor: bool,
     exchange: bool,
     stop_program: bool,
     shutdown: bool,
-    // Bookkeeping
-    pub ledger: Ledger,
-    pub bin_index: u32,
+}
+
+/// Bins started and finished, and this bin's counts.
+#[derive(Clone, Debug)]
+struct BinProgress {
+    bin_index: u32,
     bins_started: u32,
     decisions_done: u32,
     bin_items: u16,
     bin_started_tick: u64,
     unpacks: u32,
     faults: u32,
-    pub bins_done: u32,
-    pub last_report: BinReport,
-    pub trips: u32,
-    /// The safe stops so far: (tick, reason); the first 32 are kept.
-    pub trip_log: heapless::Vec<(u64, Interlock), 32>,
+    bins_done: u32,
+    last_report: BinReport,
+    /// Reconciliations of the model with the bin camera so far.
+    reconciles: u32,
     /// The heightmap the model held for the last finished bin when it was closed (what its
     /// camera should have shown), `x·W + y`.
-    pub last_bin_heights: [u8; MAX_CELLS],
+    last_bin_heights: [u8; MAX_CELLS],
+}
+
+/// The interlock state: the present safe stop and those so far.
+#[derive(Clone, Debug)]
+struct Safety {
+    interlock: Option<Interlock>,
+    trips: u32,
+    /// The safe stops so far: (tick, reason); the first 32 are kept.
+    trip_log: heapless::Vec<(u64, Interlock), 32>,
 }
 
 impl Controller {
@@ -176,54 +261,138 @@ impl Controller {
     pub fn new(cfg: ControllerConfig) -> Controller {
         Controller {
             cfg,
-            phase: Phase::Startup,
-            interlock: None,
-            resume_phase: Phase::Startup,
-            tick: 0,
-            ticks_in_phase: 0,
-            last_ts: None,
-            missed: 0,
-            next_request: 1,
-            pending: None,
-            decision: None,
-            diverged: false,
-            lost: None,
-            latest_bin: None,
-            observe_since: 0,
-            latest_item: None,
-            item_arrived: false,
-            expected: [0; MAX_CELLS],
-            floor: [0; MAX_CELLS],
-            holes_acknowledged: false,
-            plan_frame: None,
-            arrived: None,
-            arrivals: 0,
-            fetch_seq: 0,
-            last_placed: NO_SEQ,
-            reconciles: 0,
-            task: None,
-            waypoint: 0,
-            awaiting: false,
-            gripped: false,
-            suction: false,
-            conveyor: false,
-            exchange: false,
-            stop_program: false,
-            shutdown: false,
+            seq: Sequencing {
+                phase: Phase::Startup,
+                resume_phase: Phase::Startup,
+                tick: 0,
+                ticks_in_phase: 0,
+            },
+            link: RobotLink {
+                last_ts: None,
+                missed: 0,
+            },
+            plan: PlannerLink {
+                next_request: 1,
+                pending: None,
+                decision: None,
+                diverged: false,
+                lost: None,
+            },
+            seen: Perception {
+                latest_bin: None,
+                observe_since: 0,
+                latest_item: None,
+                item_arrived: false,
+                expected: [0; MAX_CELLS],
+                floor: [0; MAX_CELLS],
+                holes_acknowledged: false,
+                plan_frame: None,
+            },
+            order: Order {
+                arrived: None,
+                arrivals: 0,
+                fetch_seq: 0,
+                last_placed: NO_SEQ,
+            },
+            motion: Motion {
+                task: None,
+                step: TaskStep::AboveFrom,
+                awaiting: false,
+                gripped: false,
+            },
+            held: HeldOutputs {
+                suction: false,
+                conveyor: false,
+                exchange: false,
+                stop_program: false,
+                shutdown: false,
+            },
             ledger: Ledger::new(),
-            bin_index: 0,
-            bins_started: 0,
-            decisions_done: 0,
-            bin_items: 0,
-            bin_started_tick: 0,
-            unpacks: 0,
-            faults: 0,
-            bins_done: 0,
-            last_report: BinReport::default(),
-            trips: 0,
-            trip_log: heapless::Vec::new(),
-            last_bin_heights: [0; MAX_CELLS],
+            bins: BinProgress {
+                bin_index: 0,
+                bins_started: 0,
+                decisions_done: 0,
+                bin_items: 0,
+                bin_started_tick: 0,
+                unpacks: 0,
+                faults: 0,
+                bins_done: 0,
+                last_report: BinReport::default(),
+                reconciles: 0,
+                last_bin_heights: [0; MAX_CELLS],
+            },
+            safety: Safety {
+                interlock: None,
+                trips: 0,
+                trip_log: heapless::Vec::new(),
+            },
         }
+    }
+
+    /// The sequencer's phase.
+    pub fn phase(&self) -> Phase {
+        self.seq.phase
+    }
+
+    /// The safe stop the cell is in, if any.
+    pub fn interlock(&self) -> Option<Interlock> {
+        self.safety.interlock
+    }
+
+    /// The tick of the last step.
+    pub fn tick(&self) -> u64 {
+        self.seq.tick
+    }
+
+    /// The pick-and-place under way.
+    pub fn task(&self) -> Option<Task> {
+        self.motion.task
+    }
+
+    /// The step of the task under way (or of the last one).
+    pub fn task_step(&self) -> TaskStep {
+        self.motion.step
+    }
+
+    /// Where every item of the bin's order is.
+    pub fn ledger(&self) -> &Ledger {
+        &self.ledger
+    }
+
+    /// The bin being packed (0 before the first).
+    pub fn bin_index(&self) -> u32 {
+        self.bins.bin_index
+    }
+
+    /// Bins finished.
+    pub fn bins_done(&self) -> u32 {
+        self.bins.bins_done
+    }
+
+    /// The last finished bin.
+    pub fn last_report(&self) -> BinReport {
+        self.bins.last_report
+    }
+
+    /// Reconciliations of the model with the bin camera so far.
+    pub fn reconciles(&self) -> u32 {
+        self.bins.reconciles
+    }
+
+    /// Safe stops so far.
+    pub fn trips(&self) -> u32 {
+        self.safety.trips
+    }
+
+    /// The first 32 safe stops: (tick, reason).
+    pub fn trip_log(&self) -> &[(u64, Interlock)] {
+        &self.safety.trip_log
+    }
+
+    /// The heightmap the model held for the last finished bin when it was closed (what its
+    /// camera should have shown), `x·W + y`.
+    pub fn last_bin_heights(&self) -> &[u8; MAX_CELLS] {
+        &self.bins.last_bin_heights
     }
 
     pub fn config(&self) -> &ControllerConfig {
@@ -232,40 +401,40 @@ impl Controller {
 
     /// Consecutive missed packets as the watchdog counts them.
     pub fn missed_packets(&self) -> u32 {
-        self.missed
+        self.link.missed
     }
 
     fn set_phase(&mut self, p: Phase) {
-        self.phase = p;
-        self.ticks_in_phase = 0;
+        self.seq.phase = p;
+        self.seq.ticks_in_phase = 0;
     }
 
     /// One control step.
     pub fn step(&mut self, inp: &Inputs) -> Outputs {
         let mut out = Outputs::none();
-        self.tick = inp.tick;
-        self.ticks_in_phase = self.ticks_in_phase.saturating_add(1);
+        self.seq.tick = inp.tick;
+        self.seq.ticks_in_phase = self.seq.ticks_in_phase.saturating_add(1);
         if let Some(b) = inp.bin {
-            self.latest_bin = Some(b);
+            self.seen.latest_bin = Some(b);
         }
         if let Some(i) = inp.item {
-            if self.item_arrived {
-                self.latest_item = Some(i);
+            if self.seen.item_arrived {
+                self.seen.latest_item = Some(i);
             }
         }
-        if let (Some(d), Some(p)) = (inp.decision, self.pending) {
+        if let (Some(d), Some(p)) = (inp.decision, self.plan.pending) {
             if d.id == p.id() {
-                self.decision = Some(d);
-                self.pending = None;
+                self.plan.decision = Some(d);
+                self.plan.pending = None;
             }
         }
         let watchdog = self.update_watchdog(&inp.robot);
         out.heartbeat = inp.tick.is_multiple_of(self.cfg.heartbeat_ticks as u64);
         if inp.signals.shutdown {
-            self.shutdown = true;
+            self.held.shutdown = true;
         }
         let active = !matches!(
-            self.phase,
+            self.seq.phase,
             Phase::Startup | Phase::Stopped | Phase::Finished
         );
         if active {
@@ -273,7 +442,7 @@ impl Controller {
                 self.trip(r, &mut out);
             }
         }
-        match self.phase {
+        match self.seq.phase {
             Phase::Startup => {
                 if robot_ok(&inp.robot) {
                     self.request_new_bin(&mut out);
@@ -287,7 +456,7 @@ impl Controller {
             Phase::Clear => self.on_clear(&mut out),
             Phase::Exchange => {
                 if inp.signals.bin_ready {
-                    self.exchange = false;
+                    self.held.exchange = false;
                     self.request_new_bin(&mut out);
                 }
             }
@@ -295,22 +464,22 @@ impl Controller {
             Phase::Reconcile => self.on_reconcile(&mut out),
             Phase::Finished => {}
         }
-        if self.shutdown && !matches!(self.phase, Phase::Stopped | Phase::Finished) {
+        if self.held.shutdown && !matches!(self.seq.phase, Phase::Stopped | Phase::Finished) {
             // Finish the move under way, then stop.
-            let mid_move = self.phase == Phase::Move && self.awaiting;
+            let mid_move = self.seq.phase == Phase::Move && self.motion.awaiting;
             if !mid_move {
                 self.trip(Interlock::Shutdown, &mut out);
             }
         }
-        if self.phase != Phase::Move || self.shutdown {
+        if self.seq.phase != Phase::Move || self.held.shutdown {
             if let Some(e) = self.ledger_problem() {
                 self.trip(e, &mut out);
             }
         }
-        out.suction = self.suction;
-        out.conveyor = self.conveyor;
-        out.exchange_request = self.exchange;
-        out.stop_program = self.stop_program;
+        out.suction = self.held.suction;
+        out.conveyor = self.held.conveyor;
+        out.exchange_request = self.held.exchange;
+        out.stop_program = self.held.stop_program;
         out
     }
 
@@ -320,11 +489,11 @@ impl Controller {
 
     fn update_watchdog(&mut self, r: &RobotInputs) -> Option<Interlock> {
         if !r.fresh {
-            self.missed = self.missed.saturating_add(1);
+            self.link.missed = self.link.missed.saturating_add(1);
         } else {
             // A timestamp that is not a number, or one from beyond the range of periods (bad
             // data on the wire: the fuzzer's find), counts no gap and is not kept.
-            let gap = match self.last_ts {
+            let gap = match self.link.last_ts {
                 Some(prev) => {
                     let periods = ((r.timestamp - prev) / self.cfg.period_s).round();
                     if periods.is_finite() {
@@ -336,19 +505,19 @@ impl Controller {
                 None => 0,
             };
             if r.timestamp.is_finite() {
-                self.last_ts = Some(r.timestamp);
+                self.link.last_ts = Some(r.timestamp);
             }
             // Packets we were told about neither by a tick nor by their data count too.
-            self.missed = if gap > self.missed as i64 {
+            self.link.missed = if gap > self.link.missed as i64 {
                 gap.min(u32::MAX as i64) as u32
             } else {
                 0
             };
-            if self.missed < self.cfg.watchdog_packets {
-                self.missed = 0;
+            if self.link.missed < self.cfg.watchdog_packets {
+                self.link.missed = 0;
             }
         }
-        (self.missed >= self.cfg.watchdog_packets).then_some(Interlock::RtdeWatchdog)
+        (self.link.missed >= self.cfg.watchdog_packets).then_some(Interlock::RtdeWatchdog)
     }
 
     /// The per-tick interlocks on the robot's state.
@@ -373,7 +542,7 @@ impl Controller {
         if r.runtime_state != runtime_state::PLAYING {
             return Some(Interlock::ProgramNotPlaying);
         }
-        if self.gripped && !r.vacuum {
+        if self.motion.gripped && !r.vacuum {
             return Some(Interlock::VacuumLost);
         }
         None
@@ -381,21 +550,21 @@ impl Controller {
 
     /// Safe stop: abort the motion, stop the conveyor, keep holding what is held.
     fn trip(&mut self, reason: Interlock, out: &mut Outputs) {
-        if self.phase == Phase::Stopped {
+        if self.seq.phase == Phase::Stopped {
             return;
         }
-        log::debug!("tick {}: safe stop, {reason}", self.tick);
+        log::debug!("tick {}: safe stop, {reason}", self.seq.tick);
         log::trace!("ledger {:?}", self.ledger.entries());
-        self.trips += 1;
-        let _ = self.trip_log.push((self.tick, reason));
-        self.faults += 1;
-        if self.phase == Phase::Move && self.awaiting {
+        self.safety.trips += 1;
+        let _ = self.safety.trip_log.push((self.seq.tick, reason));
+        self.bins.faults += 1;
+        if self.seq.phase == Phase::Move && self.motion.awaiting {
             out.command = Some(MotionCommand::Stop {
                 a: self.cfg.max_accel,
             });
         }
-        self.awaiting = false;
-        self.conveyor = false;
+        self.motion.awaiting = false;
+        self.held.conveyor = false;
         if reason == Interlock::VacuumLost {
             // The item fell: the operator moves it to the reject lane before resuming; after
             // the bin camera has looked again the planner drops it from its model and packing
@@ -403,31 +572,31 @@ impl Controller {
             match self.ledger.in_gripper() {
                 Some(seq) => {
                     self.ledger.move_to(seq, ItemLocation::Reject);
-                    self.lost = Some(seq);
+                    self.plan.lost = Some(seq);
                 }
-                None => self.diverged = true,
+                None => self.plan.diverged = true,
             }
-            self.gripped = false;
-            self.suction = false;
-            if self.phase == Phase::Move {
-                self.task = None;
+            self.motion.gripped = false;
+            self.held.suction = false;
+            if self.seq.phase == Phase::Move {
+                self.motion.task = None;
             }
         }
-        let from = self.phase;
-        self.resume_phase = match from {
-            Phase::Move if self.task.is_some() => Phase::Move,
+        let from = self.seq.phase;
+        self.seq.resume_phase = match from {
+            Phase::Move if self.motion.task.is_some() => Phase::Move,
             Phase::Move => Phase::Observe,
             Phase::Startup => Phase::Startup,
             // An observation continues with `resume_phase` once the bin is confirmed; a stop
             // during it keeps that (else a fetch interrupted twice would resume as a decision
             // with an item at the pick position the planner was never told of).
-            Phase::Observe => self.resume_phase,
+            Phase::Observe => self.seq.resume_phase,
             p => p,
         };
         if reason == Interlock::Shutdown {
-            self.stop_program = true;
+            self.held.stop_program = true;
         }
-        self.interlock = Some(reason);
+        self.safety.interlock = Some(reason);
         self.set_phase(Phase::Stopped);
     }
 
@@ -435,68 +604,68 @@ impl Controller {
     /// running, safety normal, program playing and the link fresh. A stop that leaves the bin
     /// uncertain first has the bin camera look again.
     fn on_stopped(&mut self, inp: &Inputs) {
-        let Some(reason) = self.interlock else {
+        let Some(reason) = self.safety.interlock else {
             return;
         };
         if reason == Interlock::Shutdown {
             self.set_phase(Phase::Finished);
             return;
         }
-        if self.shutdown {
+        if self.held.shutdown {
             // Asked to stop while stopped safely for another reason: nothing moves; stop the
             // robot program and end.
-            self.stop_program = true;
+            self.held.stop_program = true;
             self.set_phase(Phase::Finished);
             return;
         }
-        if !(inp.signals.resume && robot_ok(&inp.robot) && self.missed == 0) {
+        if !(inp.signals.resume && robot_ok(&inp.robot) && self.link.missed == 0) {
             return;
         }
         if reason == Interlock::LedgerInconsistent && !self.ledger.consistent() {
             return;
         }
-        self.interlock = None;
-        self.pending = None;
-        self.decision = None;
+        self.safety.interlock = None;
+        self.plan.pending = None;
+        self.plan.decision = None;
         if reason == Interlock::GripFailed
-            && !self.gripped
-            && self.task.is_some_and(|t| t.kind == TaskKind::Unpack)
+            && !self.motion.gripped
+            && self.motion.task.is_some_and(|t| t.kind == TaskKind::Unpack)
         {
             // The cup found nothing where the model has the item to unpack: the model of the
             // bin is wrong there, and trying again would fail again, stop after stop. The bin
             // is closed as it stands once the camera has looked.
-            self.diverged = true;
-            self.task = None;
-            self.resume_phase = Phase::Decide;
+            self.plan.diverged = true;
+            self.motion.task = None;
+            self.seq.resume_phase = Phase::Decide;
             self.start_observe();
             return;
         }
         if reason == Interlock::CameraHoles {
-            self.holes_acknowledged = true;
+            self.seen.holes_acknowledged = true;
         }
         if reason == Interlock::BinMismatch {
             // The operator has seen the bin the model could not explain; asking the planner
             // again would stop again, and again. The bin is closed as it stands (what waits at
             // the pick position or in the buffer goes to the reject lane).
-            self.diverged = true;
+            self.plan.diverged = true;
         }
-        let back = self.resume_phase;
+        let back = self.seq.resume_phase;
         match back {
             Phase::Move => {
                 // Restart the interrupted step: from the top if nothing is held, else lift.
-                if self.gripped {
-                    if self.waypoint < W_LIFT {
-                        self.waypoint = W_LIFT;
+                if self.motion.gripped {
+                    if self.motion.step < TaskStep::Lift {
+                        self.motion.step = TaskStep::Lift;
                     }
-                } else if self.waypoint <= W_GRIP {
-                    self.waypoint = W_ABOVE_FROM;
-                    self.suction = false;
+                } else if self.motion.step <= TaskStep::Grip {
+                    self.motion.step = TaskStep::AboveFrom;
+                    self.held.suction = false;
                 }
-                self.awaiting = false;
+                self.motion.awaiting = false;
             }
             Phase::Fetch => {
-                self.item_arrived = false;
-                self.latest_item = None;
+                self.seen.item_arrived = false;
+                self.seen.latest_item = None;
             }
             _ => {}
         }
@@ -509,7 +678,7 @@ impl Controller {
                 // A fetch goes on as a fetch: an item may wait at the pick position that the
                 // planner has not been told of yet (resuming at Decide would have the planner
                 // ask for another item and the ledger refuse it, stop after stop).
-                self.resume_phase = match back {
+                self.seq.resume_phase = match back {
                     Phase::NewBin | Phase::Exchange | Phase::Startup | Phase::Fetch => back,
                     _ => Phase::Decide,
                 };
@@ -531,17 +700,18 @@ fn robot_ok(r: &RobotInputs) -> bool {
 
 impl Controller {
     fn ask(&mut self, out: &mut Outputs, make: impl FnOnce(u32) -> PlanRequest) {
-        if self.pending.is_none() && self.decision.is_none() {
-            let r = make(self.next_request);
-            self.next_request = self.next_request.wrapping_add(1);
-            self.pending = Some(r);
-            self.ticks_in_phase = 0;
+        if self.plan.pending.is_none() && self.plan.decision.is_none() {
+            let r = make(self.plan.next_request);
+            self.plan.next_request = self.plan.next_request.wrapping_add(1);
+            self.plan.pending = Some(r);
+            self.seq.ticks_in_phase = 0;
             out.plan = Some(r);
         }
     }
 
     fn planner_overdue(&mut self, out: &mut Outputs) -> bool {
-        if self.pending.is_some() && self.ticks_in_phase >= self.cfg.planner_timeout_ticks {
+        if self.plan.pending.is_some() && self.seq.ticks_in_phase >= self.cfg.planner_timeout_ticks
+        {
             self.trip(Interlock::PlannerTimeout, out);
             return true;
         }
@@ -550,16 +720,16 @@ impl Controller {
 
     fn request_new_bin(&mut self, out: &mut Outputs) {
         self.set_phase(Phase::NewBin);
-        self.pending = None;
-        self.decision = None;
-        let bin = self.bins_started;
+        self.plan.pending = None;
+        self.plan.decision = None;
+        let bin = self.bins.bins_started;
         self.ask(out, |id| PlanRequest::NewBin { id, bin });
     }
 
     fn on_new_bin(&mut self, out: &mut Outputs) {
-        let bin = self.bins_started;
+        let bin = self.bins.bins_started;
         self.ask(out, |id| PlanRequest::NewBin { id, bin });
-        let Some(d) = self.decision.take() else {
+        let Some(d) = self.plan.decision.take() else {
             self.planner_overdue(out);
             return;
         };
@@ -570,22 +740,22 @@ impl Controller {
                     items as usize,
                     dims.l as u32 * dims.w as u32 * dims.h as u32,
                 );
-                self.bin_index = self.bins_started;
-                self.bins_started += 1;
-                self.lost = None;
-                self.bin_items = items;
-                self.decisions_done = 0;
-                self.unpacks = 0;
-                self.faults = 0;
-                self.diverged = false;
-                self.floor = [0; MAX_CELLS];
-                self.holes_acknowledged = false;
-                self.plan_frame = None;
-                self.arrived = None;
-                self.arrivals = 0;
-                self.last_placed = NO_SEQ;
-                self.bin_started_tick = self.tick;
-                self.resume_phase = Phase::Decide;
+                self.bins.bin_index = self.bins.bins_started;
+                self.bins.bins_started += 1;
+                self.plan.lost = None;
+                self.bins.bin_items = items;
+                self.bins.decisions_done = 0;
+                self.bins.unpacks = 0;
+                self.bins.faults = 0;
+                self.plan.diverged = false;
+                self.seen.floor = [0; MAX_CELLS];
+                self.seen.holes_acknowledged = false;
+                self.seen.plan_frame = None;
+                self.order.arrived = None;
+                self.order.arrivals = 0;
+                self.order.last_placed = NO_SEQ;
+                self.bins.bin_started_tick = self.seq.tick;
+                self.seq.resume_phase = Phase::Decide;
                 self.start_observe();
             }
             DecisionKind::Finished => self.set_phase(Phase::Finished),
@@ -594,7 +764,7 @@ impl Controller {
     }
 
     fn start_observe(&mut self) {
-        self.observe_since = self.tick;
+        self.seen.observe_since = self.seq.tick;
         self.set_phase(Phase::Observe);
     }
 
@@ -602,7 +772,7 @@ impl Controller {
     fn expected_into(&self, out: &mut [u8; MAX_CELLS]) {
         let d = self.cfg.geometry.bin;
         self.ledger.expected_heights(d.l, d.w, out);
-        for (e, f) in out.iter_mut().zip(&self.floor) {
+        for (e, f) in out.iter_mut().zip(&self.seen.floor) {
             *e = (*e).max(*f);
         }
     }
@@ -610,27 +780,28 @@ impl Controller {
     /// The frame a [`PlanRequest::Reconcile`] asked this tick is about (the runner sends it
     /// with the request).
     pub fn plan_frame(&self) -> Option<&BinObs> {
-        self.plan_frame.as_ref()
+        self.seen.plan_frame.as_ref()
     }
 
     /// The bin camera confirms the expected heightmap; if it does not, the planner reconciles
     /// its model with what is seen and packing goes on from there.
     fn on_observe(&mut self, out: &mut Outputs) {
         let fresh = self
+            .seen
             .latest_bin
-            .filter(|b| b.captured >= self.observe_since)
+            .filter(|b| b.captured >= self.seen.observe_since)
             .filter(|b| {
-                self.tick.saturating_sub(b.captured) <= self.cfg.camera_max_age_ticks as u64
+                self.seq.tick.saturating_sub(b.captured) <= self.cfg.camera_max_age_ticks as u64
             });
         let Some(frame) = fresh else {
-            if self.ticks_in_phase >= self.cfg.camera_timeout_ticks {
+            if self.seq.ticks_in_phase >= self.cfg.camera_timeout_ticks {
                 self.trip(Interlock::StaleCamera, out);
             }
             return;
         };
         let d = self.cfg.geometry.bin;
         let n = d.l as usize * d.w as usize;
-        let holes_allowed = if self.holes_acknowledged {
+        let holes_allowed = if self.seen.holes_acknowledged {
             n / 2
         } else {
             n / 4
@@ -638,7 +809,7 @@ impl Controller {
         if frame.holes as usize > holes_allowed {
             log::debug!(
                 "tick {}: {} of {n} cells unseen (frame of tick {}): {:?}",
-                self.tick,
+                self.seq.tick,
                 frame.holes,
                 frame.captured,
                 &frame.heights[..n]
@@ -648,44 +819,47 @@ impl Controller {
         }
         let mut expected = [0u8; MAX_CELLS];
         self.expected_into(&mut expected);
-        self.expected = expected;
+        self.seen.expected = expected;
         let tol = self.cfg.height_tolerance;
         let matches = frame.heights[..n]
             .iter()
-            .zip(&self.expected[..n])
+            .zip(&self.seen.expected[..n])
             .all(|(&a, &b)| a == HOLE || a.abs_diff(b) <= tol);
         if !matches {
             log::debug!(
                 "tick {}: bin differs from the expected heightmap: seen {:?}, expected {:?}",
-                self.tick,
+                self.seq.tick,
                 &frame.heights[..n],
-                &self.expected[..n]
+                &self.seen.expected[..n]
             );
-            self.faults += 1;
-            let next = self.resume_phase;
-            let task_resumes = next == Phase::Move && self.task.is_some();
-            if !(task_resumes || matches!(next, Phase::NewBin | Phase::Exchange) || self.diverged) {
-                self.plan_frame = Some(frame);
+            self.bins.faults += 1;
+            let next = self.seq.resume_phase;
+            let task_resumes = next == Phase::Move && self.motion.task.is_some();
+            if !(task_resumes
+                || matches!(next, Phase::NewBin | Phase::Exchange)
+                || self.plan.diverged)
+            {
+                self.seen.plan_frame = Some(frame);
                 self.set_phase(Phase::Reconcile);
                 self.on_reconcile(out);
                 return;
             }
-            self.diverged = true;
+            self.plan.diverged = true;
         }
         self.after_observe(out);
     }
 
     fn after_observe(&mut self, out: &mut Outputs) {
-        let next = self.resume_phase;
-        self.resume_phase = Phase::Decide;
+        let next = self.seq.resume_phase;
+        self.seq.resume_phase = Phase::Decide;
         match next {
-            Phase::Move if self.task.is_some() => self.set_phase(Phase::Move),
+            Phase::Move if self.motion.task.is_some() => self.set_phase(Phase::Move),
             Phase::NewBin => self.request_new_bin(out),
             Phase::Exchange => self.set_phase(Phase::Exchange),
-            _ if self.diverged => self.start_clear(),
+            _ if self.plan.diverged => self.start_clear(),
             // The item at the pick position is measured (again) and announced to the planner.
-            Phase::Fetch if self.lost.is_none() => self.set_phase(Phase::Fetch),
-            _ if self.lost.is_some() => {
+            Phase::Fetch if self.plan.lost.is_none() => self.set_phase(Phase::Fetch),
+            _ if self.plan.lost.is_some() => {
                 self.set_phase(Phase::Reconcile);
                 self.on_reconcile(out);
             }
@@ -699,8 +873,12 @@ impl Controller {
     /// The planner rebuilds its model from the frame: the item placed last may have slipped
     /// (the ledger follows it), and what is higher than the items becomes an obstacle.
     fn on_reconcile(&mut self, out: &mut Outputs) {
-        let (bin, step, last) = (self.bin_index, self.decisions_done, self.last_placed);
-        let lost = self.lost;
+        let (bin, step, last) = (
+            self.bins.bin_index,
+            self.bins.decisions_done,
+            self.order.last_placed,
+        );
+        let lost = self.plan.lost;
         self.ask(out, |id| match lost {
             Some(seq) => PlanRequest::Lost { id, bin, step, seq },
             None => PlanRequest::Reconcile {
@@ -710,25 +888,25 @@ impl Controller {
                 last,
             },
         });
-        let Some(d) = self.decision.take() else {
+        let Some(d) = self.plan.decision.take() else {
             self.planner_overdue(out);
             return;
         };
         if lost.is_some() {
-            self.lost = None;
+            self.plan.lost = None;
             if !matches!(d.kind, DecisionKind::Reconciled { .. }) {
                 log::warn!("the planner cannot drop item {lost:?}: the bin is closed");
-                self.diverged = true;
+                self.plan.diverged = true;
             }
-            if self.last_placed == lost.unwrap_or(NO_SEQ) {
-                self.last_placed = NO_SEQ;
+            if self.order.last_placed == lost.unwrap_or(NO_SEQ) {
+                self.order.last_placed = NO_SEQ;
             }
             // A frame that disagreed with the model waits for its own reconciliation.
-            if self.plan_frame.is_some() && !self.diverged {
+            if self.seen.plan_frame.is_some() && !self.plan.diverged {
                 self.on_reconcile(out);
                 return;
             }
-            self.plan_frame = None;
+            self.seen.plan_frame = None;
             self.after_observe(out);
             return;
         }
@@ -741,13 +919,13 @@ impl Controller {
                     }
                     self.ledger.move_to(d.seq, ItemLocation::Bin(d.spot));
                 }
-                if let Some(f) = self.plan_frame.take() {
+                if let Some(f) = self.seen.plan_frame.take() {
                     let mut expected = [0u8; MAX_CELLS];
                     self.expected_into(&mut expected);
                     let d = self.cfg.geometry.bin;
                     let n = d.l as usize * d.w as usize;
                     let cells = f.heights[..n].iter().zip(&expected[..n]);
-                    for (fl, (&s, &e)) in self.floor.iter_mut().zip(cells) {
+                    for (fl, (&s, &e)) in self.seen.floor.iter_mut().zip(cells) {
                         if s != HOLE && s > e {
                             *fl = s;
                         } else if s != HOLE && s < *fl && *fl <= d.h {
@@ -759,11 +937,11 @@ impl Controller {
                         }
                     }
                 }
-                self.reconciles += 1;
+                self.bins.reconciles += 1;
                 self.after_observe(out);
             }
             DecisionKind::Unexplained => {
-                self.plan_frame = None;
+                self.seen.plan_frame = None;
                 self.trip(Interlock::BinMismatch, out);
             }
             _ => {}
@@ -771,8 +949,8 @@ impl Controller {
     }
 
     fn on_decide(&mut self, out: &mut Outputs) {
-        let (bin, step) = (self.bin_index, self.decisions_done);
-        match self.arrived {
+        let (bin, step) = (self.bins.bin_index, self.bins.decisions_done);
+        match self.order.arrived {
             Some((_, item)) => self.ask(out, |id| PlanRequest::Arrived {
                 id,
                 bin,
@@ -781,12 +959,12 @@ impl Controller {
             }),
             None => self.ask(out, |id| PlanRequest::Decide { id, bin, step }),
         }
-        let Some(d) = self.decision.take() else {
+        let Some(d) = self.plan.decision.take() else {
             self.planner_overdue(out);
             return;
         };
-        log::trace!("tick {}: decision {:?}", self.tick, d);
-        self.arrived = None;
+        log::trace!("tick {}: decision {:?}", self.seq.tick, d);
+        self.order.arrived = None;
         match d.kind {
             DecisionKind::Fetch => {
                 if self.ledger.at_pick().is_some() {
@@ -794,18 +972,18 @@ impl Controller {
                     self.trip(Interlock::LedgerInconsistent, out);
                     return;
                 }
-                self.item_arrived = false;
-                self.latest_item = None;
+                self.seen.item_arrived = false;
+                self.seen.latest_item = None;
                 self.set_phase(Phase::Fetch);
             }
             DecisionKind::Pack => match self.ledger.location(d.seq) {
                 Some(ItemLocation::AtPick) => {
-                    self.decisions_done += 1;
+                    self.bins.decisions_done += 1;
                     let t = self.pack_task(&d, self.conveyor_top(d.item.h), false);
                     self.start_task(t);
                 }
                 Some(ItemLocation::Buffer(k)) => {
-                    self.decisions_done += 1;
+                    self.bins.decisions_done += 1;
                     let t = self.pack_task(&d, self.slot_top(k, d.item.h), false);
                     self.start_task(t);
                 }
@@ -818,8 +996,8 @@ impl Controller {
                     self.trip(Interlock::LedgerInconsistent, out);
                     return;
                 };
-                self.decisions_done += 1;
-                self.unpacks += 1;
+                self.bins.decisions_done += 1;
+                self.bins.unpacks += 1;
                 let s = d.spot;
                 let t = Task {
                     kind: TaskKind::Unpack,
@@ -843,16 +1021,16 @@ impl Controller {
     /// The conveyor runs until the photo-eye sees the next item; the conveyor camera measures
     /// it, and the planner is told of it ([`PlanRequest::Arrived`]).
     fn on_fetch(&mut self, inp: &Inputs, out: &mut Outputs) {
-        if !self.item_arrived {
+        if !self.seen.item_arrived {
             if inp.robot.photo_eye {
-                self.conveyor = false;
-                self.item_arrived = true;
+                self.held.conveyor = false;
+                self.seen.item_arrived = true;
                 // An item already at the pick position (a retry after a stop) keeps its number.
                 let seq = match self.ledger.at_pick() {
                     Some(seq) => seq,
                     None => {
-                        let seq = self.arrivals;
-                        self.arrivals += 1;
+                        let seq = self.order.arrivals;
+                        self.order.arrivals += 1;
                         seq
                     }
                 };
@@ -861,18 +1039,18 @@ impl Controller {
                     self.trip(Interlock::LedgerInconsistent, out);
                     return;
                 }
-                self.fetch_seq = seq;
-                self.ticks_in_phase = 0;
+                self.order.fetch_seq = seq;
+                self.seq.ticks_in_phase = 0;
             } else {
-                self.conveyor = true;
-                if self.ticks_in_phase >= self.cfg.conveyor_timeout_ticks {
+                self.held.conveyor = true;
+                if self.seq.ticks_in_phase >= self.cfg.conveyor_timeout_ticks {
                     self.trip(Interlock::ConveyorEmpty, out);
                 }
             }
             return;
         }
-        let Some(m) = self.latest_item else {
-            if self.ticks_in_phase >= self.cfg.camera_timeout_ticks {
+        let Some(m) = self.seen.latest_item else {
+            if self.seq.ticks_in_phase >= self.cfg.camera_timeout_ticks {
                 self.trip(Interlock::StaleCamera, out);
             }
             return;
@@ -882,8 +1060,8 @@ impl Controller {
             self.trip(Interlock::ItemMismatch, out);
             return;
         }
-        self.ledger.set_item(self.fetch_seq, m.item);
-        self.arrived = Some((self.fetch_seq, m.item));
+        self.ledger.set_item(self.order.fetch_seq, m.item);
+        self.order.arrived = Some((self.order.fetch_seq, m.item));
         self.set_phase(Phase::Decide);
         self.on_decide(out);
     }
@@ -951,9 +1129,9 @@ impl Controller {
 
     fn start_task(&mut self, mut t: Task) {
         t.transit_z = self.transit_z(t.item_h);
-        self.task = Some(t);
-        self.waypoint = W_ABOVE_FROM;
-        self.awaiting = false;
+        self.motion.task = Some(t);
+        self.motion.step = TaskStep::AboveFrom;
+        self.motion.awaiting = false;
         self.set_phase(Phase::Move);
     }
 
@@ -982,84 +1160,84 @@ impl Controller {
             return;
         }
         log::trace!(
-            "tick {}: waypoint {} move to {:?}",
-            self.tick,
-            self.waypoint,
+            "tick {}: task step {:?} move to {:?}",
+            self.seq.tick,
+            self.motion.step,
             p
         );
         out.command = Some(MotionCommand::MoveL { pose, v, a });
-        self.awaiting = true;
-        self.ticks_in_phase = 0;
+        self.motion.awaiting = true;
+        self.seq.ticks_in_phase = 0;
     }
 
     fn on_move(&mut self, inp: &Inputs, out: &mut Outputs) {
-        let Some(t) = self.task else {
+        let Some(t) = self.motion.task else {
             self.set_phase(Phase::Decide);
             return;
         };
         let ev = inp.robot.link;
-        if self.awaiting {
+        if self.motion.awaiting {
             match ev {
                 LinkEvent::Done => {
-                    self.awaiting = false;
-                    self.waypoint += 1;
-                    self.ticks_in_phase = 0;
+                    self.motion.awaiting = false;
+                    self.motion.step = self.motion.step.next();
+                    self.seq.ticks_in_phase = 0;
                 }
                 LinkEvent::Error(_) | LinkEvent::Aborted => {
-                    log::debug!("tick {}: link reported {ev:?}", self.tick);
+                    log::debug!("tick {}: link reported {ev:?}", self.seq.tick);
                     self.trip(Interlock::ProgramError, out);
                     return;
                 }
                 _ => {
-                    if self.ticks_in_phase >= self.cfg.move_timeout_ticks {
+                    if self.seq.ticks_in_phase >= self.cfg.move_timeout_ticks {
                         self.trip(Interlock::MoveTimeout, out);
                     }
                     return;
                 }
             }
-            if self.shutdown {
+            if self.held.shutdown {
                 return;
             }
         }
         let above_from = [t.from[0], t.from[1], t.transit_z];
         let above_to = [t.to[0], t.to[1], t.transit_z];
-        match self.waypoint {
-            W_ABOVE_FROM => self.issue_move(self.pose(above_from, t.from_swapped), out),
-            W_AT_FROM => self.issue_move(self.pose(t.from, t.from_swapped), out),
-            W_GRIP => {
-                self.suction = true;
+        match self.motion.step {
+            TaskStep::AboveFrom => self.issue_move(self.pose(above_from, t.from_swapped), out),
+            TaskStep::AtFrom => self.issue_move(self.pose(t.from, t.from_swapped), out),
+            TaskStep::Grip => {
+                self.held.suction = true;
                 if inp.robot.vacuum {
-                    self.gripped = true;
+                    self.motion.gripped = true;
                     self.ledger.move_to(t.seq, ItemLocation::Gripper);
-                    self.waypoint = W_LIFT;
-                    self.ticks_in_phase = 0;
+                    self.motion.step = TaskStep::Lift;
+                    self.seq.ticks_in_phase = 0;
                     self.issue_move(self.pose(above_from, t.from_swapped), out);
-                } else if self.ticks_in_phase >= self.cfg.grip_timeout_ticks {
-                    self.suction = false;
+                } else if self.seq.ticks_in_phase >= self.cfg.grip_timeout_ticks {
+                    self.held.suction = false;
                     self.trip(Interlock::GripFailed, out);
                 }
             }
-            W_LIFT => self.issue_move(self.pose(above_from, t.from_swapped), out),
-            W_ABOVE_TO => self.issue_move(self.pose(above_to, t.to_swapped), out),
-            W_AT_TO => self.issue_move(self.pose(t.to, t.to_swapped), out),
-            W_RELEASE => {
-                if self.suction {
-                    self.suction = false;
-                    self.gripped = false;
+            TaskStep::Lift => self.issue_move(self.pose(above_from, t.from_swapped), out),
+            TaskStep::AboveTo => self.issue_move(self.pose(above_to, t.to_swapped), out),
+            TaskStep::AtTo => self.issue_move(self.pose(t.to, t.to_swapped), out),
+            TaskStep::Release => {
+                if self.held.suction {
+                    self.held.suction = false;
+                    self.motion.gripped = false;
                     self.ledger.move_to(t.seq, t.dest);
-                    self.ticks_in_phase = 0;
-                } else if self.ticks_in_phase >= self.cfg.release_ticks && !inp.robot.vacuum {
-                    self.waypoint = W_RETREAT;
+                    self.seq.ticks_in_phase = 0;
+                } else if self.seq.ticks_in_phase >= self.cfg.release_ticks && !inp.robot.vacuum {
+                    self.motion.step = TaskStep::Retreat;
                     self.issue_move(self.pose(above_to, t.to_swapped), out);
-                } else if self.ticks_in_phase >= self.cfg.grip_timeout_ticks {
+                } else if self.seq.ticks_in_phase >= self.cfg.grip_timeout_ticks {
                     self.trip(Interlock::VacuumLost, out);
                 }
             }
             _ => {
                 // Done: the bin camera confirms the result (the reject lane is not watched).
-                self.task = None;
-                self.waypoint = W_DONE;
-                self.last_placed = if t.kind == TaskKind::Pack {
+                self.motion.task = None;
+                self.motion.step = TaskStep::Done;
+                self.order.last_placed = if t.kind == TaskKind::Pack {
                     t.seq
                 } else {
                     NO_SEQ
@@ -1067,7 +1245,7 @@ impl Controller {
                 match t.kind {
                     TaskKind::Reject => self.on_clear(out),
                     _ => {
-                        self.resume_phase = Phase::Decide;
+                        self.seq.resume_phase = Phase::Decide;
                         self.start_observe();
                     }
                 }
@@ -1116,21 +1294,21 @@ impl Controller {
             }
             None => {
                 let c = self.ledger.census();
-                self.last_report = BinReport {
-                    bin: self.bin_index,
+                self.bins.last_report = BinReport {
+                    bin: self.bins.bin_index,
                     uti: self.ledger.utilization(),
                     items: c.bin,
-                    unpacks: self.unpacks,
-                    faults: self.faults,
-                    ticks: self.tick - self.bin_started_tick,
-                    diverged: self.diverged,
+                    unpacks: self.bins.unpacks,
+                    faults: self.bins.faults,
+                    ticks: self.seq.tick - self.bins.bin_started_tick,
+                    diverged: self.plan.diverged,
                 };
-                self.bins_done += 1;
+                self.bins.bins_done += 1;
                 let mut model = [0u8; MAX_CELLS];
                 self.expected_into(&mut model);
-                self.last_bin_heights = model;
+                self.bins.last_bin_heights = model;
                 self.ledger.close_bin();
-                self.exchange = true;
+                self.held.exchange = true;
                 self.set_phase(Phase::Exchange);
                 let _ = out;
             }
@@ -1139,16 +1317,16 @@ impl Controller {
 
     /// The latest bin camera frame the controller received.
     pub fn latest_bin_frame(&self) -> Option<&BinObs> {
-        self.latest_bin.as_ref()
+        self.seen.latest_bin.as_ref()
     }
 
     /// Number of items on this bin's manifest.
     pub fn bin_items(&self) -> u16 {
-        self.bin_items
+        self.bins.bin_items
     }
 
     /// Decisions carried out in this bin.
     pub fn decisions_done(&self) -> u32 {
-        self.decisions_done
+        self.bins.decisions_done
     }
 }

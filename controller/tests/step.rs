@@ -117,11 +117,11 @@ impl Harness {
     /// → the first move issued.
     fn reach_first_move(&mut self) -> Outputs {
         self.step();
-        assert_eq!(self.c.phase, Phase::NewBin);
+        assert_eq!(self.c.phase(), Phase::NewBin);
         self.answer(DecisionKind::BinStarted { items: 3 }, 0, BinSpot::default());
-        assert_eq!(self.c.phase, Phase::Observe);
+        assert_eq!(self.c.phase(), Phase::Observe);
         self.frame(&[0; 100]);
-        assert_eq!(self.c.phase, Phase::Decide);
+        assert_eq!(self.c.phase(), Phase::Decide);
         let spot = BinSpot {
             x: 0,
             y: 0,
@@ -130,19 +130,19 @@ impl Harness {
             swapped: false,
         };
         self.answer(DecisionKind::Fetch, 0, BinSpot::default());
-        assert_eq!(self.c.phase, Phase::Fetch);
+        assert_eq!(self.c.phase(), Phase::Fetch);
         let o = self.step();
         assert!(o.conveyor, "conveyor runs until the photo-eye");
         self.robot.photo_eye = true;
         self.step();
-        assert_eq!(self.c.ledger.location(0), Some(ItemLocation::AtPick));
+        assert_eq!(self.c.ledger().location(0), Some(ItemLocation::AtPick));
         let o = self.step_with(|i| {
             i.item = Some(ItemObs {
                 frame: 1,
                 item: ITEM,
             })
         });
-        assert_eq!(self.c.phase, Phase::Decide);
+        assert_eq!(self.c.phase(), Phase::Decide);
         assert!(
             matches!(
                 o.plan,
@@ -156,7 +156,7 @@ impl Harness {
             o.plan
         );
         self.answer(DecisionKind::Pack, 0, spot);
-        assert_eq!(self.c.phase, Phase::Move);
+        assert_eq!(self.c.phase(), Phase::Move);
         let o = self.step();
         assert!(matches!(o.command, Some(MotionCommand::MoveL { .. })));
         o
@@ -178,7 +178,7 @@ impl Harness {
             matches!(o.command, Some(MotionCommand::MoveL { .. })),
             "lift"
         );
-        assert_eq!(self.c.ledger.location(0), Some(ItemLocation::Gripper));
+        assert_eq!(self.c.ledger().location(0), Some(ItemLocation::Gripper));
     }
 }
 
@@ -191,22 +191,22 @@ fn watchdog_trips_after_exactly_the_configured_missed_packets() {
     for k in 1..n {
         h.step();
         assert_eq!(h.c.missed_packets(), k);
-        assert_eq!(h.c.phase, Phase::Move, "no trip after {k} missed packets");
+        assert_eq!(h.c.phase(), Phase::Move, "no trip after {k} missed packets");
     }
     let o = h.step();
-    assert_eq!(h.c.interlock, Some(Interlock::RtdeWatchdog));
+    assert_eq!(h.c.interlock(), Some(Interlock::RtdeWatchdog));
     assert_eq!(o.command, Some(MotionCommand::Stop { a: 5.0 }));
     // A late packet whose timestamp shows the gap also counts.
     let mut g = Harness::new();
     g.reach_first_move();
     g.tick += n as u64; // n packets never arrived
     g.step();
-    assert_eq!(g.c.interlock, Some(Interlock::RtdeWatchdog));
+    assert_eq!(g.c.interlock(), Some(Interlock::RtdeWatchdog));
     let mut g = Harness::new();
     g.reach_first_move();
     g.tick += n as u64 - 1;
     g.step();
-    assert_eq!(g.c.interlock, None);
+    assert_eq!(g.c.interlock(), None);
 }
 
 #[test]
@@ -225,22 +225,22 @@ fn timestamps_off_the_scale_neither_panic_nor_trip_the_watchdog() {
         f64::NEG_INFINITY,
     ] {
         h.step_with(|i| i.robot.timestamp = bad);
-        assert_eq!(h.c.interlock, None, "timestamp {bad}");
+        assert_eq!(h.c.interlock(), None, "timestamp {bad}");
         h.step();
-        assert_eq!(h.c.interlock, None, "after timestamp {bad}");
+        assert_eq!(h.c.interlock(), None, "after timestamp {bad}");
     }
     // A finite jump of 10^302 periods is a gap like any other: a safe stop.
     let mut j = Harness::new();
     j.reach_first_move();
     j.step_with(|i| i.robot.timestamp = -1e300);
     j.step();
-    assert_eq!(j.c.interlock, Some(Interlock::RtdeWatchdog));
+    assert_eq!(j.c.interlock(), Some(Interlock::RtdeWatchdog));
     let n = h.c.config().watchdog_packets;
     h.robot.fresh = false;
     for _ in 0..n {
         h.step();
     }
-    assert_eq!(h.c.interlock, Some(Interlock::RtdeWatchdog));
+    assert_eq!(h.c.interlock(), Some(Interlock::RtdeWatchdog));
 }
 
 #[test]
@@ -264,13 +264,13 @@ fn a_move_that_does_not_finish_trips_its_timeout_at_the_exact_tick() {
     h.reach_first_move();
     let issued = h.tick - 1;
     let limit = h.c.config().move_timeout_ticks as u64;
-    while h.c.phase == Phase::Move {
+    while h.c.phase() == Phase::Move {
         h.robot.link = LinkEvent::Busy;
         h.step();
         assert!(h.tick - 1 <= issued + limit);
     }
     assert_eq!(h.tick - 1, issued + limit, "tripped at issue + timeout");
-    assert_eq!(h.c.interlock, Some(Interlock::MoveTimeout));
+    assert_eq!(h.c.interlock(), Some(Interlock::MoveTimeout));
 }
 
 fn trip_and_recover(
@@ -282,23 +282,23 @@ fn trip_and_recover(
     h.reach_carrying();
     set(&mut h.robot);
     let o = h.step();
-    assert_eq!(h.c.phase, Phase::Stopped, "{why:?}");
-    assert_eq!(h.c.interlock, Some(why));
+    assert_eq!(h.c.phase(), Phase::Stopped, "{why:?}");
+    assert_eq!(h.c.interlock(), Some(why));
     // The code the cycle log records decodes back to this interlock (what replay reads).
     assert_eq!(Interlock::from_code(why.code()), Some(why));
     assert!(o.suction, "{why:?}: the carried item is held, not dropped");
-    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Gripper));
+    assert_eq!(h.c.ledger().location(0), Some(ItemLocation::Gripper));
     // Resume is refused while the cause persists.
     h.step_with(|i| i.signals.resume = true);
-    assert_eq!(h.c.phase, Phase::Stopped);
+    assert_eq!(h.c.phase(), Phase::Stopped);
     clear(&mut h.robot);
     h.step_with(|i| i.signals.resume = true);
-    assert_ne!(h.c.phase, Phase::Stopped, "{why:?}: recovery resumes");
+    assert_ne!(h.c.phase(), Phase::Stopped, "{why:?}: recovery resumes");
     if why.bin_uncertain() {
         // The bin camera looks again first, then the interrupted move is redone.
-        assert_eq!(h.c.phase, Phase::Observe);
+        assert_eq!(h.c.phase(), Phase::Observe);
         h.frame(&[0; 100]);
-        assert_eq!(h.c.phase, Phase::Move);
+        assert_eq!(h.c.phase(), Phase::Move);
         let o = h.step();
         assert!(
             matches!(o.command, Some(MotionCommand::MoveL { .. })),
@@ -308,7 +308,7 @@ fn trip_and_recover(
         let o = h.step();
         assert!(matches!(o.command, Some(MotionCommand::MoveL { .. })));
     }
-    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Gripper));
+    assert_eq!(h.c.ledger().location(0), Some(ItemLocation::Gripper));
 }
 
 #[test]
@@ -351,19 +351,19 @@ fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
     h.reach_carrying();
     h.robot.vacuum = false;
     let o = h.step();
-    assert_eq!(h.c.interlock, Some(Interlock::VacuumLost));
+    assert_eq!(h.c.interlock(), Some(Interlock::VacuumLost));
     assert!(!o.suction);
-    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Reject));
-    let c = h.c.ledger.census();
+    assert_eq!(h.c.ledger().location(0), Some(ItemLocation::Reject));
+    let c = h.c.ledger().census();
     assert_eq!(c.total(), 3);
     // Recovery: look at the bin again, then the planner drops the item from its model and
     // packing goes on with the next decision.
     let mut lost_then_on = h.clone();
     let mut lost_and_mismatch = h.clone();
     h.step_with(|i| i.signals.resume = true);
-    assert_eq!(h.c.phase, Phase::Observe);
+    assert_eq!(h.c.phase(), Phase::Observe);
     h.frame(&[0; 100]);
-    assert_eq!(h.c.phase, Phase::Reconcile);
+    assert_eq!(h.c.phase(), Phase::Reconcile);
     assert!(matches!(
         h.outs.iter().rev().find_map(|o| o.plan),
         Some(PlanRequest::Lost { seq: 0, .. })
@@ -373,26 +373,26 @@ fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
         0,
         BinSpot::default(),
     );
-    assert_eq!(h.c.phase, Phase::Decide);
+    assert_eq!(h.c.phase(), Phase::Decide);
     assert!(matches!(
         h.outs.iter().rev().find_map(|o| o.plan),
         Some(PlanRequest::Decide { .. })
     ));
-    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::Reject));
+    assert_eq!(h.c.ledger().location(0), Some(ItemLocation::Reject));
     // A planner that cannot drop it: the bin is closed as before.
     lost_then_on.step_with(|i| i.signals.resume = true);
     lost_then_on.frame(&[0; 100]);
     lost_then_on.answer(DecisionKind::Unexplained, 0, BinSpot::default());
     assert!(matches!(
-        lost_then_on.c.phase,
+        lost_then_on.c.phase(),
         Phase::Clear | Phase::Exchange
     ));
     for _ in 0..3 {
         lost_then_on.step();
     }
-    assert_eq!(lost_then_on.c.phase, Phase::Exchange);
-    assert_eq!(lost_then_on.c.ledger.rejected_total, 1);
-    assert_eq!(lost_then_on.c.ledger.returned, 2);
+    assert_eq!(lost_then_on.c.phase(), Phase::Exchange);
+    assert_eq!(lost_then_on.c.ledger().rejected_total, 1);
+    assert_eq!(lost_then_on.c.ledger().returned, 2);
     // A frame that also disagrees with the model is reconciled after the item is dropped.
     lost_and_mismatch.step_with(|i| i.signals.resume = true);
     let mut seen = [0u8; 100];
@@ -403,7 +403,7 @@ fn vacuum_loss_while_carrying_stops_and_the_item_goes_to_the_reject_lane() {
         0,
         BinSpot::default(),
     );
-    assert_eq!(lost_and_mismatch.c.phase, Phase::Reconcile);
+    assert_eq!(lost_and_mismatch.c.phase(), Phase::Reconcile);
     assert!(matches!(
         lost_and_mismatch.outs.iter().rev().find_map(|o| o.plan),
         Some(PlanRequest::Reconcile { .. })
@@ -435,7 +435,7 @@ fn a_target_outside_the_zones_is_refused_before_it_is_sent() {
     });
     h.answer(DecisionKind::Pack, 0, spot);
     let o = h.step();
-    assert_eq!(h.c.interlock, Some(Interlock::TargetOutsideZone));
+    assert_eq!(h.c.interlock(), Some(Interlock::TargetOutsideZone));
     assert_eq!(o.command, None, "nothing was sent");
 }
 
@@ -448,11 +448,11 @@ fn a_stale_camera_trips_and_a_mismatched_item_is_refused() {
     for _ in 0..t {
         h.step();
     }
-    assert_eq!(h.c.interlock, Some(Interlock::StaleCamera));
+    assert_eq!(h.c.interlock(), Some(Interlock::StaleCamera));
     h.step_with(|i| i.signals.resume = true);
-    assert_eq!(h.c.phase, Phase::Observe);
+    assert_eq!(h.c.phase(), Phase::Observe);
     h.frame(&[0; 100]);
-    assert_eq!(h.c.phase, Phase::Decide);
+    assert_eq!(h.c.phase(), Phase::Decide);
     h.answer(DecisionKind::Fetch, 0, BinSpot::default());
     h.robot.photo_eye = true;
     h.step();
@@ -464,8 +464,8 @@ fn a_stale_camera_trips_and_a_mismatched_item_is_refused() {
             item: wrong,
         })
     });
-    assert_eq!(h.c.interlock, Some(Interlock::ItemMismatch));
-    assert_eq!(h.c.ledger.location(0), Some(ItemLocation::AtPick));
+    assert_eq!(h.c.interlock(), Some(Interlock::ItemMismatch));
+    assert_eq!(h.c.ledger().location(0), Some(ItemLocation::AtPick));
 }
 
 #[test]
@@ -484,19 +484,19 @@ fn shutdown_finishes_the_move_under_way_then_stops_the_program() {
     let mut h = Harness::new();
     h.reach_first_move();
     let o = h.step_with(|i| i.signals.shutdown = true);
-    assert_eq!(h.c.phase, Phase::Move, "the move under way goes on");
+    assert_eq!(h.c.phase(), Phase::Move, "the move under way goes on");
     assert!(!o.stop_program);
     for _ in 0..10 {
         h.step();
-        assert_eq!(h.c.phase, Phase::Move);
+        assert_eq!(h.c.phase(), Phase::Move);
     }
     h.robot.link = LinkEvent::Done;
     let o = h.step();
-    assert_eq!(h.c.interlock, Some(Interlock::Shutdown));
+    assert_eq!(h.c.interlock(), Some(Interlock::Shutdown));
     assert!(o.stop_program, "the robot program is stopped");
     assert_eq!(o.command, None, "no new move after the one that finished");
     h.step();
-    assert_eq!(h.c.phase, Phase::Finished);
+    assert_eq!(h.c.phase(), Phase::Finished);
 }
 
 #[test]
@@ -506,35 +506,36 @@ fn holes_that_stay_after_the_operator_resumed_are_taken_for_shadows_but_a_blind_
         let mut h = Harness::new();
         h.step();
         h.answer(DecisionKind::BinStarted { items: 3 }, 0, BinSpot::default());
-        assert_eq!(h.c.phase, Phase::Observe);
+        assert_eq!(h.c.phase(), Phase::Observe);
         h
     };
     let mut h = start();
     // More than a quarter of the cells unseen stops the cell.
     h.holey_frame(26);
-    assert_eq!(h.c.interlock, Some(Interlock::CameraHoles));
+    assert_eq!(h.c.interlock(), Some(Interlock::CameraHoles));
     // The operator resumes; the camera shows holes again (the stacks' shadows, which stay as
     // long as the stacks do): the frame is accepted now, up to half of the cells unseen.
     h.step_with(|i| i.signals.resume = true);
-    assert_eq!(h.c.phase, Phase::Observe);
+    assert_eq!(h.c.phase(), Phase::Observe);
     h.holey_frame(50);
     assert_eq!(
-        h.c.interlock, None,
+        h.c.interlock(),
+        None,
         "the acknowledged holes do not stop again"
     );
-    assert_eq!(h.c.phase, Phase::Decide);
+    assert_eq!(h.c.phase(), Phase::Decide);
 
     // A camera more than half blind stops the cell, resumed or not.
     let mut blind = start();
     blind.holey_frame(51);
-    assert_eq!(blind.c.interlock, Some(Interlock::CameraHoles));
+    assert_eq!(blind.c.interlock(), Some(Interlock::CameraHoles));
     blind.step_with(|i| i.signals.resume = true);
-    assert_eq!(blind.c.phase, Phase::Observe);
+    assert_eq!(blind.c.phase(), Phase::Observe);
     blind.holey_frame(51);
-    assert_eq!(blind.c.interlock, Some(Interlock::CameraHoles));
+    assert_eq!(blind.c.interlock(), Some(Interlock::CameraHoles));
     // Up to a quarter is a frame to judge the bin by, without any stop.
     let mut few = start();
     few.holey_frame(25);
-    assert_eq!(few.c.interlock, None);
-    assert_eq!(few.c.phase, Phase::Decide);
+    assert_eq!(few.c.interlock(), None);
+    assert_eq!(few.c.phase(), Phase::Decide);
 }

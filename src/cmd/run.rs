@@ -184,10 +184,10 @@ fn run_sim(args: &RunArgs) -> anyhow::Result<()> {
     let wall = started.elapsed().as_secs_f64();
     let ticks = session.runner.tick;
     let ctrl = session.controller();
-    let interlock = ctrl.interlock.map(|i| i.name());
-    let ledger = &ctrl.ledger;
+    let interlock = ctrl.interlock().map(|i| i.name());
+    let ledger = &ctrl.ledger();
     let (shipped, rejected, returned) = (ledger.shipped, ledger.rejected_total, ledger.returned);
-    let trips = ctrl.trips;
+    let trips = ctrl.trips();
     let finished = session.runner.hw.world.finished.clone();
     let perception = session.runner.hw.perception;
     let fuse_ms = perception.total_us as f64 / perception.frames.max(1) as f64 / 1000.0;

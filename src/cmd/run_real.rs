@@ -269,11 +269,11 @@ fn drive<H: Hardware>(
         );
     }
     let mut reported = 0;
-    while r.ctrl.phase != Phase::Finished {
+    while r.ctrl.phase() != Phase::Finished {
         r.cycle();
-        if r.ctrl.bins_done > reported {
-            reported = r.ctrl.bins_done;
-            let b = r.ctrl.last_report;
+        if r.ctrl.bins_done() > reported {
+            reported = r.ctrl.bins_done();
+            let b = r.ctrl.last_report();
             println!(
                 "bin {:>3}: uti {:.3}  items {:>3}  unpacks {:>2}  {:>7.1} s  faults {}",
                 b.bin,
@@ -294,9 +294,9 @@ fn drive<H: Hardware>(
     let c = &r.ctrl;
     println!(
         "cell: stopped ({}), {} bins done, {} safe stops",
-        c.interlock.map_or("finished", |i| i.name()),
-        c.bins_done,
-        c.trips
+        c.interlock().map_or("finished", |i| i.name()),
+        c.bins_done(),
+        c.trips()
     );
     if let Some(log) = r.log.take() {
         let dropped = log.dropped();

@@ -123,7 +123,7 @@ impl SimSession {
             self.next_fault += 1;
         }
         self.runner.cycle();
-        if self.runner.ctrl.phase == Phase::Stopped && self.runner.hw.auto_recover() {
+        if self.runner.ctrl.phase() == Phase::Stopped && self.runner.hw.auto_recover() {
             self.runner.hw.press_resume();
         }
     }
@@ -131,14 +131,14 @@ impl SimSession {
     /// The next finished bin, if one finished since the last call.
     pub fn take_report(&mut self) -> Option<BinReport> {
         let c = &self.runner.ctrl;
-        (c.bins_done > self.reported).then(|| {
-            self.reported = c.bins_done;
-            c.last_report
+        (c.bins_done() > self.reported).then(|| {
+            self.reported = c.bins_done();
+            c.last_report()
         })
     }
 
     pub fn finished(&self) -> bool {
-        self.runner.ctrl.phase == Phase::Finished || self.runner.tick >= self.max_ticks
+        self.runner.ctrl.phase() == Phase::Finished || self.runner.tick >= self.max_ticks
     }
 
     /// Runs to the end, calling `on_bin` for each finished bin.

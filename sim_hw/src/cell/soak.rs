@@ -243,9 +243,9 @@ impl BinOutcome {
 
 fn phase_of(s: &SimSession, from_buffer: bool) -> usize {
     let c = s.controller();
-    match c.phase {
+    match c.phase() {
         Phase::Stopped => 4,
-        Phase::Move => match c.task.map(|t| t.kind) {
+        Phase::Move => match c.task().map(|t| t.kind) {
             Some(TaskKind::Pack) if from_buffer => 2,
             Some(TaskKind::Pack) => 0,
             Some(TaskKind::Unpack) => 1,
@@ -313,7 +313,8 @@ fn play(
             on_tick += 1;
             if let Fault::Net(n) = f {
                 let c = s.controller();
-                let working = !matches!(c.phase, Phase::Startup | Phase::Stopped | Phase::Finished);
+                let working =
+                    !matches!(c.phase(), Phase::Startup | Phase::Stopped | Phase::Finished);
                 let watchdog = c.config().watchdog_packets;
                 if working && link_break.is_none() && n.breaks_link(watchdog) {
                     link_break = Some((tick, n, watchdog as u64 + NET_STOP_SLACK_TICKS));
@@ -329,19 +330,19 @@ fn play(
         progress.fetch_add(1, Ordering::Relaxed);
         out.phase_ticks[phase_of(&s, from_buffer)] += 1;
         let c = s.controller();
-        let now = c.task.map(|t| (t.seq, t.kind));
+        let now = c.task().map(|t| (t.seq, t.kind));
         if now != task {
             from_buffer = now.is_some_and(|(seq, _)| {
-                matches!(c.ledger.location(seq), Some(ItemLocation::Buffer(_)))
+                matches!(c.ledger().location(seq), Some(ItemLocation::Buffer(_)))
             });
             task = now;
         }
-        match (c.phase == Phase::Stopped, stopped_since) {
+        match (c.phase() == Phase::Stopped, stopped_since) {
             (true, None) => {
                 stopped_since = Some(tick);
                 log::debug!(
                     "soak: tick {tick}: {:?}; world: at pick {:?}, holding {}, dropped {:?}, misplaced {}",
-                    c.interlock,
+                    c.interlock(),
                     s.runner.hw.world.at_pick(),
                     s.runner.hw.world.holding(),
                     s.runner.hw.world.dropped(),
@@ -353,7 +354,7 @@ fn play(
                     .sim
                     .with_robot(|r| (r.vacuum_lost, r.item_under_cup));
                 log::debug!("soak: robot vacuum lost {}, item under cup {}", r.0, r.1);
-                let code = c.interlock.map_or(0, Interlock::code) as usize;
+                let code = c.interlock().map_or(0, Interlock::code) as usize;
                 if let Some(n) = out.stops.get_mut(code) {
                     *n += 1;
                 }
@@ -367,11 +368,11 @@ fn play(
         }
         if let Some((at, n, allowed)) = link_break {
             let c = s.controller();
-            if c.phase == Phase::Stopped {
+            if c.phase() == Phase::Stopped {
                 out.link_breaks += 1;
                 out.max_link_stop_ticks = out.max_link_stop_ticks.max(tick - at);
                 link_break = None;
-            } else if matches!(c.phase, Phase::Finished | Phase::Startup) {
+            } else if matches!(c.phase(), Phase::Finished | Phase::Startup) {
                 link_break = None;
             } else if tick >= at + allowed {
                 out.failures.push(format!(
@@ -383,7 +384,7 @@ fn play(
         }
         if let Some(r) = s.take_report() {
             let c = s.controller();
-            report = Some((r, c.last_bin_heights, c.latest_bin_frame().copied()));
+            report = Some((r, *c.last_bin_heights(), c.latest_bin_frame().copied()));
         }
         if started.elapsed() > plan.wall_limit {
             return Err(format!(
@@ -396,12 +397,12 @@ fn play(
     out.ticks = last_tick.map_or(0, |t| t + 1);
     out.stale_skipped = s.runner.hw.link.stale_skipped();
     let _ = s.finish_log();
-    if s.controller().phase != Phase::Finished {
+    if s.controller().phase() != Phase::Finished {
         out.failures.push(format!(
             "hang: the bin did not finish within {} simulated ticks (phase {:?}, interlock {:?})",
             s.runner.tick,
-            s.controller().phase,
-            s.controller().interlock
+            s.controller().phase(),
+            s.controller().interlock()
         ));
     }
     if let Some(since) = stopped_since {
@@ -423,7 +424,7 @@ pub type BinClose = (
 /// The invariants of a finished one-bin session, pushed to `out.failures` where they fail.
 pub fn check_bin(s: &SimSession, report: Option<BinClose>, out: &mut BinOutcome) {
     let c = s.controller();
-    let l = &c.ledger;
+    let l = &c.ledger();
     let w = &s.runner.hw.world;
     out.shipped = l.shipped;
     out.rejected = l.rejected_total;
