@@ -4,6 +4,8 @@
 //! Boxes are drawn as unit voxels in painter's order (farthest first: ascending x + y + z, the
 //! view direction being (1, 1, 1)); a voxel face is drawn only where nothing is in front of it,
 //! and outlined only where it borders another box, so each box reads as one solid.
+//!
+//! Why one long file (700 lines): one renderer for every picture; 125 lines are tests.
 
 use controller::io::{BinSpot, Decision, DecisionKind};
 use planner::geometry::BinDims;

@@ -33,6 +33,9 @@
 //!
 //! [`BinHeightmap::heights`] and [`BinHeightmap::invalid`] are row-major with x (the bin's
 //! length, `L`) major: cell `(x, y)` is at index `x * W + y`.
+//!
+//! Why one long file (640 lines): the method and its edge cases belong together; 150 lines are its
+//! tests.
 
 use nalgebra::{Isometry3, Point2};
 use thiserror::Error;

@@ -2,6 +2,9 @@
 //! ([`planner::pun::distill`]): rounds of DAgger episodes labelled by the search, training on
 //! every label so far, evaluation of the network alone on held-back generated sequences, the
 //! best round kept. Every round checkpoints into `--out`; `--resume` continues a run there.
+//!
+//! Why one long file (793 lines): the CLI of one training procedure, its rounds, fit-only and
+//! diagnosis modes.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

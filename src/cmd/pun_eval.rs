@@ -8,6 +8,9 @@
 //! Models: `--model PATH` loads an exported ONNX file (f32 or int8); without it the model
 //! embedded by `build.rs` for the dataset is used (`models/pun-<dataset>.onnx`, or
 //! `models/pun-<dataset>-int8.onnx` with `--quantized`; `models/pun.onnx` as the fallback).
+//!
+//! Why one long file (622 lines): the PUN options and every PUN policy's construction for `cell
+//! eval`; its tests are the last 70.
 
 use anyhow::{anyhow, bail};
 use clap::Args;

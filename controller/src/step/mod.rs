@@ -5,6 +5,9 @@
 //! [`Controller::step`] is called once per RTDE packet. It reads no clock (time is the tick
 //! count), draws no randomness, takes no lock and allocates nothing: the state is a fixed-size
 //! struct set up by [`Controller::new`].
+//!
+//! Why one long file (719 lines): the state and the step that owns it; the phases are in
+//! `sequencer`, the moves in `moves`.
 
 use crate::config::ControllerConfig;
 use crate::interlock::Interlock;

@@ -10,6 +10,8 @@
 //!
 //! A Stop does not wait for ready: the program takes it while a move is running (busy), kills
 //! the move and decelerates. [`HostProtocol::interrupt`] replaces a command in progress by one.
+//!
+//! Why one long file (642 lines): half of it (from line 320) is the state machine's tests.
 
 use controller::ur::{robot_mode, runtime_state, safety_status_bit as bit};
 

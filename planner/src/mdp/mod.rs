@@ -11,6 +11,9 @@
 //!   exhausted, or after `max_steps` steps (a guard against pack/unpack cycles).
 //!
 //! `B = 0` is the pack-only problem: no unpack action is ever valid.
+//!
+//! Why one long file (832 lines): the MDP's state and its step are one invariant (masks follow
+//! every change).
 
 mod agents;
 mod masks;

@@ -13,6 +13,9 @@
 //! then fixed-size records of the raw state (heights, item and buffer sizes as bytes, the two
 //! masks as bits), the teacher's branch and action, and the target. The observation is
 //! rebuilt from the record exactly as [`PackUnpackEnv::observe`] makes it.
+//!
+//! Why one long file (1708 lines): the label format, the episodes and the fit share the label
+//! layout; 500 lines are tests.
 
 use std::io::{Read, Write};
 

@@ -18,6 +18,9 @@
 //! Per orientation (the item as given, then swapped if the network has two), five planes of
 //! `L × W` in the cell order `x·W + y`. Every value is a ratio of small integers, so the f32
 //! observation rebuilds them exactly, and the work is a fixed `L·W` loop without allocation.
+//!
+//! Why one long file (679 lines): the placement, unpack and swap planes share their scratch; 230
+//! lines are tests.
 
 use crate::world::bin::Bin;
 use crate::world::geometry::{BinDims, MAX_CELLS};

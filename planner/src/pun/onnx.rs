@@ -31,6 +31,9 @@
 //!
 //! [`import_f32`] reads an f32 export back into a [`Net`], so an int8 model can be made again
 //! from a shipped f32 file (`cell quantize`).
+//!
+//! Why one long file (924 lines): export and read-back of the same graph kept side by side; 170
+//! lines are tests.
 
 use prost::Message;
 use tract_onnx::pb::{

@@ -23,6 +23,9 @@
 //! 32 130 < 32 767; a weight outside ±63 makes the pass leave the chain to tract. The AVX2 path is
 //! taken through `pulp`'s runtime-checked `V3` token (no `unsafe` here); every other CPU runs the
 //! portable loop, which gives the same integers.
+//!
+//! Why one long file (888 lines): the fused ops, their kernels and the graph rewrite that places
+//! them; 75 lines are tests.
 
 use std::collections::HashMap;
 use std::sync::Arc;

@@ -13,6 +13,9 @@
 //! Training sequences come from seeds `TRAIN_SEED_BASE + (seed << 32) + k`, the held-back
 //! evaluation sequences from `HELD_OUT_SEED ..`, both disjoint from the seeds `0..` that
 //! `cell eval` generates its DATA-1 test set from.
+//!
+//! Why one long file (663 lines): the A2C loop, its rollouts and held-back evaluation share one
+//! state and read best in order.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -14,6 +14,8 @@
 //! model's heightmap at closing is the finished bin's, and every safe stop was followed by a
 //! recovery. A panic or a bin that does not finish within its simulated-time or wall-time limit is
 //! a failure too.
+//!
+//! Why one long file (619 lines): its unit tests are the last 40.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;

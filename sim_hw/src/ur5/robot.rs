@@ -1,5 +1,7 @@
 //! The simulated controller's state and one tick of it: motion, modes, IO, the register
 //! protocol of our program, the heartbeat watchdog and safety stops.
+//!
+//! Why one long file (1127 lines): one tick of the simulated controller; 420 lines are its tests.
 
 use drivers::io::{PHOTO_EYE_INPUT, SUCTION_OUTPUT, VACUUM_INPUT};
 use drivers::rtde::InputValues;

@@ -3,6 +3,9 @@
 //! (`sync`, `sleep`, a move, `stopj`/`stopl`) or waits in `join`; a thread that runs a whole
 //! frame without doing so is a runtime error, as is a type error, an unset variable, an index
 //! out of range, or a move the controller refuses. A runtime error stops the program.
+//!
+//! Why one long file (745 lines): one interpreter loop and its built-ins, which share the thread
+//! and frame state.
 
 use std::collections::HashMap;
 use std::sync::Arc;

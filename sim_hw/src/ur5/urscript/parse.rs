@@ -5,6 +5,9 @@
 //! a script is one `def NAME():` ... `end` with both keywords in column 1; text outside it is
 //! an error; calls must name a known function with an argument list it accepts; a name read in
 //! a thread is global when the program body assigns it, local otherwise.
+//!
+//! Why one long file (822 lines): one lexer and recursive-descent parser; splitting it would split
+//! the grammar.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
