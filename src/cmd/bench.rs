@@ -6,7 +6,6 @@ use std::time::Instant;
 use anyhow::{anyhow, Context};
 use clap::Args;
 use planner::dataset::DatasetKind;
-use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, PackUnpackEnv};
 use planner::pun::agent::PunAgent;
 use planner::pun::infer::{Int8Path, TractNet};
@@ -121,12 +120,7 @@ fn observations(
     f32_bytes: &[u8],
     n: usize,
 ) -> anyhow::Result<(Vec<Vec<f32>>, Vec<PackUnpackEnv>)> {
-    let env_cfg = EnvConfig {
-        dims: BinDims::STANDARD,
-        buffer: 12,
-        min_item_side: kind.min_side(),
-        ..EnvConfig::default()
-    };
+    let env_cfg = EnvConfig::dataset(kind, 12);
     let env_cfg = super::pun_eval::env_for_model(f32_bytes, &Default::default(), env_cfg);
     let mut agent = PunAgent::from_onnx(f32_bytes, env_cfg.dims, false)
         .map_err(|e| anyhow!("f32 model: {e}"))?;

@@ -15,7 +15,6 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use planner::dataset::{self, DatasetKind};
-use planner::geometry::BinDims;
 use planner::mdp::{run_episode, EnvConfig, PackUnpackEnv};
 use planner::metrics::Summary;
 use planner::pun::distill::{self, FitConfig, Label, LabelFile, LabelLayout};
@@ -194,12 +193,7 @@ fn shares(s: &str) -> anyhow::Result<Vec<f32>> {
 /// The MDP both teacher and student play: the dataset's, with the shipped model's masks and
 /// pun-search's swaps.
 pub fn distill_env(kind: DatasetKind, buffer: usize, args: &PunArgs) -> anyhow::Result<EnvConfig> {
-    let base = EnvConfig {
-        dims: BinDims::STANDARD,
-        buffer,
-        min_item_side: kind.min_side(),
-        ..EnvConfig::default()
-    };
+    let base = EnvConfig::dataset(kind, buffer);
     let bytes = pun_eval::model_bytes(args, Some(kind))?;
     let env = pun_eval::env_for_model(&bytes, args, base);
     Ok(pun_eval::search_env(args, env))

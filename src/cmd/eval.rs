@@ -124,16 +124,12 @@ fn paper_figure(policy: &str, kind: Option<DatasetKind>) -> Option<f64> {
 /// The environment a heuristic plays every sequence of an evaluation in.
 fn settings_env(s: &EvalSettings) -> EnvConfig {
     let cfg = EnvConfig {
-        dims: s.pack.dims,
         rule: s.pack.rule,
         rotation: s.pack.rotation,
-        buffer: s.buffer,
         heuristic_masks: false,
-        min_item_side: s.min_side,
-        max_unpacks_per_item: s.max_unpacks_per_item,
-        unpack_depth: s.unpack_depth,
-        ..EnvConfig::default()
-    };
+        ..EnvConfig::bins(s.pack.dims, s.buffer, s.min_side)
+    }
+    .unpack_limits(s.max_unpacks_per_item, s.unpack_depth);
     heuristic_env(cfg, s.unpack)
 }
 

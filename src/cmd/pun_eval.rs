@@ -500,12 +500,9 @@ fn variant_env(
         None => bail!("unknown PUN variant {name:?}"),
     };
     let base = EnvConfig {
-        dims: s.pack.dims,
         rule: s.pack.rule,
         rotation: s.pack.rotation,
-        buffer: s.buffer,
-        min_item_side: s.min_side,
-        ..EnvConfig::default()
+        ..EnvConfig::bins(s.pack.dims, s.buffer, s.min_side)
     };
     let env = match model_bytes(args, kind) {
         Ok(b) => env_for_model(&b, args, base),

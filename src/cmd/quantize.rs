@@ -5,7 +5,6 @@
 use anyhow::{anyhow, bail, Context};
 use clap::Args;
 use planner::dataset::DatasetKind;
-use planner::geometry::BinDims;
 use planner::mdp::EnvConfig;
 use planner::pun::onnx;
 use std::path::PathBuf;
@@ -43,12 +42,9 @@ pub fn run(args: QuantizeArgs) -> anyhow::Result<()> {
     // with the heuristic masks), as its own export was calibrated.
     let trained = onnx::env_of(&bytes);
     let env_cfg = EnvConfig {
-        dims: BinDims::STANDARD,
-        buffer: args.buffer,
         heuristic_masks: trained.is_none_or(|t| t.heuristic_masks),
         unpack_when_stuck: trained.is_some_and(|t| t.unpack_when_stuck),
-        min_item_side: kind.min_side(),
-        ..EnvConfig::default()
+        ..EnvConfig::dataset(kind, args.buffer)
     };
     let want = planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer)
         + net.cfg.derived * env_cfg.dims.cells();

@@ -9,7 +9,6 @@ use controller::step::BinReport;
 use planner::dataset::DatasetKind;
 use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, UnpackRule};
-use planner::Rule;
 use sim_hw::cell::session::{SimRunSpec, SimSession};
 use sim_hw::cell::{CameraNoise, FinishedBin, SimCellConfig};
 
@@ -101,16 +100,10 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
         cell.camera_noise = CameraNoise::d435(args.seed, args.camera_holes);
     }
     let env = EnvConfig {
-        dims,
-        rule: Rule::Code,
-        rotation: false,
-        buffer: args.buffer,
         heuristic_masks: false,
-        min_item_side: min_side,
-        max_unpacks_per_item: args.pun.max_unpacks_per_item,
-        unpack_depth: args.pun.unpack_depth,
-        ..EnvConfig::default()
-    };
+        ..EnvConfig::bins(dims, args.buffer, min_side)
+    }
+    .unpack_limits(args.pun.max_unpacks_per_item, args.pun.unpack_depth);
     let (policy, env) = super::pun_eval::cell_planner(&args.policy, unpack, &args.pun, kind, env)?;
     Ok(SimRunSpec {
         cell,

@@ -28,7 +28,6 @@ use drivers::rtde::ClientConfig;
 use drivers::urscript::{send_program, ProgramParams};
 use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, UnpackRule};
-use planner::Rule;
 use sim_hw::cell::hil::{HilCell, PanelFlags};
 use sim_hw::cell::perception::Cameras;
 use sim_hw::cell::CameraNoise;
@@ -47,21 +46,20 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     );
     let dims = c.geometry.bin;
     let unpack: UnpackRule = cfg.planner.unpack.parse().map_err(anyhow::Error::msg)?;
+    let limits = super::pun_eval::PunArgs::default();
     let env = EnvConfig {
-        dims: BinDims {
-            l: dims.l,
-            w: dims.w,
-            h: dims.h,
-        },
-        rule: Rule::Code,
-        rotation: false,
-        buffer: c.buffer,
         heuristic_masks: false,
-        min_item_side: 1,
-        max_unpacks_per_item: super::pun_eval::PunArgs::default().max_unpacks_per_item,
-        unpack_depth: super::pun_eval::PunArgs::default().unpack_depth,
-        ..EnvConfig::default()
-    };
+        ..EnvConfig::bins(
+            BinDims {
+                l: dims.l,
+                w: dims.w,
+                h: dims.h,
+            },
+            c.buffer,
+            1,
+        )
+    }
+    .unpack_limits(limits.max_unpacks_per_item, limits.unpack_depth);
     // A PUN policy's model is loaded (and refused) before the robot is touched.
     let args = super::pun_eval::PunArgs {
         model: cfg.model_path(path),

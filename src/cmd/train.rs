@@ -16,7 +16,7 @@ use planner::pun::curve::{self, CurvePoint};
 use planner::pun::net::N_TRUNK;
 use planner::pun::onnx::{self, Calibration};
 use planner::pun::train::{self, TrainConfig, Trainer};
-use planner::{BinDims, Rule};
+use planner::Rule;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -126,17 +126,14 @@ pub fn env_config(args: &TrainArgs, kind: DatasetKind) -> anyhow::Result<EnvConf
         bail!("--buffer at most {}", planner::mdp::MAX_BUFFER);
     }
     Ok(EnvConfig {
-        dims: BinDims::STANDARD,
         rule,
         rotation: args.rotation,
-        buffer: args.buffer,
         reward,
         alpha: args.alpha,
         heuristic_masks: !args.no_heuristic_masks,
-        min_item_side: kind.min_side(),
         unpack_cost: args.unpack_cost,
         unpack_when_stuck: args.unpack_when_stuck,
-        ..EnvConfig::default()
+        ..EnvConfig::dataset(kind, args.buffer)
     })
 }
 

@@ -7,7 +7,6 @@ use planner::dataset::{self, DatasetKind};
 use planner::geometry::BinDims;
 use planner::mdp::{run_episode, EnvConfig, PackUnpackEnv};
 use planner::pun::value::{self, FitSettings, ValueFile};
-use planner::Rule;
 use rayon::prelude::*;
 use std::path::PathBuf;
 
@@ -71,14 +70,7 @@ pub fn run(args: ValueArgs) -> anyhow::Result<()> {
         .ok_or_else(|| anyhow!("--dataset {}: not data1|data2|data3|rs", args.dataset))?;
     let dims = BinDims::STANDARD;
     let seqs = dataset::generate_many(kind, dims, args.seed, args.episodes);
-    let base = EnvConfig {
-        dims,
-        rule: Rule::Code,
-        rotation: false,
-        buffer: args.buffer,
-        min_item_side: kind.min_side(),
-        ..EnvConfig::default()
-    };
+    let base = EnvConfig::dataset(kind, args.buffer);
     let bytes = super::pun_eval::model_bytes(&args.pun, Some(kind))?;
     let env = super::pun_eval::env_for_model(&bytes, &args.pun, base);
     super::pun_eval::search_agent(&args.pun, Some(kind), &env, 0)?;

@@ -23,7 +23,7 @@ pub use agents::{Agent, HeuristicAgent, UnpackRule};
 pub use masks::HeuristicMasker;
 
 use crate::world::bin::{Bin, BinError};
-use crate::world::dataset::Sequence;
+use crate::world::dataset::{DatasetKind, Sequence};
 use crate::world::feasibility::{action_index, FeasibilityMask, Rule};
 use crate::world::geometry::{BinDims, Item, Orientation, MAX_CELLS};
 use crate::world::heightmap::CellMask;
@@ -140,6 +140,36 @@ impl Default for EnvConfig {
             max_unpacks_per_item: 0,
             unpack_depth: 1,
             swap_unpacks: 0,
+        }
+    }
+}
+
+impl EnvConfig {
+    /// Bins of `dims` under the code rule, without rotation, with a buffer of `buffer` and
+    /// items no smaller than `min_item_side`; the rest as [`EnvConfig::default`]. Every
+    /// command's MDP starts here.
+    pub fn bins(dims: BinDims, buffer: usize, min_item_side: u8) -> EnvConfig {
+        EnvConfig {
+            dims,
+            rule: Rule::Code,
+            rotation: false,
+            buffer,
+            min_item_side,
+            ..EnvConfig::default()
+        }
+    }
+
+    /// The standard bin for a dataset's items ([`EnvConfig::bins`]).
+    pub fn dataset(kind: DatasetKind, buffer: usize) -> EnvConfig {
+        EnvConfig::bins(BinDims::STANDARD, buffer, kind.min_side())
+    }
+
+    /// With at most `per_item` unpacks of one item and `depth` in a row for a stuck one.
+    pub fn unpack_limits(self, per_item: u8, depth: u8) -> EnvConfig {
+        EnvConfig {
+            max_unpacks_per_item: per_item,
+            unpack_depth: depth,
+            ..self
         }
     }
 }
