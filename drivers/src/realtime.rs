@@ -167,6 +167,21 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// Waits until CLOCK_MONOTONIC reads `deadline_ns`: sleeps to `spin_ns` before it, then
+/// spins (0: sleeps all the way). The spin trades that much CPU each period for a wake-up that
+/// does not wait on the kernel's timer path (nor, on a virtual machine, on the hypervisor
+/// waking an idle vCPU).
+pub fn wait_until_ns(deadline_ns: u64, spin_ns: u64) {
+    if spin_ns == 0 {
+        sleep_until_ns(deadline_ns);
+        return;
+    }
+    sleep_until_ns(deadline_ns.saturating_sub(spin_ns));
+    while monotonic_ns() < deadline_ns {
+        std::hint::spin_loop();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

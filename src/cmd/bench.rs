@@ -51,6 +51,10 @@ pub struct BenchArgs {
     /// With `--jitter`: SCHED_FIFO priority of the measuring thread.
     #[arg(long, default_value_t = 80)]
     pub priority: u8,
+    /// With `--jitter`: also measure each variant waking this many µs early and spinning to
+    /// the deadline (`drivers::realtime::wait_until_ns`; 0: not).
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -192,8 +196,8 @@ fn percentile(t: &mut [u64], q: f64) -> f64 {
 
 /// Wake-up latencies (ns) of `n` periods of a loop at `period_ns` on a thread of its own,
 /// under SCHED_FIFO at `fifo` if given; `Err` when the policy is refused.
-fn wakeups(n: usize, period_ns: u64, fifo: Option<u8>) -> anyhow::Result<Vec<u64>> {
-    use drivers::realtime::{monotonic_ns, set_fifo, sleep_until_ns};
+fn wakeups(n: usize, period_ns: u64, fifo: Option<u8>, spin_ns: u64) -> anyhow::Result<Vec<u64>> {
+    use drivers::realtime::{monotonic_ns, set_fifo, wait_until_ns};
     std::thread::spawn(move || -> anyhow::Result<Vec<u64>> {
         if let Some(p) = fifo {
             set_fifo(i32::from(p)).context("SCHED_FIFO")?;
@@ -202,7 +206,7 @@ fn wakeups(n: usize, period_ns: u64, fifo: Option<u8>) -> anyhow::Result<Vec<u64
         let t0 = monotonic_ns() + period_ns;
         for k in 0..n as u64 {
             let deadline = t0 + k * period_ns;
-            sleep_until_ns(deadline);
+            wait_until_ns(deadline, spin_ns);
             lat.push(monotonic_ns().saturating_sub(deadline));
         }
         Ok(lat)
@@ -230,7 +234,7 @@ fn jitter_bench(args: &BenchArgs) -> anyhow::Result<()> {
         args.hz, args.seconds
     );
     println!(
-        "{:<28} {:>9} {:>9} {:>9} {:>9}",
+        "{:<40} {:>9} {:>9} {:>9} {:>9}",
         "variant", "p50 µs", "p99 µs", "p99.9 µs", "max µs"
     );
     for load in [false, true] {
@@ -251,26 +255,39 @@ fn jitter_bench(args: &BenchArgs) -> anyhow::Result<()> {
                 })
             })
             .collect();
-        for fifo in [None, Some(args.priority)] {
+        let spins: &[u64] = if args.spin_us > 0 {
+            &[0, args.spin_us]
+        } else {
+            &[0]
+        };
+        for (fifo, &spin) in [None, Some(args.priority)]
+            .into_iter()
+            .flat_map(|f| spins.iter().map(move |s| (f, s)))
+        {
             let name = format!(
-                "{}, {}",
+                "{}{}, {}",
                 if fifo.is_some() {
                     format!("SCHED_FIFO {}", args.priority)
                 } else {
                     "normal policy".into()
                 },
+                if spin > 0 {
+                    format!(", spin {spin} µs")
+                } else {
+                    String::new()
+                },
                 if load { "under load" } else { "idle" }
             );
-            match wakeups(n, period_ns, fifo) {
+            match wakeups(n, period_ns, fifo, spin * 1000) {
                 Ok(mut lat) => println!(
-                    "{name:<28} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+                    "{name:<40} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
                     percentile(&mut lat, 0.5),
                     percentile(&mut lat, 0.99),
                     percentile(&mut lat, 0.999),
                     percentile(&mut lat, 1.0)
                 ),
                 Err(e) => {
-                    println!("{name:<28} not measured: {e:#} (needs CAP_SYS_NICE or RLIMIT_RTPRIO)")
+                    println!("{name:<40} not measured: {e:#} (needs CAP_SYS_NICE or RLIMIT_RTPRIO)")
                 }
             }
         }
