@@ -91,13 +91,8 @@ impl RolloutAgent {
         self
     }
 
-    /// The network the rollouts play.
-    pub fn pun_mut(&mut self) -> &mut PunAgent {
-        &mut self.pun
-    }
-
     /// The candidates of a decision: the network's action first, then its best-rated
-    /// placements, then every unpack the masks allow. Empty when the network has no action.
+    /// placements, then every unpack the masks allow; the network's action, or `None` when it has none.
     fn candidates(&mut self, env: &PackUnpackEnv) -> Option<Action> {
         self.cands.clear();
         let own = match self.pun.decide(env) {
