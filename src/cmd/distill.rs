@@ -637,7 +637,7 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
     if !rollout {
         pun_eval::search_agent(&args.pun, Some(kind), &env, args.seed)?;
     }
-    let rollouts = pun_eval::rollout_spec(&args.pun, Some(kind), env.dims);
+    let rollouts = rollout.then(|| pun_eval::rollout_spec(&args.pun, Some(kind), env.dims));
 
     while state.rounds_done < args.rounds {
         let round = state.rounds_done + 1;
@@ -646,17 +646,16 @@ pub fn run(args: DistillArgs) -> anyhow::Result<()> {
         let first = (state.rounds_done * args.episodes) as u64;
         let student_net = net.clone();
         // The rollout teacher plays the round's student through tract (its f32 export).
-        let student_onnx = if rollout {
-            Some(export(&net, &env)?)
-        } else {
-            None
-        };
+        let student_onnx = rollouts
+            .as_ref()
+            .map(|spec| export(&net, &env).map(|bytes| (bytes, spec)))
+            .transpose()?;
         let teacher_of = || -> anyhow::Result<Box<dyn planner::mdp::Agent>> {
             Ok(match &student_onnx {
-                Some(bytes) => Box::new(
+                Some((bytes, spec)) => Box::new(
                     planner::pun::RolloutAgent::new(
                         PunAgent::from_onnx(bytes, env.dims, env.rotation)?,
-                        rollouts.clone(),
+                        (*spec).clone(),
                         args.seed,
                     )
                     .keeping_alternatives(),

@@ -58,7 +58,6 @@ pub struct RolloutSpec {
 pub struct RolloutAgent {
     pun: PunAgent,
     spec: RolloutSpec,
-    rng: ChaCha8Rng,
     seed: u64,
     cands: Vec<Action>,
     scored: Vec<(f32, usize)>,
@@ -74,7 +73,6 @@ impl RolloutAgent {
         RolloutAgent {
             pun: pun.with_unpack_mode(UnpackMode::Learned, seed),
             spec,
-            rng: ChaCha8Rng::seed_from_u64(seed),
             seed,
             cands: Vec::new(),
             scored: Vec::new(),
@@ -136,8 +134,9 @@ impl RolloutAgent {
         Some(own)
     }
 
-    /// Draws the decision's continuations: the conveyor's items after the current one.
-    fn draw_futures(&mut self, env: &PackUnpackEnv) {
+    /// Draws the decision's continuations from `rng`: the conveyor's items after the current
+    /// one.
+    fn draw_futures(&mut self, env: &PackUnpackEnv, rng: &mut ChaCha8Rng) {
         let remaining = env.expected().saturating_sub(env.next_index());
         let seen: u64 = env.sequence()[..env.next_index().min(env.sequence().len())]
             .iter()
@@ -153,7 +152,7 @@ impl RolloutAgent {
             }
             let mut first = true;
             while f.len() < remaining {
-                let s = &bank[self.rng.random_range(0..bank.len())];
+                let s = &bank[rng.random_range(0..bank.len())];
                 let mut start = 0;
                 if first {
                     let mut v = 0u64;
@@ -214,8 +213,9 @@ impl Agent for RolloutAgent {
             ((i.l as u64) << 16) | ((i.w as u64) << 8) | i.h as u64
         });
         let key = first.rotate_left(20) ^ ((env.expected() as u64) << 48) ^ env.steps() as u64;
-        self.rng = ChaCha8Rng::seed_from_u64(self.seed ^ key.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        self.draw_futures(env);
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.seed ^ key.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        self.draw_futures(env, &mut rng);
         let mut best = (f32::NEG_INFINITY, own);
         let mut own_score = f32::NEG_INFINITY;
         let cands = std::mem::take(&mut self.cands);
@@ -264,18 +264,14 @@ mod tests {
     use super::*;
     use crate::mdp::EnvConfig;
     use crate::world::dataset::{generate_many, DatasetKind};
-    use crate::world::feasibility::Rule;
     use crate::world::geometry::BinDims;
 
     fn cfg() -> EnvConfig {
         EnvConfig {
-            dims: BinDims::STANDARD,
-            rule: Rule::Code,
-            buffer: 4,
             heuristic_masks: false,
             unpack_when_stuck: true,
             swap_unpacks: 2,
-            ..EnvConfig::default()
+            ..EnvConfig::bins(BinDims::STANDARD, 4, 1)
         }
     }
 
@@ -369,7 +365,7 @@ mod tests {
             let Some(a) = agent.act(&env) else { break };
             env.step(a).expect("within the masks");
         }
-        agent.draw_futures(&env);
+        agent.draw_futures(&env, &mut ChaCha8Rng::seed_from_u64(7));
         let remaining = env.expected() - env.next_index();
         assert!(remaining > 0 && env.next_index() > 0);
         let seen: u64 = seq[..env.next_index()]
