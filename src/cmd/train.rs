@@ -102,6 +102,54 @@ pub struct TrainArgs {
     /// Stop cleanly after this many minutes of wall time (checkpoint and export included).
     #[arg(long)]
     pub max_minutes: Option<f64>,
+    /// Fine-tune a trained network instead of starting fresh: `shipped` (the embedded model of
+    /// the dataset) or an ONNX file (f32). Its layout (trunk, cell convolution, derived planes)
+    /// and the masks recorded in its `pun.env` are kept (`--hidden`, `--no-heuristic-masks` and
+    /// `--unpack-when-stuck` are then ignored); a distilled network's critics predict the final
+    /// utilization, which `--reward final-volume --gamma 1` trains them towards.
+    #[arg(long)]
+    pub init: Option<String>,
+}
+
+/// The network and masks `--init` names.
+fn init_net(
+    init: &str,
+    kind: DatasetKind,
+    base: EnvConfig,
+) -> anyhow::Result<(planner::pun::Net, EnvConfig)> {
+    let bytes: std::borrow::Cow<'static, [u8]> = if init == "shipped" {
+        super::pun_eval::default_model(Some(kind), false)
+            .ok_or_else(|| {
+                anyhow::anyhow!("--init shipped: no model embedded for {}", kind.name())
+            })?
+            .into()
+    } else {
+        std::fs::read(init)
+            .with_context(|| format!("--init {init}"))?
+            .into()
+    };
+    let net = onnx::import_f32(&bytes).map_err(|e| anyhow::anyhow!("--init {init}: {e}"))?;
+    let env = match onnx::env_of(&bytes) {
+        Some(t) => EnvConfig {
+            heuristic_masks: t.heuristic_masks,
+            unpack_when_stuck: t.unpack_when_stuck,
+            swap_unpacks: t.swap_unpacks,
+            ..base
+        },
+        // A first-generation model: trained under the heuristic masks.
+        None => EnvConfig {
+            heuristic_masks: true,
+            unpack_when_stuck: false,
+            swap_unpacks: 0,
+            ..base
+        },
+    };
+    if planner::pun::agent::model_buffer(&net.cfg, env.dims).is_none() {
+        bail!("--init {init}: its inputs do not fit a {:?} bin", env.dims);
+    }
+    PunAgent::native(net.clone(), env.dims, env.rotation)
+        .map_err(|e| anyhow::anyhow!("--init {init}: {e}"))?;
+    Ok((net, env))
 }
 
 fn parse_hidden(s: &str) -> anyhow::Result<[usize; N_TRUNK]> {
@@ -147,7 +195,7 @@ fn run_spec(args: &TrainArgs) -> serde_json::Value {
         "gamma": args.gamma, "entropy": args.entropy, "value_coef": args.value_coef,
         "branch_eps": args.branch_eps, "steps": args.steps,
         "imitate_steps": args.imitate_steps, "teacher": args.teacher,
-        "export_best": args.export_best,
+        "export_best": args.export_best, "init": args.init,
     })
 }
 
@@ -278,7 +326,16 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     else {
         bail!("--dataset must be data1, data2, data3 or mix");
     };
-    let env_cfg = env_config(&args, kind)?;
+    let mut env_cfg = env_config(&args, kind)?;
+    let init = match &args.init {
+        Some(i) if mix => bail!("--init {i}: not with --dataset mix"),
+        Some(i) => {
+            let (net, env) = init_net(i, kind, env_cfg)?;
+            env_cfg = env;
+            Some(net)
+        }
+        None => None,
+    };
     let mut cfg = TrainConfig::new(kind, env_cfg, args.seed, args.steps);
     if mix {
         cfg.mix = vec![DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3];
@@ -306,9 +363,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let ckpt_path = args.out.join("checkpoint.bin");
     let csv_path = args.out.join("curve.csv");
+    let want = init
+        .as_ref()
+        .map_or_else(|| cfg.net_config(), |n| n.cfg.clone());
     let mut t = if args.resume {
         let c = Checkpoint::load(&ckpt_path)?;
-        if c.header.net != cfg.net_config() {
+        if c.header.net != want {
             bail!(
                 "checkpoint network {:?} differs from the requested one",
                 c.header.net
@@ -324,7 +384,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         if csv_path.exists() {
             std::fs::remove_file(&csv_path)?;
         }
-        Trainer::new(cfg)
+        match init {
+            Some(net) => {
+                let adam = planner::pun::optim::Adam::new(net.params.len());
+                Trainer::with_state(cfg, net, adam, train::Progress::default())
+            }
+            None => Trainer::new(cfg),
+        }
     };
     let held: Vec<planner::dataset::Sequence> = if mix {
         cfg_mix_held(&env_cfg, args.eval_seqs)

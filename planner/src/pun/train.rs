@@ -14,7 +14,7 @@
 //! evaluation sequences from `HELD_OUT_SEED ..`, both disjoint from the seeds `0..` that
 //! `cell eval` generates its DATA-1 test set from.
 //!
-//! Why one long file (663 lines): the A2C loop, its rollouts and held-back evaluation share one
+//! Why one long file (about 780 lines with its test): the A2C loop, its rollouts and held-back evaluation share one
 //! state and read best in order.
 
 use rand::{Rng, SeedableRng};
@@ -27,7 +27,8 @@ use crate::mdp::{
 use crate::world::dataset::{self, DatasetKind, Sequence};
 use crate::world::metrics::{EpisodeResult, Summary};
 
-use super::agent::{choose_branch, sample_index, PunAgent};
+use super::agent::{adapt_observation_with, choose_branch, model_buffer, sample_index, PunAgent};
+use super::features::{DerivedSets, UnpackView};
 use super::loss::{a2c_loss, masked_softmax, ActionSpace, Branch, LossCoefs, LossStats, Sample};
 use super::net::{backward, Net, NetConfig, Workspace, N_TRUNK};
 use super::optim::Adam;
@@ -152,6 +153,54 @@ pub struct Trainer {
     probs: Vec<f32>,
     /// Results of the episodes finished since the last call to [`Trainer::take_finished`].
     finished: Vec<EpisodeResult>,
+    /// How the environments' observations become the network's inputs.
+    inputs: Inputs,
+}
+
+/// The network's input layout, when it differs from the environment's observation: a network
+/// that also sees derived planes ([`super::features`]; a distilled network fine-tuned here), or
+/// one built for another buffer capacity.
+struct Inputs {
+    model_b: usize,
+    derived: usize,
+    /// The state's items, for a network with unpack planes.
+    view: Option<Box<UnpackView>>,
+    env_obs: Vec<f32>,
+}
+
+impl Inputs {
+    fn of(net: &Net, env: &EnvConfig) -> Inputs {
+        let derived = net.cfg.derived;
+        let unpack_planes = DerivedSets::of(derived).is_some_and(|s| s.unpack > 0);
+        Inputs {
+            model_b: model_buffer(&net.cfg, env.dims).unwrap_or(env.buffer),
+            derived,
+            view: unpack_planes.then(Box::default),
+            env_obs: Vec::new(),
+        }
+    }
+
+    /// Writes the network's input for `env`'s state into `out` (`net.cfg.obs_len` values).
+    fn observe(&mut self, env: &PackUnpackEnv, out: &mut [f32]) {
+        if self.derived == 0 && self.model_b == env.config().buffer {
+            env.observe(out);
+            return;
+        }
+        self.env_obs.resize(env.obs_len(), 0.0);
+        env.observe(&mut self.env_obs);
+        if let Some(v) = self.view.as_mut() {
+            v.fill(env.bin(), env.unpack_mask());
+        }
+        adapt_observation_with(
+            &self.env_obs,
+            env.config().dims,
+            env.config().buffer,
+            self.model_b,
+            self.derived,
+            self.view.as_deref(),
+            out,
+        );
+    }
 }
 
 impl Trainer {
@@ -176,6 +225,7 @@ impl Trainer {
             envs.push(env);
         }
         let n = net.params.len();
+        let inputs = Inputs::of(&net, &cfg.env);
         Trainer {
             cfg,
             net,
@@ -193,6 +243,7 @@ impl Trainer {
             grad: vec![0.0; n],
             probs: Vec::new(),
             finished: Vec::new(),
+            inputs,
         }
     }
 
@@ -258,7 +309,8 @@ impl Trainer {
             for e in 0..ne {
                 let i = t * ne + e;
                 let env = &mut self.envs[e];
-                env.observe(&mut self.obs[i * ol..(i + 1) * ol]);
+                self.inputs
+                    .observe(env, &mut self.obs[i * ol..(i + 1) * ol]);
                 let act = if env.is_done() {
                     None
                 } else {
@@ -345,7 +397,7 @@ impl Trainer {
         let mut boot = vec![0.0f32; ne];
         let mut last = vec![0.0f32; ne * ol];
         for (e, env) in self.envs.iter().enumerate() {
-            env.observe(&mut last[e * ol..(e + 1) * ol]);
+            self.inputs.observe(env, &mut last[e * ol..(e + 1) * ol]);
         }
         let out = super::net::forward(&ncfg, &self.net.params, &last, ne, &mut self.ws);
         for (e, env) in self.envs.iter().enumerate() {
@@ -401,7 +453,7 @@ impl Trainer {
         for t in 0..ns {
             let rows = &mut self.obs[t * ne * ol..(t + 1) * ne * ol];
             for (e, env) in self.envs.iter().enumerate() {
-                env.observe(&mut rows[e * ol..(e + 1) * ol]);
+                self.inputs.observe(env, &mut rows[e * ol..(e + 1) * ol]);
             }
             let out = super::net::forward(&ncfg, &self.net.params, rows, ne, &mut self.ws).to_vec();
             for e in 0..ne {
@@ -663,4 +715,68 @@ pub fn evaluate_net(net: &Net, env_cfg: EnvConfig, seqs: &[Sequence]) -> Summary
         })
         .collect();
     Summary::of(&results)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::dataset::DatasetKind;
+
+    /// A network that reads derived planes (placement and unpack planes, with random weights so
+    /// its critics depend on them) trains on the same inputs the agent plays it on: at every
+    /// state of a few episodes, the trainer's input gives the agent's critic values.
+    #[test]
+    fn a_network_with_derived_planes_trains_on_the_agents_inputs() {
+        let env = EnvConfig {
+            reward: RewardKind::FinalVolume,
+            unpack_when_stuck: true,
+            heuristic_masks: false,
+            ..EnvConfig::dataset(DatasetKind::Data2, 4)
+        };
+        let mut cfg = TrainConfig::new(DatasetKind::Data2, env, 3, 2_000);
+        cfg.hidden = [32, 32, 32, 32, 32];
+        cfg.gamma = 1.0;
+        let derived = DerivedSets {
+            orientations: 1,
+            unpack: 1,
+        }
+        .len();
+        let mut ncfg = cfg.net_config();
+        ncfg.derived = derived;
+        ncfg.obs_len += derived * env.dims.cells();
+        let net = Net::new(ncfg.clone(), 5);
+        let adam = Adam::new(net.params.len());
+        let mut t = Trainer::with_state(cfg.clone(), net, adam, Progress::default());
+        let mut agent = PunAgent::native(t.net.clone(), env.dims, false).expect("agent");
+        let mut input = vec![0.0; ncfg.obs_len];
+        let mut ws = Workspace::new();
+        let head = ncfg.head();
+        let (mut states, mut with_unpacks) = (0, 0);
+        for seq in held_out(DatasetKind::Data2, &env, 3) {
+            let mut e = PackUnpackEnv::new(env);
+            e.reset(seq);
+            while let Some(d) = agent.decide(&e).expect("decide") {
+                t.inputs.observe(&e, &mut input);
+                let out = t.net.forward(&input, 1, &mut ws);
+                assert_eq!(out[head.pack_value], d.pack_value);
+                assert_eq!(out[head.unpack_value], d.unpack_value);
+                states += 1;
+                with_unpacks += usize::from(!e.unpack_mask().is_empty());
+                if e.step(d.action).map_or(true, |o| o.done) {
+                    break;
+                }
+            }
+        }
+        assert!(
+            states > 30 && with_unpacks > 0,
+            "{states} states, {with_unpacks} with unpacks"
+        );
+        // And it trains: updates move the parameters and never take a masked action.
+        let before = t.net.params.clone();
+        while t.progress.env_steps < cfg.total_steps {
+            t.update();
+        }
+        assert_eq!(t.progress.refused, 0);
+        assert_ne!(t.net.params, before);
+    }
 }
