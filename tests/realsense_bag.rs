@@ -180,6 +180,36 @@ fn bag_of_a_simulated_bin_fuses_to_the_scene_heightmap() {
         .unwrap();
     assert_eq!(&hm, want);
 
+    // And through the real cell's capture thread (`drivers::realsense::cell`): the bag played
+    // as the bin camera, the control loop's observation is the scene's heightmap.
+    {
+        let cam = drivers::realsense::DepthCamera::open_bag(&bag).unwrap();
+        let cameras = drivers::realsense::cell::RealCameras::start(cam, None, &cal_rs).unwrap();
+        cameras.set_tick(7);
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        let obs = loop {
+            if let Some(o) = cameras.poll_bin() {
+                break o;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "no bin observation from the capture thread in 20 s"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        };
+        assert_eq!(obs.captured, 7);
+        let mut seen_cells = 0;
+        for (i, want) in truth.iter().enumerate() {
+            if obs.heights[i] != controller::io::HOLE {
+                seen_cells += 1;
+                assert_eq!(u16::from(obs.heights[i]), *want, "capture thread: cell {i}");
+            }
+        }
+        assert_eq!(usize::from(obs.holes), truth.len() - seen_cells);
+        assert!(seen_cells >= 75, "capture thread: {seen_cells} valid cells");
+        assert_eq!(cameras.poll_item(), None, "no conveyor camera, no item");
+    }
+
     // And through the binary.
     let cal_path = scratch("cal.toml");
     cal_rs.save(&cal_path).unwrap();

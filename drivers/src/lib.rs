@@ -3,6 +3,7 @@
 pub mod cell_link;
 pub mod dashboard;
 pub mod io;
+pub mod panel;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 pub mod realtime;

@@ -3,9 +3,9 @@
 //! The robot over RTDE (`drivers::cell_link::UrLink`: state in, the register protocol of our
 //! URScript program, suction and conveyor on its digital outputs); our program is sent to the
 //! script port at start. Cameras: the two D435i when built with the cargo feature `realsense`
-//! (each on a capture thread that fuses or measures and hands the control loop a fixed-size
-//! value, latest wins), or `cameras.source = "sim"` for hardware in the loop (simulated
-//! conveyor, vacuum sensor and rendered cameras around the real robot link).
+//! (`drivers::realsense::cell`), or `cameras.source = "sim"` for hardware in the loop
+//! (`sim_hw::cell::hil`: simulated conveyor, vacuum sensor and rendered cameras around the
+//! real robot link). This file only wires the configuration to them.
 //!
 //! Signals: SIGTERM or SIGINT asks for a safe stop — the move under way finishes, the robot
 //! program is stopped (register protocol, then the dashboard's `stop`), the cycle log is
@@ -24,13 +24,12 @@ use controller::replay::LogHeader;
 use controller::runner::Runner;
 use controller::step::{Controller, Phase};
 use drivers::cell_link::UrLink;
+use drivers::panel::PanelFlags;
 use drivers::rtde::ClientConfig;
 use drivers::urscript::{send_program, ProgramParams};
 use planner::geometry::BinDims;
 use planner::mdp::{EnvConfig, UnpackRule};
-use sim_hw::cell::hil::{HilCell, PanelFlags};
-use sim_hw::cell::perception::Cameras;
-use sim_hw::cell::CameraNoise;
+use sim_hw::cell::hil::HilCell;
 
 pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     let (cfg, cal) = CellConfig::load_with_calibration(path)?;
@@ -225,8 +224,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
     let timing = status_server.as_ref().map(|s| s.timing.clone());
     match manifests {
         Some(m) => {
-            let cameras = Cameras::start(&c.geometry, CameraNoise::none())?;
-            let hw = HilCell::new(connect()?, c.geometry.clone(), m, flags.clone(), cameras)?;
+            let hw = HilCell::with_sim_cameras(connect, c.geometry.clone(), m, flags)?;
             drive(
                 Runner::new(hw, ctrl, planner, log),
                 c.period_s,
@@ -235,9 +233,22 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
                 timing,
             )
         }
-        None => real_cameras::run(
-            &cfg, &cal, connect, ctrl, planner, log, flags, dashboard, timing,
-        ),
+        #[cfg(feature = "realsense")]
+        None => {
+            let hw = real_cell(&cfg, &cal, connect, flags)?;
+            drive(
+                Runner::new(hw, ctrl, planner, log),
+                c.period_s,
+                dashboard,
+                &cfg.realtime,
+                timing,
+            )
+        }
+        #[cfg(not(feature = "realsense"))]
+        None => {
+            let _ = (&cal, connect);
+            bail!("built without the cargo feature `realsense`")
+        }
     }
 }
 
@@ -315,222 +326,18 @@ fn stop_program(addr: SocketAddr) {
     }
 }
 
-#[cfg(not(feature = "realsense"))]
-mod real_cameras {
-    use super::*;
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn run(
-        _cfg: &CellConfig,
-        _cal: &calibration::CalibrationFile,
-        _connect: impl FnOnce() -> anyhow::Result<UrLink>,
-        _ctrl: Controller,
-        _planner: PlannerLink,
-        _log: Option<LogSender>,
-        _flags: PanelFlags,
-        _dashboard: SocketAddr,
-        _timing: Option<std::sync::Arc<controller::runner::CycleTiming>>,
-    ) -> anyhow::Result<()> {
-        bail!("built without the cargo feature `realsense`")
-    }
-}
-
-/// The two D435i: capture threads that fuse (bin) or measure (conveyor) each frame and hand
-/// the control loop the newest fixed-size result.
+/// The two D435i and the robot link as the controller's hardware (`drivers::realsense::cell`).
+/// The cameras start before the robot link: its data stream must not queue up unread.
 #[cfg(feature = "realsense")]
-mod real_cameras {
-    use super::*;
-    use calibration::{FusionParams, HeightmapFusion, ItemMeasurer, ItemParams};
-    use controller::hw::{BinCamera, CellPanel, Conveyor, ConveyorCamera, RobotLink, Suction};
-    use controller::io::{BinObs, CellSignals, ItemObs, Outputs, RobotInputs, HOLE};
-    use crossbeam_channel::{bounded, Receiver, Sender};
-    use drivers::realsense::{DepthCamera, DepthStreamConfig};
-    use planner::geometry::{Item, MAX_CELLS};
-    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-    use std::sync::Arc;
-
-    /// Latest-value hand-off: a full slot is emptied before the newer value goes in.
-    fn hand_over<T>(tx: &Sender<T>, rx: &Receiver<T>, v: T) {
-        if tx.is_full() {
-            let _ = rx.try_recv();
-        }
-        let _ = tx.try_send(v);
-    }
-
-    struct RealCell {
-        link: UrLink,
-        bin: Receiver<BinObs>,
-        item: Receiver<ItemObs>,
-        tick: Arc<AtomicU64>,
-        flags: PanelFlags,
-        exchange: bool,
-    }
-
-    impl RobotLink for RealCell {
-        fn read_state(&mut self, tick: u64, out: &mut RobotInputs) {
-            self.tick.store(tick, Ordering::Relaxed);
-            self.link.read_state(tick, out);
-        }
-        fn write_command(&mut self, out: &Outputs) {
-            self.link.write_command(out);
-        }
-    }
-    impl BinCamera for RealCell {
-        fn poll_bin(&mut self, _tick: u64) -> Option<BinObs> {
-            self.bin.try_recv().ok()
-        }
-    }
-    impl ConveyorCamera for RealCell {
-        fn poll_item(&mut self, _tick: u64) -> Option<ItemObs> {
-            self.item.try_recv().ok()
-        }
-    }
-    impl Conveyor for RealCell {
-        fn set_running(&mut self, on: bool) {
-            self.link.set_running(on);
-        }
-    }
-    impl Suction for RealCell {
-        fn set_suction(&mut self, on: bool) {
-            self.link.set_suction(on);
-        }
-    }
-    impl CellPanel for RealCell {
-        fn signals(&mut self, _tick: u64) -> CellSignals {
-            // The operator confirms an exchanged bin with SIGUSR1 too (resume).
-            let resume = self.flags.resume.swap(false, Ordering::Relaxed);
-            CellSignals {
-                shutdown: self.flags.shutdown.load(Ordering::Relaxed),
-                resume,
-                bin_ready: self.exchange && resume,
-            }
-        }
-        fn set_exchange_request(&mut self, on: bool) {
-            if on && !self.exchange {
-                log::info!("bin full: exchange it, then send SIGUSR1");
-            }
-            self.exchange = on;
-        }
-    }
-
-    fn stream_of(i: &calibration::Intrinsics) -> DepthStreamConfig {
-        DepthStreamConfig {
-            width: i.width,
-            height: i.height,
-            fps: 30,
-        }
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn run(
-        cfg: &CellConfig,
-        cal: &calibration::CalibrationFile,
-        connect: impl FnOnce() -> anyhow::Result<UrLink>,
-        ctrl: Controller,
-        planner: PlannerLink,
-        log: Option<LogSender>,
-        flags: PanelFlags,
-        dashboard: SocketAddr,
-        timing: Option<Arc<controller::runner::CycleTiming>>,
-    ) -> anyhow::Result<()> {
-        let tick = Arc::new(AtomicU64::new(0));
-        let stop = Arc::new(AtomicBool::new(false));
-        let mut fusion = HeightmapFusion::from_calibration(cal, FusionParams::default())?;
-        let mut measurer = ItemMeasurer::from_calibration(cal, ItemParams::default())?;
-        let mut bin_cam = DepthCamera::open(
-            &cfg.cameras.bin_serial,
-            stream_of(&cal.bin_camera.intrinsics),
-            None,
-        )?;
-        let mut conv_cam = DepthCamera::open(
-            &cfg.cameras.conveyor_serial,
-            stream_of(&cal.conveyor_camera.intrinsics),
-            None,
-        )?;
-        let cells = cal.bin.size_cells[0] as usize * cal.bin.size_cells[1] as usize;
-        let (btx, brx) = bounded::<BinObs>(1);
-        let (itx, irx) = bounded::<ItemObs>(1);
-        let threads = {
-            let (tick, bin_stop, brx2) = (tick.clone(), stop.clone(), brx.clone());
-            let bin = std::thread::Builder::new()
-                .name("bin-camera".into())
-                .spawn(move || {
-                    let mut frame = 0u32;
-                    while !bin_stop.load(Ordering::Relaxed) {
-                        let captured = tick.load(Ordering::Relaxed);
-                        let r = bin_cam.next_frame(Duration::from_millis(500), |f| {
-                            fusion.fuse(f).map(|hm| {
-                                let mut obs = BinObs {
-                                    frame,
-                                    captured,
-                                    holes: 0,
-                                    heights: [HOLE; MAX_CELLS],
-                                };
-                                for k in 0..cells.min(hm.heights.len()) {
-                                    if hm.invalid[k] {
-                                        obs.holes += 1;
-                                    } else {
-                                        obs.heights[k] = hm.heights[k].min(254) as u8;
-                                    }
-                                }
-                                obs
-                            })
-                        });
-                        match r {
-                            Ok(Ok(obs)) => {
-                                frame = frame.wrapping_add(1);
-                                hand_over(&btx, &brx2, obs);
-                            }
-                            Ok(Err(e)) => log::warn!("bin camera fusion: {e}"),
-                            Err(e) => log::warn!("bin camera: {e}"),
-                        }
-                    }
-                })?;
-            let (conv_stop, irx2) = (stop.clone(), irx.clone());
-            let conv = std::thread::Builder::new()
-                .name("conveyor-camera".into())
-                .spawn(move || {
-                    let mut frame = 0u32;
-                    while !conv_stop.load(Ordering::Relaxed) {
-                        let r = conv_cam
-                            .next_frame(Duration::from_millis(500), |f| measurer.measure(f));
-                        if let Ok(Ok(m)) = r {
-                            frame = frame.wrapping_add(1);
-                            let [l, w, h] = m.size_cells.map(|v| v.min(255) as u8);
-                            let across = m.yaw_rad.abs() > std::f64::consts::FRAC_PI_4;
-                            let item = if across {
-                                Item::new(w, l, h)
-                            } else {
-                                Item::new(l, w, h)
-                            };
-                            hand_over(&itx, &irx2, ItemObs { frame, item });
-                        }
-                    }
-                })?;
-            [bin, conv]
-        };
-        let hw = RealCell {
-            link: connect()?,
-            bin: brx,
-            item: irx,
-            tick,
-            flags,
-            exchange: false,
-        };
-        let period_s = ctrl.config().period_s;
-        let r = drive(
-            Runner::new(hw, ctrl, planner, log),
-            period_s,
-            dashboard,
-            &cfg.realtime,
-            timing,
-        );
-        stop.store(true, Ordering::Relaxed);
-        for t in threads {
-            let _ = t.join();
-        }
-        r
-    }
+fn real_cell(
+    cfg: &CellConfig,
+    cal: &calibration::CalibrationFile,
+    connect: impl FnOnce() -> anyhow::Result<UrLink>,
+    flags: PanelFlags,
+) -> anyhow::Result<drivers::realsense::cell::RealCell> {
+    use drivers::realsense::cell::{RealCameras, RealCell};
+    let cameras = RealCameras::open(&cfg.cameras.bin_serial, &cfg.cameras.conveyor_serial, cal)?;
+    Ok(RealCell::new(connect()?, cameras, flags))
 }
 
 /// SIGTERM/SIGINT (stop) and SIGUSR1 (resume). The handlers (signal-hook) only set flags the

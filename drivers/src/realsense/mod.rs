@@ -3,6 +3,8 @@
 //! units, hand frames to fusion with at most one copy, record to `.bag`, and play `.bag` files
 //! back.
 
+pub mod cell;
+
 use std::path::Path;
 use std::time::Duration;
 

@@ -7,28 +7,17 @@
 //! The simulated operator exchanges full bins; resuming after a safe stop and shutting down
 //! are the caller's (signals, see `cell run --config`).
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-
 use controller::config::CellGeometry;
 use controller::hw::{BinCamera, CellPanel, Conveyor, ConveyorCamera, RobotLink, Suction};
 use controller::io::{BinObs, CellSignals, ItemObs, MotionCommand, Outputs, RobotInputs};
 use drivers::cell_link::UrLink;
+use drivers::panel::PanelFlags;
 use planner::dataset::Sequence;
 use planner::geometry::Item;
 
-use super::perception::{BinJob, Cameras, ItemJob, PerceptionError, MAX_BOXES};
-use super::world::{yaw_of, BinBox, World};
+use super::perception::{BinJob, CameraNoise, Cameras, ItemJob, PerceptionError};
+use super::world::{yaw_of, World};
 use super::IkThread;
-
-/// Operator inputs of a hardware-in-the-loop run, set from other threads (signal handlers).
-#[derive(Clone, Debug, Default)]
-pub struct PanelFlags {
-    /// Stop: finish the move under way, stop the robot program.
-    pub shutdown: Arc<AtomicBool>,
-    /// Resume after a safe stop (taken once).
-    pub resume: Arc<AtomicBool>,
-}
 
 /// A real robot link with simulated peripherals.
 pub struct HilCell {
@@ -78,6 +67,25 @@ impl HilCell {
             exchange_request: false,
             exchange_count: 0,
         })
+    }
+
+    /// A cell with the simulated cameras (noise-free, through the real fusion and measurement)
+    /// of `geometry` around the link `connect` opens once they run: what `cameras.source =
+    /// "sim"` runs (the link last, so the robot's data stream does not queue up unread).
+    pub fn with_sim_cameras<E: From<PerceptionError>>(
+        connect: impl FnOnce() -> Result<UrLink, E>,
+        geometry: CellGeometry,
+        manifests: Vec<Sequence>,
+        flags: PanelFlags,
+    ) -> Result<HilCell, E> {
+        let cameras = Cameras::start(&geometry, CameraNoise::none())?;
+        Ok(HilCell::new(
+            connect()?,
+            geometry,
+            manifests,
+            flags,
+            cameras,
+        )?)
     }
 }
 
@@ -143,23 +151,7 @@ impl BinCamera for HilCell {
             }
         }
         let boxes = self.world.bin_boxes();
-        let mut job = BinJob {
-            frame: self.frame,
-            captured: tick,
-            boxes: [BinBox {
-                x: 0,
-                y: 0,
-                z: 0,
-                size: controller::io::NO_ITEM,
-                arrival: 0,
-                repacked: false,
-            }; MAX_BOXES],
-            len: boxes.len().min(MAX_BOXES) as u16,
-            blind: false,
-        };
-        for (d, b) in job.boxes.iter_mut().zip(boxes) {
-            *d = *b;
-        }
+        let job = BinJob::of(self.frame, tick, boxes, false);
         if self.cameras.bin.send(job) {
             self.bin_busy = true;
             self.rendering = version;
@@ -220,8 +212,8 @@ impl Suction for HilCell {
 impl CellPanel for HilCell {
     fn signals(&mut self, _tick: u64) -> CellSignals {
         let mut s = CellSignals {
-            shutdown: self.flags.shutdown.load(Ordering::Relaxed),
-            resume: self.flags.resume.swap(false, Ordering::Relaxed),
+            shutdown: self.flags.shutdown(),
+            resume: self.flags.take_resume(),
             bin_ready: false,
         };
         if self.exchange_request {

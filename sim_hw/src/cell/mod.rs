@@ -21,7 +21,7 @@ use controller::io::{BinObs, CellSignals, ItemObs, Outputs, RobotInputs};
 use controller::ur::{robot_mode, runtime_state, safety_mode};
 use drivers::cell_link::UrLink;
 use drivers::rtde::ClientConfig;
-use perception::{BinJob, Cameras, ItemJob, CAMERA_LATENCY_TICKS, MAX_BOXES};
+use perception::{BinJob, Cameras, ItemJob, CAMERA_LATENCY_TICKS};
 use planner::dataset::Sequence;
 use planner::geometry::Item;
 
@@ -355,23 +355,7 @@ impl SimCell {
             }
             _ => {
                 let boxes = self.world.bin_boxes();
-                let mut job = BinJob {
-                    frame: self.frame,
-                    captured: tick,
-                    boxes: [BinBox {
-                        x: 0,
-                        y: 0,
-                        z: 0,
-                        size: controller::io::NO_ITEM,
-                        arrival: 0,
-                        repacked: false,
-                    }; MAX_BOXES],
-                    len: boxes.len().min(MAX_BOXES) as u16,
-                    blind,
-                };
-                for (d, b) in job.boxes.iter_mut().zip(boxes) {
-                    *d = *b;
-                }
+                let job = BinJob::of(self.frame, tick, boxes, blind);
                 if !self.cameras.bin.send(job) {
                     log::warn!("sim cell: the bin camera thread is gone");
                     return out;

@@ -19,10 +19,11 @@ use calibration::{
     CalibrationFile, DepthFrame, FusionParams, HeightmapFusion, Intrinsics, ItemMeasurer,
     ItemParams, CALIBRATION_VERSION,
 };
+use controller::camera;
 use controller::config::CellGeometry;
-use controller::io::{BinObs, HOLE};
+use controller::io::BinObs;
 use nalgebra::Isometry3;
-use planner::geometry::{Item, MAX_CELLS};
+use planner::geometry::Item;
 
 use super::world::BinBox;
 use crate::camera::cell::looking_down;
@@ -137,6 +138,30 @@ pub struct BinJob {
 
 /// What a bin frame fused into, and how long rendering and fusion took (wall clock,
 /// informational only: it never reaches the control step).
+impl BinJob {
+    /// The job of a snapshot of the bin's boxes (the first [`MAX_BOXES`] of them).
+    pub fn of(frame: u32, captured: u64, boxes: &[BinBox], blind: bool) -> BinJob {
+        let mut job = BinJob {
+            frame,
+            captured,
+            boxes: [BinBox {
+                x: 0,
+                y: 0,
+                z: 0,
+                size: controller::io::NO_ITEM,
+                arrival: 0,
+                repacked: false,
+            }; MAX_BOXES],
+            len: boxes.len().min(MAX_BOXES) as u16,
+            blind,
+        };
+        for (d, b) in job.boxes.iter_mut().zip(boxes) {
+            *d = *b;
+        }
+        job
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct BinResult {
     pub obs: BinObs,
@@ -225,29 +250,17 @@ impl BinCamera {
             depth_units_m: model.depth_units_m as f32,
             pixels: &self.pixels,
         };
-        let mut obs = BinObs {
-            frame: j.frame,
-            captured: j.captured,
-            holes: 0,
-            heights: [HOLE; MAX_CELLS],
-        };
-        match self.fusion.fuse(&frame) {
-            Ok(hm) => {
-                let mut holes = 0u16;
-                for (k, (&h, &bad)) in hm.heights.iter().zip(&hm.invalid).enumerate() {
-                    if bad {
-                        holes += 1;
-                    } else {
-                        obs.heights[k] = h.min(HOLE as u16 - 1) as u8;
-                    }
-                }
-                obs.holes = holes;
-            }
+        let obs = match self.fusion.fuse(&frame) {
+            Ok(hm) => camera::bin_obs(j.frame, j.captured, hm),
             Err(e) => {
                 log::warn!("bin camera: {e}");
-                obs.holes = (self.dims[0] * self.dims[1]).max(1);
+                camera::blind_bin_obs(
+                    j.frame,
+                    j.captured,
+                    self.dims[0] as usize * self.dims[1] as usize,
+                )
             }
-        }
+        };
         let us = |d: std::time::Duration| d.as_micros().min(u32::MAX as u128) as u32;
         BinResult {
             obs,
@@ -294,30 +307,12 @@ impl ConveyorCamera {
             pixels: &self.pixels,
         };
         match self.measurer.measure(&frame) {
-            Ok(m) => Some(item_in_conveyor_axes(m.size_cells, m.yaw_rad)),
+            Ok(m) => Some(camera::item_of(&m)),
             Err(e) => {
                 log::debug!("conveyor camera: {e}");
                 None
             }
         }
-    }
-}
-
-/// The measurer reports `l ≥ w` and the long side's yaw; the cell wants the sides along the
-/// conveyor frame's axes (the gripper picks without turning), so a long side across the belt
-/// swaps them.
-pub fn item_in_conveyor_axes(size_cells: [u16; 3], yaw: f64) -> Item {
-    let c = |v: u16| v.min(u8::MAX as u16) as u8;
-    let across = yaw.abs() > std::f64::consts::FRAC_PI_4;
-    let (l, w) = if across {
-        (size_cells[1], size_cells[0])
-    } else {
-        (size_cells[0], size_cells[1])
-    };
-    Item {
-        l: c(l),
-        w: c(w),
-        h: c(size_cells[2]),
     }
 }
 
@@ -359,6 +354,7 @@ impl Cameras {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use controller::io::HOLE;
     use planner::geometry::BinDims;
 
     fn cameras() -> Cameras {
