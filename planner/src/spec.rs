@@ -132,6 +132,8 @@ pub enum SpecError {
     NoRollout(String),
     #[error("PUN model: {0}")]
     Model(String),
+    #[error("policy `{0}` is not `pun-search`")]
+    NotSearch(String),
 }
 
 impl PolicySpec {
@@ -228,14 +230,23 @@ impl PolicySpec {
                 Ok(Box::new(HeuristicAgent::new(p, *unpack, seed)))
             }
             PolicySpec::Pun { .. } => Ok(Box::new(self.pun_or_err(env, seed)?)),
-            PolicySpec::Search { search, .. } => {
-                let pun = self.pun_or_err(env, seed)?;
-                Ok(Box::new(search.agent(pun, seed, env.min_item_side)?))
-            }
+            PolicySpec::Search { .. } => Ok(Box::new(self.search_agent(env, seed)?)),
             PolicySpec::Rollout { rollout, .. } => {
                 let pun = self.pun_or_err(env, seed)?;
                 Ok(Box::new(RolloutAgent::new(pun, rollout.clone(), seed)))
             }
+        }
+    }
+
+    /// The lookahead itself, for a `pun-search` spec (the teacher of `cell distill` and
+    /// `cell value`, which read its recordings and scored alternatives).
+    pub fn search_agent(&self, env: &EnvConfig, seed: u64) -> Result<SearchAgent, SpecError> {
+        match self {
+            PolicySpec::Search { search, .. } => {
+                let pun = self.pun_or_err(env, seed)?;
+                search.agent(pun, seed, env.min_item_side)
+            }
+            _ => Err(SpecError::NotSearch(self.name().into())),
         }
     }
 

@@ -252,17 +252,16 @@ pub fn default_value(kind: DatasetKind) -> Option<&'static [u8]> {
         .map(|(_, b)| *b)
 }
 
-/// PUN with the lookahead (`pun-search`).
+/// PUN with the lookahead (`pun-search`), built from the planner's spec as `cell eval` and
+/// `cell run` build it.
 pub fn search_agent(
     args: &PunArgs,
     kind: Option<DatasetKind>,
     env: &EnvConfig,
     seed: u64,
 ) -> anyhow::Result<SearchAgent> {
-    let pun = load_agent(args, kind, env)?;
-    let spec = search_spec(args, kind, env.dims)?;
-    spec.agent(pun, seed, env.min_item_side)
-        .map_err(|e| anyhow!("--search-with: {e}"))
+    let spec = eval_spec(planner::pun::SEARCH_POLICY, args, kind, env)?;
+    Ok(spec.search_agent(env, seed)?)
 }
 
 /// The models `build.rs` embedded: (file stem, bytes).
