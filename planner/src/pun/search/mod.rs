@@ -28,6 +28,7 @@ use super::loss::Branch;
 use super::value::{self, ValueModel};
 
 pub mod chain;
+mod decide;
 pub mod defaults;
 pub mod prior;
 pub mod recording;
@@ -182,204 +183,45 @@ impl Agent for SearchAgent {
         }
     }
 
+    /// One decision, in the order its parts take it: the network's own decision, the
+    /// helpers' proposals, a swap already under way, the chain planner, then the lookahead over
+    /// placements and the proactive swaps against its best ([`decide`]).
     fn act(&mut self, env: &PackUnpackEnv) -> Option<Action> {
         self.last_room.clear();
         self.alternatives.clear();
-        let d = match self.pun.decide(env) {
-            Ok(Some(d)) => d,
-            Ok(None) => return None,
-            Err(e) => {
-                log::error!("PUN model failed: {e}");
-                return None;
-            }
-        };
-        // Helpers see every state, so their incremental state follows the bin.
-        let mut proposals: heapless::Vec<usize, 8> = heapless::Vec::new();
-        let dims = env.config().dims;
-        for h in &mut self.helpers {
-            if let Some(Action::Pack { x, y, o }) = h.act(env) {
-                let _ = proposals.push(action_index(o, dims.index(x as usize, y as usize)));
-            }
+        let d = self.network_decision(env)?;
+        let proposals = self.helper_proposals(env);
+        if let Some(u) = self.pending_unpack(env) {
+            return Some(u);
         }
-        // The next unpack of a swap of two or three, if the MDP still offers it for the same
-        // item.
-        if let (Some((seq, mut rest)), Some(cur)) = (self.pending.take(), env.current()) {
-            if let Some(u) = rest
-                .pop()
-                .filter(|&u| cur.seq == seq && env.unpack_mask().get(u))
-            {
-                if !rest.is_empty() {
-                    self.pending = Some((seq, rest));
-                }
-                return Some(unpack_action_of_bit(dims, u));
-            }
+        if let Some(step) = self.chain_step(env) {
+            return step;
         }
-        if self.chain.nodes > 0 && (!env.buffer().is_empty() || env.pack_mask().is_empty()) {
-            let mut budget = self.chain.nodes;
-            let root = env.fork_known();
-            match self.chain(&root, &mut budget, CHAIN_DEPTH) {
-                // Every plan ends with the bin stuck and less in it than now: close it now
-                // rather than unpack for nothing.
-                (v, _)
-                    if env.pack_mask().is_empty()
-                        && v < 1.0
-                        && v <= env.bin().utilization() as f32 =>
-                {
-                    return None
-                }
-                (_, Some(a)) => return Some(a),
-                _ => self.alternatives.clear(),
-            }
-        }
-        let mask = env.pack_mask();
-        // A proactive unpack is offered (the item fits): the branch is the planner's, and PUN's
-        // own choice falls back to its packing arg-max.
-        let offered =
-            env.config().swap_unpacks > 0 && !mask.is_empty() && !env.unpack_mask().is_empty();
-        // Recording states for a value never swaps: the row recorded is the direct placement's.
-        let swaps = self
-            .swap_margin
-            .filter(|_| offered && self.record.is_none());
-        let space = *self.pun.space();
-        let logits = self.pun.last_pack_logits();
-        let d_action = if offered && d.branch != Branch::Pack {
-            let mut top: Option<(f32, usize)> = None;
-            for bit in mask.iter() {
-                let l = logits[space.logit(Branch::Pack, bit)];
-                if top.is_none_or(|t| l > t.0) {
-                    top = Some((l, bit));
-                }
-            }
-            match top {
-                Some((_, bit)) => pack_action_of_bit(dims, bit),
-                None => return Some(d.action),
-            }
-        } else if d.branch != Branch::Pack {
-            return Some(d.action);
-        } else {
-            d.action
+        let (direct, swaps) = match self.direct_action(env, &d) {
+            Ok(v) => v,
+            Err(a) => return Some(a),
         };
         let next = match env.buffer().last() {
             Some(top) => Next::BufferTop((top.item, 1.0)),
             None if env.next_index() < env.expected() => Next::Prior,
             // The last item: every placement ends the episode with the same utilization.
-            None => return Some(d_action),
+            None => return Some(direct),
         };
-        self.cands.clear();
-        for bit in mask.iter() {
-            self.cands
-                .push((logits[space.logit(Branch::Pack, bit)], bit));
+        let cands = self.placement_candidates(env, &proposals);
+        if cands.len() <= 1 && swaps.is_none() {
+            self.cands = cands;
+            return Some(direct);
         }
-        // Highest logit first; PUN's arg-max (the lowest index among equal logits) leads.
-        self.cands
-            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        self.cands.truncate(self.k);
-        for &bit in &proposals {
-            if mask.get(bit) && self.cands.iter().all(|c| c.1 != bit) {
-                self.cands.push((f32::NEG_INFINITY, bit));
-            }
-        }
-        if self.cands.len() <= 1 && swaps.is_none() {
-            return Some(d_action);
-        }
-        let cands = std::mem::take(&mut self.cands);
-        let want_features = self.value.is_some() || self.record.is_some();
-        let f = value::feature_len(dims.cells());
-        let (seen, buffered) = seen_and_buffered(env);
-        self.scores.clear();
-        self.vx.clear();
-        for &(_, bit) in &cands {
-            let scored = self.score(env, bit, next);
-            self.scores.push(scored.unwrap_or(f32::NEG_INFINITY));
-            if want_features {
-                let at = self.vx.len();
-                self.vx.resize(at + f, 0.0);
-                // A scored candidate left the probe in its state after the placement.
-                if scored.is_some() || self.probe_after(env, bit).is_some() {
-                    if !matches!(next, Next::Prior) {
-                        self.prior_fits(env.config());
-                    }
-                    if let Some(p) = self.probe.as_ref() {
-                        let uti = p.utilization() as f32;
-                        let out = &mut self.vx[at..];
-                        value::features(p.heightmap(), uti, seen, buffered, &self.fits, out);
-                    }
-                }
-            }
-        }
-        if let Some((model, w)) = self.value.as_mut() {
-            let v = model.predict(&self.vx, cands.len());
-            for (s, &v) in self.scores.iter_mut().zip(v) {
-                *s += *w * v;
-            }
-        }
-        let mut best: Option<(f32, usize)> = None;
-        for (i, &s) in self.scores.iter().enumerate() {
-            if s > f32::NEG_INFINITY && best.is_none_or(|b| s > b.0) {
-                best = Some((s, i));
-            }
-        }
-        if let (Some((eps, rng)), Some(_)) = (self.explore.as_mut(), best) {
-            use rand::Rng;
-            if rng.random::<f32>() < *eps {
-                let live: usize = self.scores.iter().filter(|s| s.is_finite()).count();
-                let pick = rng.random_range(0..live.max(1));
-                if let Some((i, &s)) = self
-                    .scores
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, s)| s.is_finite())
-                    .nth(pick)
-                {
-                    best = Some((s, i));
-                }
-            }
-        }
-        // Only collection reads the candidates back: the cell's planner does not pay for them.
-        if self.record.is_some() {
-            for (&s, c) in self.scores.iter().zip(&cands) {
-                if s.is_finite() {
-                    self.last_room.push((s, c.1));
-                }
-            }
-            self.last_room
-                .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        }
-        if let (Some(rec), Some((_, i))) = (self.record.as_mut(), best) {
-            rec.extend_from_slice(&self.vx[i * f..(i + 1) * f]);
-        }
+        let best = self.score_candidates(env, &cands, next);
+        let best = self.explored(best);
+        self.keep_scored(env, &cands, best);
         let chosen = best.map(|(_, i)| cands[i].1);
-        if self.keep_alternatives {
-            for (&s, c) in self.scores.iter().zip(&cands) {
-                if s.is_finite() {
-                    self.alternatives.push((s, pack_action_of_bit(dims, c.1)));
-                }
-            }
-        }
         self.cands = cands;
-        if let Some(margin) = swaps {
-            let direct = best.map_or(f32::NEG_INFINITY, |b| b.0);
-            if let Some(mut path) = self.best_swap(env, direct + margin) {
-                path.reverse();
-                if self.keep_alternatives {
-                    // The unpacks scored: each first unpack at the best plan it starts.
-                    self.alternatives.clear();
-                    self.alternatives.extend(
-                        self.swap_firsts
-                            .iter()
-                            .filter(|f| f.0.is_finite())
-                            .map(|&(v, u)| (v, unpack_action_of_bit(dims, u))),
-                    );
-                }
-                if let Some(u) = path.pop() {
-                    if let (false, Some(cur)) = (path.is_empty(), env.current()) {
-                        self.pending = Some((cur.seq, path));
-                    }
-                    return Some(unpack_action_of_bit(dims, u));
-                }
-            }
+        if let Some(u) = swaps.and_then(|margin| self.swap_step(env, best, margin)) {
+            return Some(u);
         }
-        Some(chosen.map_or(d_action, |bit| pack_action_of_bit(dims, bit)))
+        let dims = env.config().dims;
+        Some(chosen.map_or(direct, |bit| pack_action_of_bit(dims, bit)))
     }
 }
 
