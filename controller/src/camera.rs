@@ -12,6 +12,20 @@ use planner::geometry::{Item, MAX_CELLS};
 
 use crate::io::{BinObs, HOLE};
 
+/// Errors of setting up a cell's cameras (simulated or real): the calibration they are built
+/// from, the fusion and item measurement made from it, their capture threads.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraSetupError {
+    #[error("calibration: {0}")]
+    Calibration(#[from] calibration::CalibError),
+    #[error("fusion: {0}")]
+    Fusion(#[from] calibration::FusionError),
+    #[error("item measurement: {0}")]
+    Item(#[from] calibration::ItemError),
+    #[error("camera thread: {0}")]
+    Thread(#[from] std::io::Error),
+}
+
 /// The bin camera's observation of a fused heightmap: every measured cell's height (grid
 /// units) clamped to `HOLE − 1`, every cell without depth a [`HOLE`], counted in `holes`. Cells
 /// past [`MAX_CELLS`] are not carried (no bin has them: the configuration refuses such bins).

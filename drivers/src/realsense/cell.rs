@@ -29,14 +29,14 @@ pub enum CellCameraError {
         serial: String,
         source: RealsenseError,
     },
-    #[error("calibration: {0}")]
-    Calibration(#[from] calibration::CalibError),
-    #[error("fusion: {0}")]
-    Fusion(#[from] calibration::FusionError),
-    #[error("item measurement: {0}")]
-    Item(#[from] calibration::ItemError),
-    #[error("camera thread: {0}")]
-    Thread(#[from] std::io::Error),
+    #[error(transparent)]
+    Setup(#[from] controller::camera::CameraSetupError),
+}
+
+impl From<std::io::Error> for CellCameraError {
+    fn from(e: std::io::Error) -> Self {
+        CellCameraError::Setup(e.into())
+    }
 }
 
 /// The stream a camera is opened with: its calibrated resolution at 30 fps.
@@ -85,8 +85,10 @@ impl RealCameras {
         conveyor: Option<DepthCamera>,
         cal: &CalibrationFile,
     ) -> Result<RealCameras, CellCameraError> {
-        let fusion = HeightmapFusion::from_calibration(cal, FusionParams::default())?;
-        let measurer = ItemMeasurer::from_calibration(cal, ItemParams::default())?;
+        let fusion = HeightmapFusion::from_calibration(cal, FusionParams::default())
+            .map_err(camera::CameraSetupError::from)?;
+        let measurer = ItemMeasurer::from_calibration(cal, ItemParams::default())
+            .map_err(camera::CameraSetupError::from)?;
         let tick = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
         let (bin_tx, bin_rx) = latest();

@@ -113,17 +113,8 @@ pub fn sim_calibration(g: &CellGeometry) -> CalibrationFile {
     }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum PerceptionError {
-    #[error("calibration: {0}")]
-    Calibration(#[from] calibration::CalibError),
-    #[error("fusion: {0}")]
-    Fusion(#[from] calibration::FusionError),
-    #[error("item measurement: {0}")]
-    Item(#[from] calibration::ItemError),
-    #[error("camera thread: {0}")]
-    Thread(#[from] std::io::Error),
-}
+/// Errors of starting the simulated cameras: those of starting any cell's cameras.
+pub type PerceptionError = controller::camera::CameraSetupError;
 
 /// The bin's boxes, copied into a fixed-size message.
 #[derive(Clone, Copy, Debug)]
@@ -363,33 +354,21 @@ mod tests {
     }
 
     fn job(scene: &BinScene, frame: u32, blind: bool) -> BinJob {
-        let mut j = BinJob {
-            frame,
-            captured: 0,
-            boxes: [BinBox {
-                x: 0,
-                y: 0,
-                z: 0,
-                size: controller::io::NO_ITEM,
-                arrival: 0,
-                repacked: false,
-            }; MAX_BOXES],
-            len: scene.boxes.len() as u16,
-            blind,
-        };
         let u = scene.grid_unit_m;
-        for (d, (min, max)) in j.boxes.iter_mut().zip(&scene.boxes) {
-            let c = |v: f64| (v / u).round() as u8;
-            *d = BinBox {
+        let c = |v: f64| (v / u).round() as u8;
+        let boxes: Vec<BinBox> = scene
+            .boxes
+            .iter()
+            .map(|(min, max)| BinBox {
                 x: c(min[0]),
                 y: c(min[1]),
                 z: c(min[2]),
                 size: Item::new(c(max[0] - min[0]), c(max[1] - min[1]), c(max[2] - min[2])),
                 arrival: 0,
                 repacked: false,
-            };
-        }
-        j
+            })
+            .collect();
+        BinJob::of(frame, 0, &boxes, blind)
     }
 
     #[test]
