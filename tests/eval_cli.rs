@@ -359,3 +359,48 @@ fn eval_draws_the_final_bins_of_the_first_sequences() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
+    let dir = std::env::temp_dir().join(format!("cell-train-init-{}", std::process::id()));
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/models");
+    let train = |init: &str, out: &std::path::Path| {
+        Command::new(env!("CARGO_BIN_EXE_cell"))
+            .args([
+                "train",
+                "--dataset",
+                "data2",
+                "--buffer",
+                "12",
+                "--init",
+                init,
+            ])
+            .args(["--reward", "final-volume", "--gamma", "1", "--envs", "2"])
+            .args(["--n-steps", "5", "--steps", "300", "--eval-every", "300"])
+            .args(["--eval-seqs", "2", "--out"])
+            .arg(out)
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("cell runs")
+    };
+    let out = dir.join("tuned");
+    let r = train("shipped", &out);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let shipped = std::fs::read(format!("{models}/pun-data2.onnx")).expect("shipped");
+    let tuned = std::fs::read(out.join("pun.onnx")).expect("written");
+    let cfg = |b: &[u8]| planner::pun::onnx::config_of(b).expect("a PUN config");
+    // The same network (cell convolution, placement planes) under the same masks, trained on.
+    assert_eq!(cfg(&tuned), cfg(&shipped));
+    assert_eq!(
+        planner::pun::onnx::env_of(&tuned),
+        planner::pun::onnx::env_of(&shipped)
+    );
+    let params = |b: &[u8]| planner::pun::onnx::import_f32(b).expect("f32").params;
+    assert_ne!(params(&tuned), params(&shipped), "no update was taken");
+    // An int8 file cannot be trained on: a clear error.
+    let r = train(&format!("{models}/pun-data2-int8.onnx"), &dir.join("int8"));
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("--init"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
