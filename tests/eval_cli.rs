@@ -397,6 +397,51 @@ fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
     );
     let params = |b: &[u8]| planner::pun::onnx::import_f32(b).expect("f32").params;
     assert_ne!(params(&tuned), params(&shipped), "no update was taken");
+    // Averaged from the second evaluation on: the export is the mean of the parameters at the
+    // evaluations at 200, 400 and 600 steps, not the last ones.
+    let avg = dir.join("averaged");
+    let r = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args([
+            "train",
+            "--dataset",
+            "data2",
+            "--buffer",
+            "12",
+            "--init",
+            "shipped",
+        ])
+        .args(["--reward", "final-volume", "--gamma", "1", "--envs", "2"])
+        .args(["--n-steps", "5", "--steps", "1000", "--stop-at", "600"])
+        .args([
+            "--eval-every",
+            "200",
+            "--average-from",
+            "200",
+            "--eval-seqs",
+            "1",
+        ])
+        .arg("--out")
+        .arg(&avg)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("cell runs");
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let sums = std::fs::read(avg.join("average.bin")).expect("average kept");
+    assert_eq!(&sums[..8], b"PUNAVG01");
+    assert_eq!(
+        u64::from_le_bytes(sums[8..16].try_into().expect("8 bytes")),
+        3
+    );
+    let last = planner::pun::checkpoint::Checkpoint::load(&avg.join("checkpoint.bin"))
+        .expect("checkpoint");
+    assert!(last.header.progress.env_steps >= 600 && last.header.progress.env_steps < 1000);
+    let mean = params(&std::fs::read(avg.join("pun.onnx")).expect("exported"));
+    assert_ne!(
+        mean, last.net.params,
+        "the export is the mean, not the last parameters"
+    );
+    let sum0 = f64::from_le_bytes(sums[16..24].try_into().expect("8 bytes"));
+    assert_eq!(mean[0], (sum0 / 3.0) as f32);
     // An int8 file cannot be trained on: a clear error.
     let r = train(&format!("{models}/pun-data2-int8.onnx"), &dir.join("int8"));
     assert!(!r.status.success());

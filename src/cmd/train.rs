@@ -109,6 +109,86 @@ pub struct TrainArgs {
     /// utilization, which `--reward final-volume --gamma 1` trains them towards.
     #[arg(long)]
     pub init: Option<String>,
+    /// Stop after this many environment steps (the learning rate still decays over `--steps`):
+    /// a run stopped by `--max-minutes` is made again exactly by naming the step it stopped at.
+    #[arg(long)]
+    pub stop_at: Option<u64>,
+    /// From this many environment steps on, keep the mean of the parameters at every evaluation
+    /// (Polyak averaging of the noisy A2C iterates; kept in `OUT/average.bin` across resumes)
+    /// and export that mean instead of the last (or best) parameters.
+    #[arg(long)]
+    pub average_from: Option<u64>,
+}
+
+/// The running sum of the parameters at the evaluations averaged so far (`--average-from`).
+/// Sums in f64, in the order of the evaluations, so a resumed run averages to the same bits.
+struct ParamAverage {
+    sum: Vec<f64>,
+    count: u64,
+}
+
+const AVERAGE_MAGIC: &[u8; 8] = b"PUNAVG01";
+
+impl ParamAverage {
+    fn new(n: usize) -> ParamAverage {
+        ParamAverage {
+            sum: vec![0.0; n],
+            count: 0,
+        }
+    }
+
+    fn add(&mut self, params: &[f32]) {
+        for (s, &p) in self.sum.iter_mut().zip(params) {
+            *s += f64::from(p);
+        }
+        self.count += 1;
+    }
+
+    /// The mean (`None` before the first evaluation averaged).
+    fn mean(&self) -> Option<Vec<f32>> {
+        (self.count > 0).then(|| {
+            self.sum
+                .iter()
+                .map(|s| (s / self.count as f64) as f32)
+                .collect()
+        })
+    }
+
+    fn save(&self, path: &Path) -> anyhow::Result<()> {
+        let mut b = Vec::with_capacity(16 + 8 * self.sum.len());
+        b.extend_from_slice(AVERAGE_MAGIC);
+        b.extend_from_slice(&self.count.to_le_bytes());
+        for s in &self.sum {
+            b.extend_from_slice(&s.to_le_bytes());
+        }
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, b).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    }
+
+    fn load(path: &Path, n: usize) -> anyhow::Result<ParamAverage> {
+        let b = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        if b.len() != 16 + 8 * n || &b[..8] != AVERAGE_MAGIC {
+            bail!(
+                "{} is not the parameter average of this network",
+                path.display()
+            );
+        }
+        let mut c = [0u8; 8];
+        c.copy_from_slice(&b[8..16]);
+        let sum = b[16..]
+            .chunks_exact(8)
+            .map(|w| {
+                let mut x = [0u8; 8];
+                x.copy_from_slice(w);
+                f64::from_le_bytes(x)
+            })
+            .collect();
+        Ok(ParamAverage {
+            sum,
+            count: u64::from_le_bytes(c),
+        })
+    }
 }
 
 /// The network and masks `--init` names.
@@ -195,7 +275,8 @@ fn run_spec(args: &TrainArgs) -> serde_json::Value {
         "gamma": args.gamma, "entropy": args.entropy, "value_coef": args.value_coef,
         "branch_eps": args.branch_eps, "steps": args.steps,
         "imitate_steps": args.imitate_steps, "teacher": args.teacher,
-        "export_best": args.export_best, "init": args.init,
+        "export_best": args.export_best, "init": args.init, "stop_at": args.stop_at,
+        "average_from": args.average_from,
     })
 }
 
@@ -407,6 +488,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let mut last = train::UpdateStats::default();
     let deadline = args.max_minutes.map(|m| m * 60.0);
     let mut best: Option<(f64, planner::pun::net::Net)> = None;
+    let avg_path = args.out.join("average.bin");
+    let mut average = match args.average_from {
+        Some(_) if args.resume && avg_path.exists() => {
+            Some(ParamAverage::load(&avg_path, t.net.params.len())?)
+        }
+        Some(_) => Some(ParamAverage::new(t.net.params.len())),
+        None => None,
+    };
+    let last_step = args.stop_at.map_or(args.steps, |s| s.min(args.steps));
     log::info!(
         "training PUN on {} B={} ({} parameters, {} envs × {} steps per update) for {} env steps",
         kind.name(),
@@ -417,7 +507,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         args.steps
     );
     loop {
-        let done = t.progress.env_steps >= args.steps
+        let done = t.progress.env_steps >= last_step
             || deadline.is_some_and(|d| start.elapsed().as_secs_f64() >= d);
         if t.progress.env_steps >= next_eval || done {
             let s: Summary = t.evaluate(&held);
@@ -448,6 +538,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 best = Some((s.uti, t.net.clone()));
             }
             recent.clear();
+            if let (Some(a), Some(from)) = (average.as_mut(), args.average_from) {
+                if t.progress.env_steps >= from {
+                    a.add(&t.net.params);
+                    a.save(&avg_path)?;
+                }
+            }
             curve::append_csv(&csv_path, &[p])?;
             write_plot(&args.out)?;
             checkpoint(&t, &args).save(&ckpt_path)?;
@@ -459,7 +555,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         last = t.update();
         recent.extend(t.take_finished().iter().map(|r| r.uti));
     }
-    if args.export_best {
+    if let Some(mean) = average.as_ref().and_then(ParamAverage::mean) {
+        log::info!(
+            "exporting the mean of the parameters at {} evaluations",
+            average.as_ref().map_or(0, |a| a.count)
+        );
+        t.net.params = mean;
+    } else if args.export_best {
         if let Some((u, net)) = best {
             log::info!("exporting the best held-back parameters (Uti {u:.3})");
             t.net = net;
