@@ -14,8 +14,11 @@
 //! evaluation sequences from `HELD_OUT_SEED ..`, both disjoint from the seeds `0..` that
 //! `cell eval` generates its DATA-1 test set from.
 //!
-//! Why one long file (about 780 lines with its test): the A2C loop, its rollouts and held-back evaluation share one
-//! state and read best in order.
+//! A trainer can also start from a trained network ([`Trainer::with_state`]; `cell train
+//! --init`): its derived planes are fed as the agent computes them (`Inputs`).
+//!
+//! Why one long file (about 780 lines with its test): the A2C loop, its rollouts and held-back
+//! evaluation share one state and read best in order.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -185,7 +185,7 @@ impl Agent for SearchAgent {
 
     /// One decision, in the order its parts take it: the network's own decision, the
     /// helpers' proposals, a swap already under way, the chain planner, then the lookahead over
-    /// placements and the proactive swaps against its best ([`decide`]).
+    /// placements and the proactive swaps against its best (`decide.rs`).
     fn act(&mut self, env: &PackUnpackEnv) -> Option<Action> {
         self.last_room.clear();
         self.alternatives.clear();
