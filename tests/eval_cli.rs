@@ -364,7 +364,8 @@ fn eval_draws_the_final_bins_of_the_first_sequences() {
 fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
     let dir = std::env::temp_dir().join(format!("cell-train-init-{}", std::process::id()));
     let models = concat!(env!("CARGO_MANIFEST_DIR"), "/models");
-    let train = |init: &str, out: &std::path::Path| {
+    // A short fine-tuning run of the DATA-2 network from `init` into `out`, with `more` flags.
+    let train = |init: &str, out: &std::path::Path, more: &[&str]| {
         Command::new(env!("CARGO_BIN_EXE_cell"))
             .args([
                 "train",
@@ -376,15 +377,17 @@ fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
                 init,
             ])
             .args(["--reward", "final-volume", "--gamma", "1", "--envs", "2"])
-            .args(["--n-steps", "5", "--steps", "300", "--eval-every", "300"])
-            .args(["--eval-seqs", "2", "--out"])
+            .args(["--n-steps", "5"])
+            .args(more)
+            .arg("--out")
             .arg(out)
             .env("RUST_LOG", "warn")
             .output()
             .expect("cell runs")
     };
+    let short = ["--steps", "300", "--eval-every", "300", "--eval-seqs", "2"];
     let out = dir.join("tuned");
-    let r = train("shipped", &out);
+    let r = train("shipped", &out, &short);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let shipped = std::fs::read(format!("{models}/pun-data2.onnx")).expect("shipped");
     let tuned = std::fs::read(out.join("pun.onnx")).expect("written");
@@ -400,31 +403,12 @@ fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
     // Averaged from the second evaluation on: the export is the mean of the parameters at the
     // evaluations at 200, 400 and 600 steps, not the last ones.
     let avg = dir.join("averaged");
-    let r = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args([
-            "train",
-            "--dataset",
-            "data2",
-            "--buffer",
-            "12",
-            "--init",
-            "shipped",
-        ])
-        .args(["--reward", "final-volume", "--gamma", "1", "--envs", "2"])
-        .args(["--n-steps", "5", "--steps", "1000", "--stop-at", "600"])
-        .args([
-            "--eval-every",
-            "200",
-            "--average-from",
-            "200",
-            "--eval-seqs",
-            "1",
-        ])
-        .arg("--out")
-        .arg(&avg)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("cell runs");
+    let more = ["--steps", "1000", "--stop-at", "600", "--eval-every", "200"];
+    let r = train(
+        "shipped",
+        &avg,
+        &[&more[..], &["--average-from", "200", "--eval-seqs", "1"]].concat(),
+    );
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let sums = std::fs::read(avg.join("average.bin")).expect("average kept");
     assert_eq!(&sums[..8], b"PUNAVG01");
@@ -443,7 +427,11 @@ fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
     let sum0 = f64::from_le_bytes(sums[16..24].try_into().expect("8 bytes"));
     assert_eq!(mean[0], (sum0 / 3.0) as f32);
     // An int8 file cannot be trained on: a clear error.
-    let r = train(&format!("{models}/pun-data2-int8.onnx"), &dir.join("int8"));
+    let r = train(
+        &format!("{models}/pun-data2-int8.onnx"),
+        &dir.join("int8"),
+        &short,
+    );
     assert!(!r.status.success());
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(err.contains("--init"), "{err}");
