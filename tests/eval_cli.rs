@@ -407,9 +407,27 @@ fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
     let r = train(
         "shipped",
         &avg,
-        &[&more[..], &["--average-from", "200", "--eval-seqs", "1"]].concat(),
+        &[
+            &more[..],
+            &[
+                "--average-from",
+                "200",
+                "--eval-seqs",
+                "1",
+                "--unpack-depth",
+                "2",
+            ],
+        ]
+        .concat(),
     );
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    // Trained at another unpack depth than the shipped network's: the export records it.
+    let depth = |b: &[u8]| planner::pun::onnx::env_of(b).expect("pun.env").unpack_depth;
+    assert_eq!(depth(&shipped), 1);
+    assert_eq!(
+        depth(&std::fs::read(avg.join("pun.onnx")).expect("exported")),
+        2
+    );
     let sums = std::fs::read(avg.join("average.bin")).expect("average kept");
     assert_eq!(&sums[..8], b"PUNAVG01");
     assert_eq!(

@@ -195,7 +195,7 @@ fn shares(s: &str) -> anyhow::Result<Vec<f32>> {
 pub fn distill_env(kind: DatasetKind, buffer: usize, args: &PunArgs) -> anyhow::Result<EnvConfig> {
     let base = EnvConfig::dataset(kind, buffer);
     let bytes = pun_eval::model_bytes(args, Some(kind))?;
-    let env = pun_eval::env_for_model(&bytes, args, base);
+    let env = pun_eval::env_for_model(&bytes, args, planner::pun::SEARCH_POLICY, base);
     Ok(pun_eval::search_env(args, env))
 }
 
@@ -233,6 +233,7 @@ fn export(net: &Net, env: &EnvConfig) -> anyhow::Result<Vec<u8>> {
         heuristic_masks: env.heuristic_masks,
         unpack_when_stuck: env.unpack_when_stuck,
         swap_unpacks: env.swap_unpacks,
+        unpack_depth: 0,
     };
     onnx::with_env(&onnx::export_f32(net), menv).ok_or_else(|| anyhow!("export does not decode"))
 }

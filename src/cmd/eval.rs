@@ -259,7 +259,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             seed: args.seed,
             min_side,
             max_unpacks_per_item: args.pun.max_unpacks_per_item,
-            unpack_depth: args.pun.unpack_depth,
+            unpack_depth: args.pun.depth(),
         };
         let results = if super::pun_eval::is_pun(name) {
             super::pun_eval::evaluate(name, &seqs, &es, kind, &args.pun)?

@@ -18,6 +18,7 @@ use planner::dataset::{DatasetKind, Sequence};
 use planner::geometry::BinDims;
 use planner::mdp::{run_episode, Agent as _, EnvConfig, PackUnpackEnv, UnpackRule};
 use planner::metrics::EpisodeResult;
+use planner::pun::onnx::ModelEnv;
 use planner::pun::search::{default_chain, default_swap_margin, default_waste, Chain, ChainSearch};
 use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
@@ -46,9 +47,10 @@ pub struct PunArgs {
     #[arg(long, default_value_t = 2)]
     pub max_unpacks_per_item: u8,
     /// How many items may be unpacked in a row to make room for one stuck item (1: only one
-    /// that frees it alone). Applies to PUN and to the heuristics' greedy unpacking.
-    #[arg(long, default_value_t = 2)]
-    pub unpack_depth: u8,
+    /// that frees it alone). Applies to PUN and to the heuristics' greedy unpacking. Default: 2, or
+    /// for the network alone (`pun`) the depth its model records (`pun.env`).
+    #[arg(long)]
+    pub unpack_depth: Option<u8>,
     /// pun-search: placements from PUN's actor tried per packing decision.
     #[arg(long, default_value_t = 32)]
     pub search_k: usize,
@@ -115,6 +117,28 @@ pub struct PunArgs {
     pub rollout_margin: f32,
 }
 
+/// The unpack depth of every policy whose model (if any) records none.
+pub const DEFAULT_UNPACK_DEPTH: u8 = 2;
+
+impl PunArgs {
+    /// [`PunArgs::unpack_depth`] as given, else [`DEFAULT_UNPACK_DEPTH`] (a model's own depth
+    /// is applied by [`env_for_model`]).
+    pub fn depth(&self) -> u8 {
+        self.unpack_depth.unwrap_or(DEFAULT_UNPACK_DEPTH)
+    }
+
+    /// The unpack depth `policy` plays a model recording `trained` at: as given, else for the
+    /// network alone (`pun`) the model's depth, else [`DEFAULT_UNPACK_DEPTH`]. The search keeps
+    /// its own: its chain planner needs the deeper rule.
+    pub fn depth_of_model(&self, policy: &str, trained: Option<ModelEnv>) -> u8 {
+        match (self.unpack_depth, trained.map_or(0, |t| t.unpack_depth)) {
+            (Some(d), _) => d,
+            (None, d) if d > 0 && policy == "pun" => d,
+            _ => DEFAULT_UNPACK_DEPTH,
+        }
+    }
+}
+
 impl Default for PunArgs {
     fn default() -> Self {
         PunArgs {
@@ -123,7 +147,7 @@ impl Default for PunArgs {
             no_heuristic_masks: false,
             unpack_when_stuck: false,
             max_unpacks_per_item: 2,
-            unpack_depth: 2,
+            unpack_depth: None,
             search_k: 32,
             search_score: "room".into(),
             search_with: String::new(),
@@ -322,13 +346,13 @@ pub fn model_bytes(
 /// `base` with the masks the model was trained under (recorded in its `pun.env` metadata; a
 /// model without it is a first-generation one, trained with the heuristic masks). The flags can
 /// only narrow.
-pub fn env_for_model(bytes: &[u8], args: &PunArgs, base: EnvConfig) -> EnvConfig {
+pub fn env_for_model(bytes: &[u8], args: &PunArgs, policy: &str, base: EnvConfig) -> EnvConfig {
     let trained = planner::pun::onnx::env_of(bytes);
     let env = EnvConfig {
         heuristic_masks: !args.no_heuristic_masks && trained.is_none_or(|t| t.heuristic_masks),
         unpack_when_stuck: args.unpack_when_stuck || trained.is_some_and(|t| t.unpack_when_stuck),
         max_unpacks_per_item: args.max_unpacks_per_item,
-        unpack_depth: args.unpack_depth,
+        unpack_depth: args.depth_of_model(policy, trained),
         // A network distilled from a planner that swaps judges the swaps itself.
         swap_unpacks: if args.no_swaps {
             0
@@ -367,11 +391,12 @@ pub fn search_env(args: &PunArgs, env: EnvConfig) -> EnvConfig {
 /// training masks.
 pub fn cell_model(
     args: &PunArgs,
+    policy: &str,
     kind: Option<DatasetKind>,
     base: EnvConfig,
 ) -> anyhow::Result<(ModelBytes, EnvConfig)> {
     let bytes = model_bytes(args, kind)?;
-    let env = env_for_model(&bytes, args, base);
+    let env = env_for_model(&bytes, args, policy, base);
     let agent = PunAgent::from_onnx(&bytes, env.dims, env.rotation)?;
     if args.quantized && agent.name() != "pun-int8" {
         bail!("--quantized: the model is not an int8 export");
@@ -394,7 +419,7 @@ pub fn cell_planner(
         let spec = PolicySpec::parse(policy, unpack, None, None)?;
         return Ok((spec, planner::spec::heuristic_env(base, unpack)));
     }
-    let (model, env) = cell_model(args, kind, base)?;
+    let (model, env) = cell_model(args, policy, kind, base)?;
     let search = (policy == planner::pun::SEARCH_POLICY)
         .then(|| search_spec(args, kind, env.dims))
         .transpose()?;
@@ -504,7 +529,7 @@ fn variant_env(
         ..EnvConfig::bins(s.pack.dims, s.buffer, s.min_side)
     };
     let env = match model_bytes(args, kind) {
-        Ok(b) => env_for_model(&b, args, base),
+        Ok(b) => env_for_model(&b, args, name, base),
         Err(_) => base,
     };
     Ok((search, mode, env))
@@ -579,6 +604,41 @@ mod tests {
         }
         let real = default_model(None, false).expect("a default without a dataset");
         assert!(planner::pun::onnx::env_of(real).is_some());
+    }
+
+    /// The network alone plays at the unpack depth its model records unless told otherwise;
+    /// the search, and a model that records none, keep the default; the shipped DATA-2 network
+    /// records depth 1 (chosen on held-back sequences), so `cell eval --policy pun` plays it so.
+    #[test]
+    fn the_network_alone_plays_at_its_models_unpack_depth() {
+        let rec = ModelEnv {
+            heuristic_masks: false,
+            unpack_when_stuck: true,
+            swap_unpacks: 2,
+            unpack_depth: 1,
+        };
+        let none = ModelEnv {
+            unpack_depth: 0,
+            ..rec
+        };
+        let d = PunArgs::default();
+        let search = planner::pun::SEARCH_POLICY;
+        assert_eq!(d.depth_of_model("pun", Some(rec)), 1);
+        assert_eq!(d.depth_of_model(search, Some(rec)), DEFAULT_UNPACK_DEPTH);
+        assert_eq!(d.depth_of_model("pun", Some(none)), DEFAULT_UNPACK_DEPTH);
+        assert_eq!(d.depth_of_model("pun", None), DEFAULT_UNPACK_DEPTH);
+        let given = PunArgs {
+            unpack_depth: Some(3),
+            ..PunArgs::default()
+        };
+        assert_eq!(given.depth_of_model("pun", Some(rec)), 3);
+        assert_eq!(given.depth_of_model(search, None), 3);
+        let base = EnvConfig::dataset(DatasetKind::Data2, 12);
+        for q in [false, true] {
+            let bytes = default_model(Some(DatasetKind::Data2), q).expect("embedded");
+            assert_eq!(env_for_model(bytes, &d, "pun", base).unpack_depth, 1);
+            assert_eq!(env_for_model(bytes, &d, search, base).unpack_depth, 2);
+        }
     }
 
     /// Every embedded value network loads for the standard bin and names the dataset it was

@@ -103,7 +103,7 @@ pub fn sim_spec(args: &RunArgs) -> anyhow::Result<SimRunSpec> {
         heuristic_masks: false,
         ..EnvConfig::bins(dims, args.buffer, min_side)
     }
-    .unpack_limits(args.pun.max_unpacks_per_item, args.pun.unpack_depth);
+    .unpack_limits(args.pun.max_unpacks_per_item, args.pun.depth());
     let (policy, env) = super::pun_eval::cell_planner(&args.policy, unpack, &args.pun, kind, env)?;
     Ok(SimRunSpec {
         cell,

@@ -58,7 +58,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
             1,
         )
     }
-    .unpack_limits(limits.max_unpacks_per_item, limits.unpack_depth);
+    .unpack_limits(limits.max_unpacks_per_item, limits.depth());
     // A PUN policy's model is loaded (and refused) before the robot is touched.
     let args = super::pun_eval::PunArgs {
         model: cfg.model_path(path),

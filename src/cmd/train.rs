@@ -51,6 +51,15 @@ pub struct TrainArgs {
     /// Offer unpacking only when the current item fits nowhere.
     #[arg(long)]
     pub unpack_when_stuck: bool,
+    /// How often one item may be unpacked in a bin (0: no limit). Default: as `cell eval` plays
+    /// (2) with `--init`, no limit without it.
+    #[arg(long)]
+    pub max_unpacks_per_item: Option<u8>,
+    /// How many items may be unpacked in a row for one stuck item. Default: as `cell eval` plays
+    /// the network alone with `--init` (the depth its model records, else 2), 1 without it.
+    /// Recorded in the exported model (`pun.env`).
+    #[arg(long)]
+    pub unpack_depth: Option<u8>,
     /// Cost of one unpack under `--reward volume`, as a fraction of the bin volume.
     #[arg(long, default_value_t = 0.0)]
     pub unpack_cost: f32,
@@ -196,6 +205,7 @@ fn init_net(
     init: &str,
     kind: DatasetKind,
     base: EnvConfig,
+    depth: Option<u8>,
 ) -> anyhow::Result<(planner::pun::Net, EnvConfig)> {
     let bytes: std::borrow::Cow<'static, [u8]> = if init == "shipped" {
         super::pun_eval::default_model(Some(kind), false)
@@ -214,6 +224,10 @@ fn init_net(
             heuristic_masks: t.heuristic_masks,
             unpack_when_stuck: t.unpack_when_stuck,
             swap_unpacks: t.swap_unpacks,
+            unpack_depth: match (depth, t.unpack_depth) {
+                (None, d) if d > 0 => d,
+                _ => base.unpack_depth,
+            },
             ..base
         },
         // A first-generation model: trained under the heuristic masks.
@@ -253,6 +267,19 @@ pub fn env_config(args: &TrainArgs, kind: DatasetKind) -> anyhow::Result<EnvConf
     if args.buffer > planner::mdp::MAX_BUFFER {
         bail!("--buffer at most {}", planner::mdp::MAX_BUFFER);
     }
+    // A fine-tuned network is trained in the MDP `cell eval` plays it in.
+    let eval = super::pun_eval::PunArgs::default();
+    let free = EnvConfig::default();
+    let (per_item, depth) = if args.init.is_some() {
+        (eval.max_unpacks_per_item, eval.depth())
+    } else {
+        (free.max_unpacks_per_item, free.unpack_depth)
+    };
+    let per_item = args.max_unpacks_per_item.unwrap_or(per_item);
+    let depth = args.unpack_depth.unwrap_or(depth);
+    if depth == 0 {
+        bail!("--unpack-depth must be at least 1");
+    }
     Ok(EnvConfig {
         rule,
         rotation: args.rotation,
@@ -262,7 +289,8 @@ pub fn env_config(args: &TrainArgs, kind: DatasetKind) -> anyhow::Result<EnvConf
         unpack_cost: args.unpack_cost,
         unpack_when_stuck: args.unpack_when_stuck,
         ..EnvConfig::dataset(kind, args.buffer)
-    })
+    }
+    .unpack_limits(per_item, depth))
 }
 
 fn run_spec(args: &TrainArgs) -> serde_json::Value {
@@ -270,6 +298,7 @@ fn run_spec(args: &TrainArgs) -> serde_json::Value {
         "dataset": args.dataset, "buffer": args.buffer, "seed": args.seed, "rule": args.rule,
         "rotation": args.rotation, "reward": args.reward, "alpha": args.alpha,
         "unpack_cost": args.unpack_cost, "unpack_when_stuck": args.unpack_when_stuck,
+        "max_unpacks_per_item": args.max_unpacks_per_item, "unpack_depth": args.unpack_depth,
         "heuristic_masks": !args.no_heuristic_masks, "hidden": args.hidden, "lr": args.lr,
         "lr_final": args.lr_final, "envs": args.envs, "n_steps": args.n_steps,
         "gamma": args.gamma, "entropy": args.entropy, "value_coef": args.value_coef,
@@ -333,6 +362,7 @@ fn export(t: &Trainer, kind: DatasetKind, out: &Path) -> anyhow::Result<()> {
         heuristic_masks: t.cfg.env.heuristic_masks,
         unpack_when_stuck: t.cfg.env.unpack_when_stuck,
         swap_unpacks: t.cfg.env.swap_unpacks,
+        unpack_depth: t.cfg.env.unpack_depth,
     };
     let tag = |bytes: Vec<u8>| {
         onnx::with_env(&bytes, env).ok_or_else(|| anyhow::anyhow!("exported model does not decode"))
@@ -411,7 +441,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let init = match &args.init {
         Some(i) if mix => bail!("--init {i}: not with --dataset mix"),
         Some(i) => {
-            let (net, env) = init_net(i, kind, env_cfg)?;
+            let (net, env) = init_net(i, kind, env_cfg, args.unpack_depth)?;
             env_cfg = env;
             Some(net)
         }

@@ -722,6 +722,10 @@ pub struct ModelEnv {
     /// when 0, so the files made before it existed are made again byte for byte.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub swap_unpacks: u8,
+    /// The unpack depth ([`crate::mdp::EnvConfig::unpack_depth`]) the network alone was trained
+    /// and selected at; 0 (not written): none recorded, the player's default.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub unpack_depth: u8,
 }
 
 fn is_zero(v: &u8) -> bool {
@@ -904,6 +908,7 @@ mod tests {
             heuristic_masks: false,
             unpack_when_stuck: true,
             swap_unpacks: 2,
+            unpack_depth: 1,
         };
         let tagged = with_env(&plain, env).expect("a model");
         assert_eq!(env_of(&tagged), Some(env));
