@@ -125,7 +125,12 @@ fn observations(
     n: usize,
 ) -> anyhow::Result<(Vec<Vec<f32>>, Vec<PackUnpackEnv>)> {
     let env_cfg = EnvConfig::dataset(kind, 12);
-    let env_cfg = super::pun_eval::env_for_model(f32_bytes, &Default::default(), "pun", env_cfg);
+    let env_cfg = super::pun_eval::env_for_model(
+        f32_bytes,
+        &Default::default(),
+        super::pun_eval::NETWORK_POLICY,
+        env_cfg,
+    );
     let mut agent = PunAgent::from_onnx(f32_bytes, env_cfg.dims, false)
         .map_err(|e| anyhow!("f32 model: {e}"))?;
     let mut obs = Vec::with_capacity(n);

@@ -120,6 +120,10 @@ pub struct PunArgs {
 /// The unpack depth of every policy whose model (if any) records none.
 pub const DEFAULT_UNPACK_DEPTH: u8 = 2;
 
+/// The network alone (arg-max over both branches): the policy that plays at its model's
+/// recorded unpack depth.
+pub const NETWORK_POLICY: &str = "pun";
+
 impl PunArgs {
     /// [`PunArgs::unpack_depth`] as given, else [`DEFAULT_UNPACK_DEPTH`] (a model's own depth
     /// is applied by [`env_for_model`]).
@@ -133,7 +137,7 @@ impl PunArgs {
     pub fn depth_of_model(&self, policy: &str, trained: Option<ModelEnv>) -> u8 {
         match (self.unpack_depth, trained.map_or(0, |t| t.unpack_depth)) {
             (Some(d), _) => d,
-            (None, d) if d > 0 && policy == "pun" => d,
+            (None, d) if d > 0 && policy == NETWORK_POLICY => d,
             _ => DEFAULT_UNPACK_DEPTH,
         }
     }
@@ -344,8 +348,8 @@ pub fn model_bytes(
 }
 
 /// `base` with the masks the model was trained under (recorded in its `pun.env` metadata; a
-/// model without it is a first-generation one, trained with the heuristic masks). The flags can
-/// only narrow.
+/// model without it is a first-generation one, trained with the heuristic masks). The mask flags
+/// can only narrow; the unpack depth is `policy`'s ([`PunArgs::depth_of_model`]).
 pub fn env_for_model(bytes: &[u8], args: &PunArgs, policy: &str, base: EnvConfig) -> EnvConfig {
     let trained = planner::pun::onnx::env_of(bytes);
     let env = EnvConfig {
@@ -623,20 +627,26 @@ mod tests {
         };
         let d = PunArgs::default();
         let search = planner::pun::SEARCH_POLICY;
-        assert_eq!(d.depth_of_model("pun", Some(rec)), 1);
+        assert_eq!(d.depth_of_model(NETWORK_POLICY, Some(rec)), 1);
         assert_eq!(d.depth_of_model(search, Some(rec)), DEFAULT_UNPACK_DEPTH);
-        assert_eq!(d.depth_of_model("pun", Some(none)), DEFAULT_UNPACK_DEPTH);
-        assert_eq!(d.depth_of_model("pun", None), DEFAULT_UNPACK_DEPTH);
+        assert_eq!(
+            d.depth_of_model(NETWORK_POLICY, Some(none)),
+            DEFAULT_UNPACK_DEPTH
+        );
+        assert_eq!(d.depth_of_model(NETWORK_POLICY, None), DEFAULT_UNPACK_DEPTH);
         let given = PunArgs {
             unpack_depth: Some(3),
             ..PunArgs::default()
         };
-        assert_eq!(given.depth_of_model("pun", Some(rec)), 3);
+        assert_eq!(given.depth_of_model(NETWORK_POLICY, Some(rec)), 3);
         assert_eq!(given.depth_of_model(search, None), 3);
         let base = EnvConfig::dataset(DatasetKind::Data2, 12);
         for q in [false, true] {
             let bytes = default_model(Some(DatasetKind::Data2), q).expect("embedded");
-            assert_eq!(env_for_model(bytes, &d, "pun", base).unpack_depth, 1);
+            assert_eq!(
+                env_for_model(bytes, &d, NETWORK_POLICY, base).unpack_depth,
+                1
+            );
             assert_eq!(env_for_model(bytes, &d, search, base).unpack_depth, 2);
         }
     }
