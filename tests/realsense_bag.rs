@@ -184,8 +184,8 @@ fn bag_of_a_simulated_bin_fuses_to_the_scene_heightmap() {
     // as the bin camera, the control loop's observation is the scene's heightmap.
     {
         let cam = drivers::realsense::DepthCamera::open_bag(&bag).unwrap();
-        let cameras = drivers::realsense::cell::RealCameras::start(cam, None, &cal_rs).unwrap();
-        cameras.set_tick(7);
+        let cameras =
+            drivers::realsense::cell::RealCameras::start_at(cam, None, &cal_rs, 7).unwrap();
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
         let obs = loop {
             if let Some(o) = cameras.poll_bin() {

@@ -85,11 +85,22 @@ impl RealCameras {
         conveyor: Option<DepthCamera>,
         cal: &CalibrationFile,
     ) -> Result<RealCameras, CellCameraError> {
+        RealCameras::start_at(bin, conveyor, cal, 0)
+    }
+
+    /// [`RealCameras::start`] with the control tick already at `tick`, so that even the first
+    /// frame records it (a tick set after the start races the first frame).
+    pub fn start_at(
+        bin: DepthCamera,
+        conveyor: Option<DepthCamera>,
+        cal: &CalibrationFile,
+        tick: u64,
+    ) -> Result<RealCameras, CellCameraError> {
         let fusion = HeightmapFusion::from_calibration(cal, FusionParams::default())
             .map_err(camera::CameraSetupError::from)?;
         let measurer = ItemMeasurer::from_calibration(cal, ItemParams::default())
             .map_err(camera::CameraSetupError::from)?;
-        let tick = Arc::new(AtomicU64::new(0));
+        let tick = Arc::new(AtomicU64::new(tick));
         let stop = Arc::new(AtomicBool::new(false));
         let (bin_tx, bin_rx) = latest();
         let (item_tx, item_rx) = latest();
@@ -151,8 +162,9 @@ fn bin_thread(
 ) {
     let mut frame = 0u32;
     while !stop.load(Ordering::Relaxed) {
-        let captured = tick.load(Ordering::Relaxed);
+        // The tick when the frame came, not when the wait for it began.
         match cam.next_frame(FRAME_WAIT, |f| {
+            let captured = tick.load(Ordering::Relaxed);
             fusion
                 .fuse(f)
                 .map(|hm| camera::bin_obs(frame, captured, hm))
