@@ -224,10 +224,12 @@ fn init_net(
             heuristic_masks: t.heuristic_masks,
             unpack_when_stuck: t.unpack_when_stuck,
             swap_unpacks: t.swap_unpacks,
-            unpack_depth: match (depth, t.unpack_depth) {
-                (None, d) if d > 0 => d,
-                _ => base.unpack_depth,
-            },
+            // As `cell eval` plays the network alone (`base` holds the flag, else the default).
+            unpack_depth: super::pun_eval::PunArgs {
+                unpack_depth: depth,
+                ..Default::default()
+            }
+            .depth_of_model(super::pun_eval::NETWORK_POLICY, Some(t)),
             ..base
         },
         // A first-generation model: trained under the heuristic masks.
