@@ -55,6 +55,11 @@ pub struct EvalArgs {
     pub pictures: Option<std::path::PathBuf>,
     #[arg(long, default_value_t = 4)]
     pub pictures_n: usize,
+    /// PUN policies: play every sequence on one thread and time each decision (p50 / p99 / max,
+    /// with the CPU's name), with a digest of the actions taken (equal digests: the same
+    /// decisions).
+    #[arg(long)]
+    pub decision_times: bool,
 }
 
 /// The sequences a `--dataset` value names, and the dataset's display name.
@@ -261,7 +266,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             max_unpacks_per_item: args.pun.max_unpacks_per_item,
             unpack_depth: args.pun.depth(),
         };
-        let results = if super::pun_eval::is_pun(name) {
+        let started = std::time::Instant::now();
+        let mut times = None;
+        let results = if super::pun_eval::is_pun(name) && args.decision_times {
+            let (r, t) = super::pun_eval::evaluate_timed(name, &seqs, &es, kind, &args.pun)?;
+            times = Some(t);
+            r
+        } else if super::pun_eval::is_pun(name) {
             super::pun_eval::evaluate(name, &seqs, &es, kind, &args.pun)?
         } else {
             evaluate(name, &seqs, es, &progress)?
@@ -275,13 +286,23 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             };
             write_pictures(dir, &ds_name, name, first, &bins)?;
         }
+        let wall = started.elapsed().as_secs_f64();
         let s = Summary::of(&results);
         if args.json {
-            let obj = serde_json::json!({
+            let mut obj = serde_json::json!({
                 "policy": name, "dataset": ds_name, "n": s.n,
                 "uti": s.uti, "num": s.num, "sta": s.sta,
                 "buffer": args.buffer, "unpack": args.unpack, "unpacks": s.unpacks,
             });
+            if let Some(t) = &times {
+                obj["decisions"] = t.ns.len().into();
+                obj["p50_ms"] = t.quantile_ms(0.5).into();
+                obj["p99_ms"] = t.quantile_ms(0.99).into();
+                obj["max_ms"] = t.quantile_ms(1.0).into();
+                obj["digest"] = format!("{:016x}", t.digest).into();
+                obj["wall_s"] = wall.into();
+                obj["cpu"] = super::bench::cpu_name().into();
+            }
             println!("{obj}");
         } else {
             let paper = paper_figure(name, kind)
@@ -291,6 +312,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 "{:<14} {:>6.3} {:>6.2} {:>6.3} {:>8.2}   {:>9}",
                 name, s.uti, s.num, s.sta, s.unpacks, paper
             );
+            if let Some(t) = &times {
+                println!(
+                    "  {} decisions on one thread of {}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; {wall:.1} s; actions digest {:016x}",
+                    t.ns.len(),
+                    super::bench::cpu_name(),
+                    t.quantile_ms(0.5),
+                    t.quantile_ms(0.99),
+                    t.quantile_ms(1.0),
+                    t.digest
+                );
+            }
         }
     }
     Ok(())

@@ -507,6 +507,88 @@ pub fn evaluate(
         .collect()
 }
 
+/// How long each decision of [`evaluate_timed`] took, and a digest of the actions taken (equal
+/// digests: the same decisions, so a faster build can be checked to decide alike).
+pub struct DecisionTimes {
+    /// Nanoseconds per decision, in the order they were taken.
+    pub ns: Vec<u64>,
+    /// FNV-1a over every action of every episode, in order.
+    pub digest: u64,
+}
+
+impl DecisionTimes {
+    /// The `q`-quantile (0..=1) of the decision times, in milliseconds (0 without decisions).
+    pub fn quantile_ms(&self, q: f64) -> f64 {
+        let mut t = self.ns.clone();
+        t.sort_unstable();
+        match t.len() {
+            0 => 0.0,
+            n => t[((n - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize] as f64 / 1e6,
+        }
+    }
+}
+
+/// [`evaluate`] on the calling thread alone, one agent for every sequence, timing each
+/// decision (`Agent::act`) with the monotonic clock.
+pub fn evaluate_timed(
+    name: &str,
+    seqs: &[Sequence],
+    s: &super::episodes::EvalSettings,
+    kind: Option<DatasetKind>,
+    args: &PunArgs,
+) -> anyhow::Result<(Vec<EpisodeResult>, DecisionTimes)> {
+    let (search, mode, env) = variant_env(name, s, kind, args)?;
+    let env = if search { search_env(args, env) } else { env };
+    let spec = eval_spec(name, args, kind, &env)?;
+    // The search (and rollouts) as one boxed agent; the network's variants seeded per sequence.
+    let (mut boxed, mut pun) = if search || name == ROLLOUT_POLICY {
+        (Some(spec.agent(&env, s.seed)?), None)
+    } else {
+        (None, Some(pun_of(&spec, &env, s.seed)?))
+    };
+    let mut e = PackUnpackEnv::new(env);
+    let mut times = DecisionTimes {
+        ns: Vec::new(),
+        digest: 0xcbf2_9ce4_8422_2325,
+    };
+    let mut results = Vec::with_capacity(seqs.len());
+    for (k, seq) in seqs.iter().enumerate() {
+        let agent: &mut dyn planner::mdp::Agent = match (boxed.as_mut(), pun.as_mut()) {
+            (Some(b), _) => b.as_mut(),
+            (None, Some(p)) => {
+                p.set_unpack_mode(mode, s.seed.wrapping_add(k as u64));
+                p
+            }
+            (None, None) => bail!("no agent for {name}"),
+        };
+        e.reset(seq.clone());
+        agent.reset(&e);
+        while !e.is_done() {
+            let t = std::time::Instant::now();
+            let a = agent.act(&e);
+            times.ns.push(t.elapsed().as_nanos() as u64);
+            let Some(a) = a else { break };
+            for b in action_bytes(a) {
+                times.digest = (times.digest ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+            }
+            if let Err(err) = e.step(a) {
+                log::warn!("agent {} chose an invalid action: {err}", agent.name());
+                break;
+            }
+        }
+        results.push(e.result());
+    }
+    Ok((results, times))
+}
+
+/// An action as four bytes (kind, x, y, orientation) for [`DecisionTimes::digest`].
+fn action_bytes(a: planner::mdp::Action) -> [u8; 4] {
+    match a {
+        planner::mdp::Action::Pack { x, y, o } => [0, x, y, o as u8],
+        planner::mdp::Action::Unpack { x, y } => [1, x, y, 0],
+    }
+}
+
 /// The network alone of a PUN spec.
 fn pun_of(spec: &PolicySpec, env: &EnvConfig, seed: u64) -> anyhow::Result<PunAgent> {
     spec.pun_agent(env, seed)?
