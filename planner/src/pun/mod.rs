@@ -25,6 +25,7 @@ pub mod onnx;
 pub mod optim;
 pub mod qops;
 pub mod rollout;
+pub mod rows;
 pub mod search;
 pub mod train;
 pub mod value;

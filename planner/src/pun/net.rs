@@ -520,6 +520,10 @@ fn dense_rows(d: &Dense, params: &[f32], input: &[f32], rows: usize, out: &mut V
     for row in out.chunks_exact_mut(d.outputs) {
         row.copy_from_slice(bias);
     }
+    if rows <= super::rows::SMALL_ROWS {
+        let w = &params[d.w..d.w + d.inputs * d.outputs];
+        return super::rows::add_rows(input, w, (d.inputs, d.outputs), out);
+    }
     gemm(
         (rows, d.inputs, d.outputs),
         input,
