@@ -77,11 +77,14 @@ impl SearchAgent {
                 None => (true, Next::Prior),
             };
             let mut scored: Vec<(f32, usize)> = Vec::new();
-            for bit in env.pack_mask().iter() {
-                if let Some(v) = self.score(env, bit, next) {
-                    // The last known item: the plan's leaf is the state after it.
-                    let v = if last { v + self.probe_value(env) } else { v };
-                    scored.push((v, bit));
+            if last {
+                // The last known item: the plan's leaf is the state after it.
+                self.leaf_scores(env, env.pack_mask().iter(), &mut scored);
+            } else {
+                for bit in env.pack_mask().iter() {
+                    if let Some(v) = self.score(env, bit, next) {
+                        scored.push((v, bit));
+                    }
                 }
             }
             scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));

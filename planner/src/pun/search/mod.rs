@@ -60,6 +60,8 @@ pub struct SearchAgent {
     /// Features of the state after each placement the room lookahead chose (training data).
     record: Option<Vec<f32>>,
     vx: Vec<f32>,
+    /// The value features of a batch of plan leaves ([`SearchAgent::leaf_scores`]).
+    leaf_x: Vec<f32>,
     scores: Vec<f32>,
     /// Places per prior item / cells on the probe, for the value features.
     fits: Vec<f32>,
@@ -122,6 +124,7 @@ impl SearchAgent {
             value: None,
             record: None,
             vx: Vec::new(),
+            leaf_x: Vec::new(),
             scores: Vec::new(),
             fits: Vec::new(),
             explore: None,

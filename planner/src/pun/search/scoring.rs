@@ -56,18 +56,48 @@ impl SearchAgent {
         total
     }
 
-    /// The weighted learned value of the probe bin after a placement of the current item (0
-    /// without a value), with [`Self::fits`] as [`Self::score`] left them for the prior.
-    pub(super) fn probe_value(&mut self, env: &PackUnpackEnv) -> f32 {
-        let (Some((model, w)), Some(p)) = (self.value.as_mut(), self.probe.as_ref()) else {
-            return 0.0;
-        };
+    /// The scores of `bits` as the last placement of a plan: the room over the prior (as
+    /// [`Self::score`] with [`Next::Prior`]) plus the weighted learned value of the state after
+    /// it, the values predicted in one batch (the same sums, row by row, as one at a time). `(score, bit)` into `out` for the bits that place.
+    pub(super) fn leaf_scores(
+        &mut self,
+        env: &PackUnpackEnv,
+        bits: impl IntoIterator<Item = usize>,
+        out: &mut Vec<(f32, usize)>,
+    ) {
+        out.clear();
+        let mut rows = std::mem::take(&mut self.leaf_x);
+        rows.clear();
         let (seen, buffered) = seen_and_buffered(env);
-        self.vx.clear();
-        self.vx.resize(value::feature_len(p.dims().cells()), 0.0);
-        let uti = p.utilization() as f32;
-        value::features(p.heightmap(), uti, seen, buffered, &self.fits, &mut self.vx);
-        *w * model.predict(&self.vx, 1).first().copied().unwrap_or(0.0)
+        let f = value::feature_len(env.config().dims.cells());
+        for bit in bits {
+            let Some(v) = self.score(env, bit, Next::Prior) else {
+                continue;
+            };
+            out.push((v, bit));
+            if let (Some(_), Some(p)) = (self.value.as_ref(), self.probe.as_ref()) {
+                let at = rows.len();
+                rows.resize(at + f, 0.0);
+                let uti = p.utilization() as f32;
+                value::features(
+                    p.heightmap(),
+                    uti,
+                    seen,
+                    buffered,
+                    &self.fits,
+                    &mut rows[at..],
+                );
+            }
+        }
+        if let Some((model, w)) = self.value.as_mut() {
+            if !out.is_empty() && rows.len() == out.len() * f {
+                let v = model.predict(&rows, out.len());
+                for (s, &v) in out.iter_mut().zip(v) {
+                    s.0 += *w * v;
+                }
+            }
+        }
+        self.leaf_x = rows;
     }
 
     /// [`Self::fits`] on the probe bin: places per prior item over the cells.

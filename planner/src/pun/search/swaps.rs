@@ -116,10 +116,10 @@ impl SearchAgent {
                 }
             }
             last.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-            for &(_, b) in last.iter().take(leaves) {
-                if let Some(v) = self.score(env, b, Next::Prior) {
-                    best = best.max(v + self.probe_value(env));
-                }
+            let mut scored = Vec::new();
+            self.leaf_scores(env, last.iter().take(leaves).map(|c| c.1), &mut scored);
+            for (v, _) in scored {
+                best = best.max(v);
             }
             return best;
         };
