@@ -28,6 +28,8 @@ impl SearchAgent {
         depth: usize,
     ) -> (f32, Option<Action>) {
         self.chain_root = depth;
+        self.chain_memo.clear();
+        self.chain_path.clear();
         if self.chain.search == ChainSearch::Dfs {
             return self.chain_from(env, budget, depth, None, &mut false);
         }
@@ -57,10 +59,13 @@ impl SearchAgent {
     ) -> (f32, Option<Action>) {
         let uti = env.bin().utilization() as f32;
         if env.current().is_none() {
-            return (
-                CHAIN_RESOLVED + self.room(env) - self.waste_of(env.bin(), env.config()),
-                None,
-            );
+            if let Some(Expansion::Leaf(v, a)) = self.chain_memo.get(&self.chain_path) {
+                return (*v, *a);
+            }
+            let v = CHAIN_RESOLVED + self.room(env) - self.waste_of(env.bin(), env.config());
+            self.chain_memo
+                .insert(self.chain_path.clone(), Expansion::Leaf(v, None));
+            return (v, None);
         }
         if env.is_done() {
             return (uti, None);
@@ -69,6 +74,55 @@ impl SearchAgent {
             return (1.0 + uti, None);
         }
         *budget -= 1;
+        let children = match self.chain_memo.get(&self.chain_path) {
+            Some(Expansion::Leaf(v, a)) => return (*v, *a),
+            Some(Expansion::Children(c)) => c.clone(),
+            None => {
+                let e = self.expand(env);
+                self.chain_memo.insert(self.chain_path.clone(), e.clone());
+                match e {
+                    Expansion::Leaf(v, a) => return (v, a),
+                    Expansion::Children(c) => c,
+                }
+            }
+        };
+        let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
+        for (i, &a) in children.iter().enumerate() {
+            let d = match disc {
+                None => None,
+                Some(k) if i == 0 => Some(k),
+                Some(0) => {
+                    *limited = true;
+                    break;
+                }
+                Some(k) => Some(k - 1),
+            };
+            let mut child = env.clone();
+            if child.step(a).is_err() {
+                continue;
+            }
+            self.chain_path.push(i as u8);
+            let (v, _) = self.chain_from(&child, budget, depth - 1, d, limited);
+            self.chain_path.pop();
+            if self.keep_alternatives && depth == self.chain_root {
+                // The root's children, each at the best of the passes that reached it.
+                match self.alternatives.iter_mut().find(|(_, b)| *b == a) {
+                    Some(e) => e.0 = e.0.max(v),
+                    None => self.alternatives.push((v, a)),
+                }
+            }
+            if v > best.0 {
+                best = (v, Some(a));
+            }
+        }
+        best
+    }
+
+    /// What a node of the chain planner leads to: for the last known item the plan's end (its
+    /// best placement and score), else the children to try, best first (placements by their
+    /// score against what comes next, or the unpacks the MDP offers).
+    fn expand(&mut self, env: &PackUnpackEnv) -> Expansion {
+        let uti = env.bin().utilization() as f32;
         let dims = env.config().dims;
         let mut children: heapless::Vec<Action, CHAIN_BRANCH> = heapless::Vec::new();
         if !env.pack_mask().is_empty() {
@@ -90,9 +144,11 @@ impl SearchAgent {
             scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
             if last {
                 // Packing the last known item ends the chain: the score is the room left.
-                return scored.first().map_or((uti, None), |&(v, bit)| {
-                    (CHAIN_RESOLVED + v, Some(pack_action_of_bit(dims, bit)))
-                });
+                return scored
+                    .first()
+                    .map_or(Expansion::Leaf(uti, None), |&(v, bit)| {
+                        Expansion::Leaf(CHAIN_RESOLVED + v, Some(pack_action_of_bit(dims, bit)))
+                    });
             }
             for &(_, bit) in scored.iter().take(CHAIN_BRANCH) {
                 let _ = children.push(pack_action_of_bit(dims, bit));
@@ -102,35 +158,19 @@ impl SearchAgent {
                 let _ = children.push(unpack_action_of_bit(dims, bit));
             }
         }
-        let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
-        for (i, &a) in children.iter().enumerate() {
-            let d = match disc {
-                None => None,
-                Some(k) if i == 0 => Some(k),
-                Some(0) => {
-                    *limited = true;
-                    break;
-                }
-                Some(k) => Some(k - 1),
-            };
-            let mut child = env.clone();
-            if child.step(a).is_err() {
-                continue;
-            }
-            let (v, _) = self.chain_from(&child, budget, depth - 1, d, limited);
-            if self.keep_alternatives && depth == self.chain_root {
-                // The root's children, each at the best of the passes that reached it.
-                match self.alternatives.iter_mut().find(|(_, b)| *b == a) {
-                    Some(e) => e.0 = e.0.max(v),
-                    None => self.alternatives.push((v, a)),
-                }
-            }
-            if v > best.0 {
-                best = (v, Some(a));
-            }
-        }
-        best
+        Expansion::Children(children)
     }
+}
+
+/// A node of the chain planner once expanded ([`SearchAgent::expand`]); the limited-discrepancy
+/// passes of one decision meet the same nodes again and reuse it (keyed by the path of child
+/// indices from the root, which fixes the node's state).
+#[derive(Clone)]
+pub(super) enum Expansion {
+    /// The plan ends here: its score and the action that ends it.
+    Leaf(f32, Option<Action>),
+    /// The children to try, best first.
+    Children(heapless::Vec<Action, CHAIN_BRANCH>),
 }
 
 /// The chain planner's settings ([`SearchAgent::with_chain`]).

@@ -55,6 +55,10 @@ pub struct SearchAgent {
     cands: Vec<(f32, usize)>,
     /// The chain planner's budget and search ([`SearchAgent::with_chain`]).
     chain: Chain,
+    /// The chain planner's nodes expanded in the current decision, by path from the root.
+    chain_memo: HashMap<Vec<u8>, chain::Expansion>,
+    /// The path of child indices from the root to the node being planned.
+    chain_path: Vec<u8>,
     /// A learned value of the state after a placement, and its weight next to the room score.
     value: Option<(ValueModel, f32)>,
     /// Features of the state after each placement the room lookahead chose (training data).
@@ -121,6 +125,8 @@ impl SearchAgent {
                 nodes: CHAIN_NODES,
                 search: ChainSearch::Dfs,
             },
+            chain_memo: HashMap::new(),
+            chain_path: Vec::new(),
             value: None,
             record: None,
             vx: Vec::new(),
