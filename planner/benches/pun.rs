@@ -141,18 +141,15 @@ fn bench_decisions(c: &mut Criterion) {
     g.finish();
 }
 
-/// pun-search as `cell eval` plays it (the DATA-2 model, stuck-only unpacking two deep, at
-/// most 2 unpacks per item, B = 12, and the defaults at B = 2): every decision of 60 generated DATA-2 bins timed, and
-/// apart those the chain planner takes (an item in the buffer, or the current one stuck); with
-/// the shipped learned value (`models/pun-data2.pval`, the default) and without it, with
-/// swaps of one and of two items, and with the cut sets' chain budget, side by side.
+/// pun-search as `cell eval` plays it (the dataset's model, stuck-only unpacking two deep, at
+/// most 2 unpacks per item, B = 12, and the defaults at B = 2): every decision of 60 generated
+/// bins timed, and apart those the chain planner takes (an item in the buffer, or the current one
+/// stuck); on DATA-2 with the shipped learned value (`models/pun-data2.pval`, the default) and
+/// without it, with swaps of one and of two items, and with the cut sets' chain budget, side by
+/// side; on DATA-3 its defaults.
 fn whole_episodes() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
-    let Ok(bytes) = std::fs::read(dir.join("pun-data2.onnx")) else {
-        println!("pun-search whole episodes: models/pun-data2.onnx missing, skipped");
-        return;
-    };
-    let cfg = EnvConfig {
+    let base = EnvConfig {
         buffer: 12,
         heuristic_masks: false,
         unpack_when_stuck: true,
@@ -161,66 +158,92 @@ fn whole_episodes() {
         min_item_side: 2,
         ..EnvConfig::default()
     };
-    let value = std::fs::read(dir.join("pun-data2.pval"))
-        .ok()
-        .and_then(|b| ValueFile::model_from_bytes(&b, cfg.dims.cells()).ok());
     let dfs100 = Chain {
         nodes: planner::pun::search::CHAIN_NODES,
         search: ChainSearch::Dfs,
     };
+    let cut = planner::pun::search::default_chain(DatasetKind::Data2);
+    // (label, dataset, with the value, swaps, chain, buffer)
     let variants = [
-        ("room only", None, 0, dfs100, 12),
-        ("with the value", value.clone(), 0, dfs100, 12),
-        ("with the value and swaps", value.clone(), 1, dfs100, 12),
+        ("room only", DatasetKind::Data2, false, 0, dfs100, 12),
+        ("with the value", DatasetKind::Data2, true, 0, dfs100, 12),
+        (
+            "with the value and swaps",
+            DatasetKind::Data2,
+            true,
+            1,
+            dfs100,
+            12,
+        ),
         (
             "with the value and swaps of two",
-            value.clone(),
+            DatasetKind::Data2,
+            true,
             2,
             dfs100,
             12,
         ),
         (
             "the DATA-2 defaults: swaps of two, chain 400 by discrepancy",
-            value.clone(),
+            DatasetKind::Data2,
+            true,
             2,
-            planner::pun::search::default_chain(DatasetKind::Data2),
+            cut,
             12,
         ),
         (
             "the DATA-2 defaults with a buffer of 2 (the cell's slots)",
-            value,
+            DatasetKind::Data2,
+            true,
             2,
-            planner::pun::search::default_chain(DatasetKind::Data2),
+            cut,
             2,
         ),
+        (
+            "the DATA-3 defaults",
+            DatasetKind::Data3,
+            true,
+            2,
+            planner::pun::search::default_chain(DatasetKind::Data3),
+            12,
+        ),
     ];
-    for (label, value, swaps, chain, buffer) in variants {
+    for (label, kind, with_value, swaps, chain, buffer) in variants {
+        let Ok(bytes) = std::fs::read(dir.join(format!("pun-{}.onnx", kind.name()))) else {
+            println!(
+                "pun-search whole episodes: models/pun-{}.onnx missing, skipped",
+                kind.name()
+            );
+            continue;
+        };
         let cfg = EnvConfig {
             swap_unpacks: swaps,
             buffer,
-            ..cfg
+            ..base
         };
+        let value = with_value
+            .then(|| std::fs::read(dir.join(format!("pun-{}.pval", kind.name()))).ok())
+            .flatten()
+            .and_then(|b| ValueFile::model_from_bytes(&b, cfg.dims.cells()).ok());
         let mut agent = SearchAgent::new(
-            PunAgent::from_onnx(&bytes, cfg.dims, false).expect("DATA-2 model"),
+            PunAgent::from_onnx(&bytes, cfg.dims, false).expect("the dataset's model"),
             Scoring::Room,
-            ItemPrior::generated(DatasetKind::Data2, cfg.dims, 300, 64),
+            ItemPrior::generated(kind, cfg.dims, 300, 64),
             32,
             Vec::new(),
         )
-        .with_waste(planner::pun::search::WASTE_WEIGHT)
+        .with_waste(planner::pun::search::default_waste(kind))
         .with_chain(chain);
         if let Some(v) = value {
             agent = agent.with_value(v, planner::pun::search::VALUE_WEIGHT);
         }
         if swaps > 0 {
-            agent = agent.with_swaps(planner::pun::search::default_swap_margin(
-                DatasetKind::Data2,
-            ));
+            agent = agent.with_swaps(planner::pun::search::default_swap_margin(kind));
         }
         let mut all = Vec::new();
         let mut chains = Vec::new();
         let mut env = PackUnpackEnv::new(cfg);
-        for seq in dataset::generate_many(DatasetKind::Data2, cfg.dims, 6_000, 60) {
+        for seq in dataset::generate_many(kind, cfg.dims, 6_000, 60) {
             env.reset(seq);
             agent.reset(&env);
             while !env.is_done() {
@@ -245,7 +268,8 @@ fn whole_episodes() {
                 continue;
             }
             println!(
-                "pun-search ({label}) whole DATA-2 episodes, {name}: p50 {:?} p99 {:?} max {:?} ({} decisions)",
+                "pun-search ({label}) whole {} episodes, {name}: p50 {:?} p99 {:?} max {:?} ({} decisions)",
+                kind.name(),
                 p(0.5),
                 p(0.99),
                 t[t.len() - 1],
