@@ -9,8 +9,8 @@
 //! embedded by `build.rs` for the dataset is used (`models/pun-<dataset>.onnx`, or
 //! `models/pun-<dataset>-int8.onnx` with `--quantized`; `models/pun.onnx` as the fallback).
 //!
-//! Why one long file (622 lines): the PUN options and every PUN policy's construction for `cell
-//! eval`; its tests are the last 70.
+//! Why one long file (773 lines): the PUN options, every PUN policy's construction for `cell
+//! eval` and its timed single-thread run; its tests are the last 70.
 
 use anyhow::{anyhow, bail};
 use clap::Args;

@@ -11,7 +11,7 @@
 //! Forward and backward are hand-written on top of `matrixmultiply`'s single-threaded sgemm, so
 //! the reduction order is fixed and a run is bit-reproducible on one machine.
 //!
-//! Why one long file (856 lines): the forward and backward passes must mirror each other line by
+//! Why one long file (863 lines): the forward and backward passes must mirror each other line by
 //! line; 125 lines are tests.
 
 use rand::{Rng, SeedableRng};

@@ -58,13 +58,17 @@ impl SearchAgent {
         limited: &mut bool,
     ) -> (f32, Option<Action>) {
         let uti = env.bin().utilization() as f32;
+        // Only limited-discrepancy passes meet a node again; one depth-first pass does not.
+        let memo = self.chain.search == ChainSearch::Lds;
         if env.current().is_none() {
             if let Some(Expansion::Leaf(v, a)) = self.chain_memo.get(&self.chain_path) {
                 return (*v, *a);
             }
             let v = CHAIN_RESOLVED + self.room(env) - self.waste_of(env.bin(), env.config());
-            self.chain_memo
-                .insert(self.chain_path.clone(), Expansion::Leaf(v, None));
+            if memo {
+                self.chain_memo
+                    .insert(self.chain_path.clone(), Expansion::Leaf(v, None));
+            }
             return (v, None);
         }
         if env.is_done() {
@@ -79,7 +83,9 @@ impl SearchAgent {
             Some(Expansion::Children(c)) => c.clone(),
             None => {
                 let e = self.expand(env);
-                self.chain_memo.insert(self.chain_path.clone(), e.clone());
+                if memo {
+                    self.chain_memo.insert(self.chain_path.clone(), e.clone());
+                }
                 match e {
                     Expansion::Leaf(v, a) => return (v, a),
                     Expansion::Children(c) => c,
