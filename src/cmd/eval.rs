@@ -295,10 +295,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 "buffer": args.buffer, "unpack": args.unpack, "unpacks": s.unpacks,
             });
             if let Some(t) = &times {
+                let [p50, p99, max] = t.quantiles_ms();
                 obj["decisions"] = t.ns.len().into();
-                obj["p50_ms"] = t.quantile_ms(0.5).into();
-                obj["p99_ms"] = t.quantile_ms(0.99).into();
-                obj["max_ms"] = t.quantile_ms(1.0).into();
+                obj["p50_ms"] = p50.into();
+                obj["p99_ms"] = p99.into();
+                obj["max_ms"] = max.into();
                 obj["digest"] = format!("{:016x}", t.digest).into();
                 obj["wall_s"] = wall.into();
                 obj["cpu"] = super::bench::cpu_name().into();
@@ -313,13 +314,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
                 name, s.uti, s.num, s.sta, s.unpacks, paper
             );
             if let Some(t) = &times {
+                let [p50, p99, max] = t.quantiles_ms();
                 println!(
-                    "  {} decisions on one thread of {}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; {wall:.1} s; actions digest {:016x}",
+                    "  {} decisions on one thread of {}: p50 {p50:.2} ms, p99 {p99:.2} ms, max {max:.2} ms; {wall:.1} s; actions digest {:016x}",
                     t.ns.len(),
                     super::bench::cpu_name(),
-                    t.quantile_ms(0.5),
-                    t.quantile_ms(0.99),
-                    t.quantile_ms(1.0),
                     t.digest
                 );
             }

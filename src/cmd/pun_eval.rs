@@ -473,9 +473,7 @@ pub fn evaluate(
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
-    let (search, mode, env) = variant_env(name, s, kind, args)?;
-    let env = if search { search_env(args, env) } else { env };
-    let spec = eval_spec(name, args, kind, &env)?;
+    let (search, mode, env, spec) = prepared(name, s, kind, args)?;
     if search || name == ROLLOUT_POLICY {
         spec.agent(&env, s.seed)?;
         return seqs
@@ -517,14 +515,40 @@ pub struct DecisionTimes {
 }
 
 impl DecisionTimes {
-    /// The `q`-quantile (0..=1) of the decision times, in milliseconds (0 without decisions).
-    pub fn quantile_ms(&self, q: f64) -> f64 {
+    /// The p50, p99 and max of the decision times, in milliseconds (0 without decisions).
+    pub fn quantiles_ms(&self) -> [f64; 3] {
         let mut t = self.ns.clone();
         t.sort_unstable();
-        match t.len() {
+        [0.5, 0.99, 1.0].map(|q| match t.len() {
             0 => 0.0,
-            n => t[((n - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize] as f64 / 1e6,
+            n => t[((n - 1) as f64 * q).round() as usize] as f64 / 1e6,
+        })
+    }
+}
+
+/// An agent whose every decision is timed and digested into [`DecisionTimes`].
+struct Timed<'a> {
+    agent: &'a mut dyn planner::mdp::Agent,
+    times: &'a mut DecisionTimes,
+}
+
+impl planner::mdp::Agent for Timed<'_> {
+    fn name(&self) -> &str {
+        self.agent.name()
+    }
+
+    fn reset(&mut self, env: &PackUnpackEnv) {
+        self.agent.reset(env);
+    }
+
+    fn act(&mut self, env: &PackUnpackEnv) -> Option<planner::mdp::Action> {
+        let t = std::time::Instant::now();
+        let a = self.agent.act(env);
+        self.times.ns.push(t.elapsed().as_nanos() as u64);
+        for b in a.map(action_bytes).into_iter().flatten() {
+            self.times.digest = (self.times.digest ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
         }
+        a
     }
 }
 
@@ -537,9 +561,7 @@ pub fn evaluate_timed(
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<(Vec<EpisodeResult>, DecisionTimes)> {
-    let (search, mode, env) = variant_env(name, s, kind, args)?;
-    let env = if search { search_env(args, env) } else { env };
-    let spec = eval_spec(name, args, kind, &env)?;
+    let (search, mode, env, spec) = prepared(name, s, kind, args)?;
     // The search (and rollouts) as one boxed agent; the network's variants seeded per sequence.
     let (mut boxed, mut pun) = if search || name == ROLLOUT_POLICY {
         (Some(spec.agent(&env, s.seed)?), None)
@@ -562,21 +584,11 @@ pub fn evaluate_timed(
             (None, None) => bail!("no agent for {name}"),
         };
         e.reset(seq.clone());
-        agent.reset(&e);
-        while !e.is_done() {
-            let t = std::time::Instant::now();
-            let a = agent.act(&e);
-            times.ns.push(t.elapsed().as_nanos() as u64);
-            let Some(a) = a else { break };
-            for b in action_bytes(a) {
-                times.digest = (times.digest ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-            }
-            if let Err(err) = e.step(a) {
-                log::warn!("agent {} chose an invalid action: {err}", agent.name());
-                break;
-            }
-        }
-        results.push(e.result());
+        let mut timed = Timed {
+            agent,
+            times: &mut times,
+        };
+        results.push(run_episode(&mut e, &mut timed));
     }
     Ok((results, times))
 }
@@ -587,6 +599,20 @@ fn action_bytes(a: planner::mdp::Action) -> [u8; 4] {
         planner::mdp::Action::Pack { x, y, o } => [0, x, y, o as u8],
         planner::mdp::Action::Unpack { x, y } => [1, x, y, 0],
     }
+}
+
+/// What [`evaluate`], [`evaluate_timed`] and [`final_bins`] play for PUN variant `name`:
+/// whether it searches, its unpack mode, its env (with the search's swaps) and its spec.
+fn prepared(
+    name: &str,
+    s: &super::episodes::EvalSettings,
+    kind: Option<DatasetKind>,
+    args: &PunArgs,
+) -> anyhow::Result<(bool, UnpackMode, EnvConfig, PolicySpec)> {
+    let (search, mode, env) = variant_env(name, s, kind, args)?;
+    let env = if search { search_env(args, env) } else { env };
+    let spec = eval_spec(name, args, kind, &env)?;
+    Ok((search, mode, env, spec))
 }
 
 /// The network alone of a PUN spec.
@@ -630,9 +656,7 @@ pub fn final_bins(
     kind: Option<DatasetKind>,
     args: &PunArgs,
 ) -> anyhow::Result<Vec<super::episodes::FinalBin>> {
-    let (search, mode, env) = variant_env(name, s, kind, args)?;
-    let env = if search { search_env(args, env) } else { env };
-    let spec = eval_spec(name, args, kind, &env)?;
+    let (search, mode, env, spec) = prepared(name, s, kind, args)?;
     let mut out = Vec::with_capacity(seqs.len());
     if search {
         for seq in seqs {

@@ -73,8 +73,9 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// Same sums as `gemm`, bit for bit where the CPU has FMA (as `matrixmultiply` then uses
-    /// it), within rounding elsewhere; shapes across the depth block and the column chunk.
+    /// Same sums as `gemm`, bit for bit on x86-64 (with or without FMA, as `matrixmultiply`
+    /// chooses alike), within rounding elsewhere; shapes across the depth block and the column
+    /// chunk.
     #[test]
     fn add_rows_matches_gemm() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);

@@ -58,39 +58,19 @@ impl SearchAgent {
         limited: &mut bool,
     ) -> (f32, Option<Action>) {
         let uti = env.bin().utilization() as f32;
-        // Only limited-discrepancy passes meet a node again; one depth-first pass does not.
-        let memo = self.chain.search == ChainSearch::Lds;
-        if env.current().is_none() {
-            if let Some(Expansion::Leaf(v, a)) = self.chain_memo.get(&self.chain_path) {
-                return (*v, *a);
+        // A plan that packed every known item ends here, whatever the budget.
+        if env.current().is_some() {
+            if env.is_done() {
+                return (uti, None);
             }
-            let v = CHAIN_RESOLVED + self.room(env) - self.waste_of(env.bin(), env.config());
-            if memo {
-                self.chain_memo
-                    .insert(self.chain_path.clone(), Expansion::Leaf(v, None));
+            if *budget == 0 || depth == 0 {
+                return (1.0 + uti, None);
             }
-            return (v, None);
+            *budget -= 1;
         }
-        if env.is_done() {
-            return (uti, None);
-        }
-        if *budget == 0 || depth == 0 {
-            return (1.0 + uti, None);
-        }
-        *budget -= 1;
-        let children = match self.chain_memo.get(&self.chain_path) {
-            Some(Expansion::Leaf(v, a)) => return (*v, *a),
-            Some(Expansion::Children(c)) => c.clone(),
-            None => {
-                let e = self.expand(env);
-                if memo {
-                    self.chain_memo.insert(self.chain_path.clone(), e.clone());
-                }
-                match e {
-                    Expansion::Leaf(v, a) => return (v, a),
-                    Expansion::Children(c) => c,
-                }
-            }
+        let children = match self.expanded(env) {
+            Expansion::Leaf(v, a) => return (v, a),
+            Expansion::Children(c) => c,
         };
         let mut best: (f32, Option<Action>) = (f32::NEG_INFINITY, None);
         for (i, &a) in children.iter().enumerate() {
@@ -124,10 +104,29 @@ impl SearchAgent {
         best
     }
 
-    /// What a node of the chain planner leads to: for the last known item the plan's end (its
-    /// best placement and score), else the children to try, best first (placements by their
-    /// score against what comes next, or the unpacks the MDP offers).
+    /// [`Self::expand`] of the node at the current path, from this decision's earlier passes
+    /// where they met it (only limited-discrepancy passes meet a node again; one depth-first
+    /// pass keeps nothing).
+    fn expanded(&mut self, env: &PackUnpackEnv) -> Expansion {
+        if let Some(e) = self.chain_memo.get(&self.chain_path) {
+            return e.clone();
+        }
+        let e = self.expand(env);
+        if self.chain.search == ChainSearch::Lds {
+            self.chain_memo.insert(self.chain_path.clone(), e.clone());
+        }
+        e
+    }
+
+    /// What a node of the chain planner leads to: with every known item packed, the plan's
+    /// end (the room it leaves); for the last known item the best placement and its score;
+    /// else the children to try, best first (placements by their score against what comes
+    /// next, or the unpacks the MDP offers).
     fn expand(&mut self, env: &PackUnpackEnv) -> Expansion {
+        if env.current().is_none() {
+            let v = CHAIN_RESOLVED + self.room(env) - self.waste_of(env.bin(), env.config());
+            return Expansion::Leaf(v, None);
+        }
         let uti = env.bin().utilization() as f32;
         let dims = env.config().dims;
         let mut children: heapless::Vec<Action, CHAIN_BRANCH> = heapless::Vec::new();
