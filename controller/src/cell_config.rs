@@ -84,6 +84,14 @@ pub struct PlannerSection {
     /// some utilization (the curve in `models/MODEL_CARD.md`, "Robot time").
     #[serde(default)]
     pub swap_margin: Option<f32>,
+    /// For `pun-search`: what every unpack costs a plan (default 0): larger, fewer arm moves per
+    /// item at some utilization (`models/MODEL_CARD.md`, "Robot time").
+    #[serde(default)]
+    pub unpack_cost: Option<f32>,
+    /// For `pun` (the network alone): how many views of each state the network decides over
+    /// (1, 2, 4 or 8; the bin's mirrors and, for a square bin, its transposes). Default 1.
+    #[serde(default)]
+    pub views: Option<usize>,
 }
 
 fn default_swaps() -> bool {
@@ -108,6 +116,8 @@ impl Default for PlannerSection {
             quantized: false,
             swaps: default_swaps(),
             swap_margin: None,
+            unpack_cost: None,
+            views: None,
         }
     }
 }
@@ -324,6 +334,22 @@ impl CellConfig {
                     "planner.swap_margin",
                     "is for policy \"pun-search\" with swaps",
                 ));
+            }
+        }
+        if let Some(c) = cfg.planner.unpack_cost {
+            if !(c.is_finite() && c >= 0.0) {
+                return Err(field("planner.unpack_cost", "a finite number ≥ 0"));
+            }
+            if cfg.planner.policy != planner::pun::SEARCH_POLICY {
+                return Err(field("planner.unpack_cost", "is for policy \"pun-search\""));
+            }
+        }
+        if let Some(v) = cfg.planner.views {
+            if ![1, 2, 4, 8].contains(&v) {
+                return Err(field("planner.views", "1, 2, 4 or 8"));
+            }
+            if !pun {
+                return Err(field("planner.views", "is for a PUN policy"));
             }
         }
         if cfg.orders.bins == 0 {

@@ -86,6 +86,33 @@ fn the_planner_policy_may_be_pun_with_a_model() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("`planner.swap_margin`"), "{e}");
+    // An unpack cost for pun-search only, finite and ≥ 0.
+    let s = search.replacen("swap_margin = 0.8", "unpack_cost = 0.04", 1);
+    let c = CellConfig::from_toml_str(&s, "cell.toml").unwrap();
+    assert_eq!(c.planner.unpack_cost, Some(0.04));
+    for bad in ["-0.1", "nan", "inf"] {
+        let s = search.replacen("swap_margin = 0.8", &format!("unpack_cost = {bad}"), 1);
+        let e = CellConfig::from_toml_str(&s, "cell.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`planner.unpack_cost`"), "{bad}: {e}");
+    }
+    assert!(
+        error_of("policy = \"pun\"", "policy = \"pun\"\nunpack_cost = 0.1")
+            .contains("`planner.unpack_cost`")
+    );
+    // Views of the network for a PUN policy, a count the bin has.
+    let views =
+        |v: &str| EXAMPLE.replacen("policy = \"pun\"", &format!("policy = \"pun\"\n{v}"), 1);
+    let c = CellConfig::from_toml_str(&views("views = 4"), "cell.toml").unwrap();
+    assert_eq!(c.planner.views, Some(4));
+    for bad in ["views = 3", "views = 0", "views = -1"] {
+        let e = CellConfig::from_toml_str(&views(bad), "cell.toml")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("views"), "{bad}: {e}");
+    }
     // `quantized` names PUN's int8 model: with a heuristic it is a mistake, said so.
     assert!(error_of("policy = \"pun\"", "policy = \"floor\"").contains("`planner.model`"));
 }

@@ -38,6 +38,8 @@ pub struct SearchSpec {
     pub waste: f32,
     /// Proactive swaps and their margin (`None`: off).
     pub swap_margin: Option<f32>,
+    /// What every unpack costs a plan ([`SearchAgent::with_unpack_cost`]; 0: nothing).
+    pub unpack_cost: f32,
     /// The chain planner's budget and search.
     pub chain: Chain,
     /// Heuristics whose placements the lookahead also tries (names of
@@ -61,7 +63,8 @@ impl SearchSpec {
         }
         let mut a = SearchAgent::new(pun, self.scoring, self.prior.clone(), self.k, helpers)
             .with_waste(self.waste)
-            .with_chain(self.chain);
+            .with_chain(self.chain)
+            .with_unpack_cost(self.unpack_cost);
         if let Some(m) = self.swap_margin {
             a = a.with_swaps(m);
         }
@@ -105,7 +108,12 @@ pub enum PolicySpec {
     /// A packing heuristic ([`heuristics::by_name`]) and its unpacking rule.
     Heuristic { name: String, unpack: UnpackRule },
     /// The PUN network alone, in one of its unpack modes.
-    Pun { model: ModelBytes, mode: UnpackMode },
+    Pun {
+        model: ModelBytes,
+        mode: UnpackMode,
+        /// Views of each state the network decides over ([`PunAgent::with_symmetries`]).
+        views: usize,
+    },
     /// The PUN network with the lookahead.
     Search {
         model: ModelBytes,
@@ -170,6 +178,7 @@ impl PolicySpec {
             PolicyKind::Pun(mode) => PolicySpec::Pun {
                 model: need_model()?,
                 mode,
+                views: 1,
             },
             PolicyKind::Search => PolicySpec::Search {
                 model: need_model()?,
@@ -180,6 +189,15 @@ impl PolicySpec {
                 rollout: rollout.ok_or_else(|| SpecError::NoRollout(name.into()))?,
             },
         })
+    }
+
+    /// The network alone over `views` views of each state (1, 2, 4 or 8; see
+    /// [`PunAgent::with_symmetries`]); other policies are unchanged.
+    pub fn with_views(mut self, n: usize) -> Self {
+        if let PolicySpec::Pun { views, .. } = &mut self {
+            *views = n;
+        }
+        self
     }
 
     /// The name users type for it.
@@ -208,14 +226,16 @@ impl PolicySpec {
 
     /// The network alone, as this spec runs it (the search's own network for `pun-search`).
     pub fn pun_agent(&self, env: &EnvConfig, seed: u64) -> Result<Option<PunAgent>, SpecError> {
-        let (model, mode) = match self {
+        let (model, mode, views) = match self {
             PolicySpec::Heuristic { .. } => return Ok(None),
-            PolicySpec::Pun { model, mode } => (model, *mode),
+            PolicySpec::Pun { model, mode, views } => (model, *mode, *views),
             PolicySpec::Search { model, .. } | PolicySpec::Rollout { model, .. } => {
-                (model, UnpackMode::Learned)
+                (model, UnpackMode::Learned, 1)
             }
         };
         let a = PunAgent::from_onnx(&model.0, env.dims, env.rotation)
+            .map_err(|e| SpecError::Model(e.to_string()))?
+            .with_symmetries(views)
             .map_err(|e| SpecError::Model(e.to_string()))?;
         Ok(Some(a.with_unpack_mode(mode, seed)))
     }

@@ -51,6 +51,12 @@ pub struct PunArgs {
     /// for the network alone (`pun`) the depth its model records (`pun.env`).
     #[arg(long)]
     pub unpack_depth: Option<u8>,
+    /// pun (the network alone): how many views of each state it decides over, their
+    /// log-probabilities and values averaged: 1, 2 (the half turn), 4 (the bin's mirrors) or 8
+    /// (and its transposes, square bins). Default: the dataset's
+    /// (`planner::pun::symmetry::default_views`: 4 on DATA-1, else 1).
+    #[arg(long)]
+    pub views: Option<usize>,
     /// pun-search: placements from PUN's actor tried per packing decision.
     #[arg(long, default_value_t = 32)]
     pub search_k: usize,
@@ -87,6 +93,11 @@ pub struct PunArgs {
     /// (`planner::pun::search::default_swap_margin`: 0.1 on DATA-1, 0.3 on DATA-2 and DATA-3).
     #[arg(long)]
     pub swap_margin: Option<f32>,
+    /// pun-search: what every unpack costs a plan, in the plans' score units (the room left
+    /// for the next item, about 1): the chain planner's plans and the proactive swaps lose this
+    /// much per unpack, trading utilization for fewer arm moves (models/pareto-unpacks.png).
+    #[arg(long, default_value_t = 0.0)]
+    pub unpack_cost: f32,
     /// pun-search: no proactive swaps (unpack only when the item is stuck).
     #[arg(long)]
     pub no_swaps: bool,
@@ -152,6 +163,7 @@ impl Default for PunArgs {
             unpack_when_stuck: false,
             max_unpacks_per_item: 2,
             unpack_depth: None,
+            views: None,
             search_k: 32,
             search_score: "room".into(),
             search_with: String::new(),
@@ -161,6 +173,7 @@ impl Default for PunArgs {
             prior_cond: 0,
             waste_weight: None,
             swap_margin: None,
+            unpack_cost: 0.0,
             no_swaps: false,
             swap_depth: planner::pun::search::SWAP_DEPTH,
             chain_nodes: None,
@@ -198,6 +211,7 @@ pub fn search_spec(
         waste: args.waste_weight.unwrap_or(default_waste(kind)),
         swap_margin: (!args.no_swaps)
             .then_some(args.swap_margin.unwrap_or(default_swap_margin(kind))),
+        unpack_cost: args.unpack_cost,
         chain: {
             let d = default_chain(kind);
             Chain {
@@ -330,6 +344,18 @@ pub fn load_agent(
     Ok(agent)
 }
 
+/// The views the network alone decides over: `--views` (checked against the bin) or the
+/// dataset's default.
+fn views_of(args: &PunArgs, kind: Option<DatasetKind>, dims: BinDims) -> anyhow::Result<usize> {
+    let n = args
+        .views
+        .unwrap_or(planner::pun::symmetry::default_views(kind));
+    if planner::pun::symmetry::Frame::ensemble(n, dims).is_none() {
+        bail!("--views {n}: 1, 2, 4 or (a square bin) 8");
+    }
+    Ok(n)
+}
+
 /// The bytes of the model `args` name (or the embedded default for `kind`).
 pub fn model_bytes(
     args: &PunArgs,
@@ -433,8 +459,9 @@ pub fn cell_planner(
         env
     };
     let rollout = (policy == ROLLOUT_POLICY).then(|| rollout_spec(args, kind, env.dims));
+    let views = views_of(args, kind, env.dims)?;
     Ok((
-        PolicySpec::parse_with(policy, unpack, Some(model), search, rollout)?,
+        PolicySpec::parse_with(policy, unpack, Some(model), search, rollout)?.with_views(views),
         env,
     ))
 }
@@ -454,13 +481,11 @@ fn eval_spec(
         .then(|| search_spec(args, kind, env.dims))
         .transpose()?;
     let rollout = (name == ROLLOUT_POLICY).then(|| rollout_spec(args, kind, env.dims));
-    Ok(PolicySpec::parse_with(
-        name,
-        UnpackRule::None,
-        Some(model),
-        search,
-        rollout,
-    )?)
+    let views = views_of(args, kind, env.dims)?;
+    Ok(
+        PolicySpec::parse_with(name, UnpackRule::None, Some(model), search, rollout)?
+            .with_views(views),
+    )
 }
 
 /// Runs PUN variant `name` over every sequence on all cores; results in sequence order. Each

@@ -65,6 +65,8 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         quantized: cfg.planner.quantized,
         no_swaps: !cfg.planner.swaps,
         swap_margin: cfg.planner.swap_margin,
+        unpack_cost: cfg.planner.unpack_cost.unwrap_or(0.0),
+        views: cfg.planner.views,
         ..Default::default()
     };
     let (policy, env) =

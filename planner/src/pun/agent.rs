@@ -15,13 +15,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::mdp::{pack_action_of_bit, unpack_action_of_bit, Action, Agent, PackUnpackEnv};
-use crate::world::geometry::BinDims;
+use crate::world::geometry::{BinDims, MAX_CELLS};
 use crate::world::heightmap::CellMask;
 
 use super::features::{DerivedSets, UnpackView};
 use super::infer::{ModelError, TractNet};
 use super::loss::{masked_argmax, masked_softmax, ActionSpace, Branch};
 use super::net::{Net, NetConfig, Workspace};
+use super::symmetry::Frame;
 
 /// What the unpack branch does.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -172,6 +173,8 @@ pub fn adapt_observation_with(
     out[start + 3 * model_b] = env_obs[base + 3 * env_b];
 }
 
+static IDENTITY_ONLY: [Frame; 1] = [Frame::IDENTITY];
+
 /// The PUN agent.
 pub struct PunAgent {
     backend: Backend,
@@ -189,6 +192,13 @@ pub struct PunAgent {
     name: String,
     /// The state's items for the unpack planes (`None`: the network has none).
     view: Option<Box<UnpackView>>,
+    /// The views of a state the network is played over (identity only: one forward pass).
+    frames: &'static [Frame],
+    /// Scratch of the views: the observation in a frame, and per valid action (in mask order)
+    /// its summed log-probability.
+    frame_obs: Vec<f32>,
+    acc: Vec<f32>,
+    mapped: Vec<f32>,
 }
 
 /// Errors of building an agent.
@@ -208,6 +218,8 @@ pub enum AgentError {
     },
     #[error("model observation length {0} does not match a {1}x{2} bin")]
     ObsLen(usize, u8, u8),
+    #[error("{n} views of a {l}x{w} bin: 1, 2, 4 (mirrors) or 8 (square bins) are possible")]
+    Symmetries { n: usize, l: u8, w: u8 },
     #[error(
         "model has {got} derived planes, not a count of placement (and unpack) planes for {orientations} orientation(s)"
     )]
@@ -260,7 +272,29 @@ impl PunAgent {
             rng: ChaCha8Rng::seed_from_u64(0),
             name,
             view: (sets.unpack > 0).then(Box::default),
+            frames: &IDENTITY_ONLY,
+            frame_obs: Vec::new(),
+            acc: Vec::new(),
+            mapped: Vec::new(),
         })
+    }
+
+    /// Plays the network over `n` views of each state (1, 2, 4, or 8 on a square bin; see
+    /// [`super::symmetry`]) when it takes the arg-max: the views' masked log-probabilities and
+    /// values are averaged. Sampling agents (training) and networks with unpack planes keep
+    /// one view.
+    pub fn with_symmetries(mut self, n: usize) -> Result<PunAgent, AgentError> {
+        self.frames = Frame::ensemble(n, self.dims).ok_or(AgentError::Symmetries {
+            n,
+            l: self.dims.l,
+            w: self.dims.w,
+        })?;
+        Ok(self)
+    }
+
+    /// How many views of a state a decision takes.
+    pub fn symmetries(&self) -> usize {
+        self.frames.len()
     }
 
     /// Loads an exported ONNX model into tract.
@@ -372,17 +406,8 @@ impl PunAgent {
             derived,
             &mut self.obs,
         );
-        Ok(match &mut self.backend {
-            Backend::Native { net, ws } => {
-                let head = net.cfg.head();
-                let out = net.forward(&self.obs, 1, ws);
-                (out[head.pack_value], out[head.unpack_value])
-            }
-            Backend::Tract(t) => {
-                let o = t.run(&self.obs)?;
-                (o.pack_value, o.unpack_value)
-            }
-        })
+        let h = forward(&mut self.backend, &self.obs)?;
+        Ok((h.pack_value, h.unpack_value))
     }
 
     /// Runs the network on `env`'s state and picks the action; `Ok(None)` when no action is valid.
@@ -407,6 +432,9 @@ impl PunAgent {
         }
         self.env_obs.resize(env.obs_len(), 0.0);
         env.observe(&mut self.env_obs);
+        if self.frames.len() > 1 && !self.sample && self.view.is_none() {
+            return self.decide_over_views(env, pack_valid, unpack_valid);
+        }
         let derived = self.backend.config().derived;
         if let Some(v) = self.view.as_mut() {
             v.fill(env.bin(), unpack_mask);
@@ -420,28 +448,8 @@ impl PunAgent {
             self.view.as_deref(),
             &mut self.obs,
         );
-        let (pack_logits, vp, unpack_logits, vu): (&[f32], f32, &[f32], f32) =
-            match &mut self.backend {
-                Backend::Native { net, ws } => {
-                    let head = net.cfg.head();
-                    let out = net.forward(&self.obs, 1, ws);
-                    (
-                        &out[head.pack.clone()],
-                        out[head.pack_value],
-                        &out[head.unpack.clone()],
-                        out[head.unpack_value],
-                    )
-                }
-                Backend::Tract(t) => {
-                    let o = t.run(&self.obs)?;
-                    (
-                        &o.pack_logits,
-                        o.pack_value,
-                        &o.unpack_logits,
-                        o.unpack_value,
-                    )
-                }
-            };
+        let h = forward(&mut self.backend, &self.obs)?;
+        let (pack_logits, vp, unpack_logits, vu) = (h.pack, h.pack_value, h.unpack, h.unpack_value);
         self.pack_logits.clear();
         self.pack_logits.extend_from_slice(pack_logits);
         let Some(branch) = choose_branch(pack_valid, unpack_valid, vp, vu) else {
@@ -475,6 +483,173 @@ impl PunAgent {
             unpack_value: vu,
         }))
     }
+}
+
+impl PunAgent {
+    /// One forward pass over the environment observation (already in `self.env_obs`) seen
+    /// in frame `f`.
+    fn run_frame(
+        &mut self,
+        cfg: &crate::mdp::EnvConfig,
+        f: Frame,
+    ) -> Result<Heads<'_>, ModelError> {
+        self.frame_obs.resize(self.env_obs.len(), 0.0);
+        f.observation(cfg, &self.env_obs, &mut self.frame_obs);
+        let derived = self.backend.config().derived;
+        adapt_observation_with(
+            &self.frame_obs,
+            f.dims(self.dims),
+            cfg.buffer,
+            self.model_b,
+            derived,
+            None,
+            &mut self.obs,
+        );
+        forward(&mut self.backend, &self.obs)
+    }
+
+    /// [`Self::decide_in`] over the agent's views: each view's log-probabilities over the
+    /// valid actions of each branch (softmax over the mask in that view) and its values are
+    /// summed, the branch is chosen on the mean values and the action is the arg-max of the
+    /// summed log-probabilities (the lowest bit among equals). The pack logits kept for
+    /// [`Self::last_pack_logits`] are the summed log-probabilities at the valid bits
+    /// (`f32::MIN` elsewhere).
+    fn decide_over_views(
+        &mut self,
+        env: &PackUnpackEnv,
+        pack_valid: bool,
+        unpack_valid: bool,
+    ) -> Result<Option<Decision>, ModelError> {
+        let cfg = *env.config();
+        let dims = self.dims;
+        let space = self.space;
+        let pack_mask = env.pack_mask();
+        let unpack_mask = env.unpack_mask();
+        let item = env.current().map(|c| c.item);
+        let n_pack = if item.is_some() { pack_mask.count() } else { 0 };
+        let n_all = n_pack + unpack_mask.count();
+        self.acc.clear();
+        self.acc.resize(n_all, 0.0);
+        let (mut vp, mut vu) = (0.0f32, 0.0f32);
+        for &f in self.frames {
+            let mut mapped = std::mem::take(&mut self.mapped);
+            mapped.clear();
+            let h = self.run_frame(&cfg, f)?;
+            let (pl, ul) = (h.pack, h.unpack);
+            vp += h.pack_value;
+            vu += h.unpack_value;
+            if let Some(it) = item {
+                for bit in pack_mask.iter() {
+                    let o = bit / MAX_CELLS;
+                    let c = bit % MAX_CELLS;
+                    let (x, y) = ((c / dims.w as usize) as u8, (c % dims.w as usize) as u8);
+                    let (fl, fw) = if o == 0 { (it.l, it.w) } else { (it.w, it.l) };
+                    let fb = f.pack_bit(dims, o, x, y, fl, fw);
+                    mapped.push(
+                        pl.get(space.logit(Branch::Pack, fb))
+                            .copied()
+                            .unwrap_or(0.0),
+                    );
+                }
+            }
+            for bit in unpack_mask.iter() {
+                let (x, y) = ((bit / dims.w as usize) as u8, (bit % dims.w as usize) as u8);
+                let (fl, fw) = env
+                    .bin()
+                    .item_at_corner(x, y)
+                    .map(|i| {
+                        let s = env.bin().items()[i].placement.size;
+                        (s.l, s.w)
+                    })
+                    .unwrap_or((1, 1));
+                let (fx, fy, _, _) = f.corner(dims, x, y, fl, fw);
+                let fb = f.dims(dims).index(fx as usize, fy as usize);
+                mapped.push(ul.get(fb).copied().unwrap_or(0.0));
+            }
+            for range in [0..n_pack, n_pack..n_all] {
+                let part = &mapped[range.clone()];
+                let max = part.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let lse = max + part.iter().map(|&v| (v - max).exp()).sum::<f32>().ln();
+                for (a, &v) in self.acc[range].iter_mut().zip(part) {
+                    *a += v - lse;
+                }
+            }
+            self.mapped = mapped;
+        }
+        let k = self.frames.len() as f32;
+        let (vp, vu) = (vp / k, vu / k);
+        self.pack_logits.clear();
+        self.pack_logits.resize(space.pack_actions(), f32::MIN);
+        for (bit, &a) in pack_mask.iter().zip(&self.acc[..n_pack]) {
+            if let Some(l) = self.pack_logits.get_mut(space.logit(Branch::Pack, bit)) {
+                *l = a;
+            }
+        }
+        let Some(branch) = choose_branch(pack_valid && n_pack > 0, unpack_valid, vp, vu) else {
+            return Ok(None);
+        };
+        let (mask, acc): (&CellMask, &[f32]) = match branch {
+            Branch::Pack => (pack_mask, &self.acc[..n_pack]),
+            Branch::Unpack => (unpack_mask, &self.acc[n_pack..]),
+        };
+        let bit = if branch == Branch::Unpack && self.unpack == UnpackMode::Random {
+            let k = self.rng.random_range(0..mask.count());
+            mask.iter().nth(k)
+        } else {
+            let mut best: Option<(usize, f32)> = None;
+            for (bit, &a) in mask.iter().zip(acc) {
+                if best.is_none_or(|(_, v)| a > v) {
+                    best = Some((bit, a));
+                }
+            }
+            best.map(|(b, _)| b)
+        };
+        let Some(bit) = bit else { return Ok(None) };
+        let action = match branch {
+            Branch::Pack => pack_action_of_bit(dims, bit),
+            Branch::Unpack => unpack_action_of_bit(dims, bit),
+        };
+        Ok(Some(Decision {
+            action,
+            branch,
+            logit: space.logit(branch, bit),
+            pack_value: vp,
+            unpack_value: vu,
+        }))
+    }
+}
+
+/// What one forward pass gives: the two branches' logits and values.
+struct Heads<'a> {
+    pack: &'a [f32],
+    pack_value: f32,
+    unpack: &'a [f32],
+    unpack_value: f32,
+}
+
+/// `backend` on `obs` (the model layout).
+fn forward<'a>(backend: &'a mut Backend, obs: &[f32]) -> Result<Heads<'a>, ModelError> {
+    Ok(match backend {
+        Backend::Native { net, ws } => {
+            let head = net.cfg.head();
+            let out = net.forward(obs, 1, ws);
+            Heads {
+                pack: &out[head.pack.clone()],
+                pack_value: out[head.pack_value],
+                unpack: &out[head.unpack.clone()],
+                unpack_value: out[head.unpack_value],
+            }
+        }
+        Backend::Tract(t) => {
+            let o = t.run(obs)?;
+            Heads {
+                pack: &o.pack_logits,
+                pack_value: o.pack_value,
+                unpack: &o.unpack_logits,
+                unpack_value: o.unpack_value,
+            }
+        }
+    })
 }
 
 /// Index drawn from a probability vector (sums to 1) with one uniform draw; the last positive

@@ -27,6 +27,7 @@ pub mod qops;
 pub mod rollout;
 pub mod rows;
 pub mod search;
+pub mod symmetry;
 pub mod train;
 pub mod value;
 

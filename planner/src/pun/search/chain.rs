@@ -89,6 +89,10 @@ impl SearchAgent {
             }
             self.chain_path.push(i as u8);
             let (v, _) = self.chain_from(&child, budget, depth - 1, d, limited);
+            let v = match a {
+                Action::Unpack { .. } => v - self.unpack_cost,
+                Action::Pack { .. } => v,
+            };
             self.chain_path.pop();
             if self.keep_alternatives && depth == self.chain_root {
                 // The root's children, each at the best of the passes that reached it.

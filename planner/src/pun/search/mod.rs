@@ -81,6 +81,8 @@ pub struct SearchAgent {
     /// Proactive swaps ([`EnvConfig::swap_unpacks`]): an unpack is taken when the best plan
     /// after it beats the best direct placement by this much (`None`: never).
     swap_margin: Option<f32>,
+    /// What one unpack costs a plan ([`SearchAgent::with_unpack_cost`]).
+    unpack_cost: f32,
     /// The further unpacks of a swap of two or three, still to take for the current item: (its
     /// sequence number, unpack-mask bits, the next one last).
     pending: Option<(u32, Swap)>,
@@ -137,6 +139,7 @@ impl SearchAgent {
             last_room: Vec::new(),
             waste: 0.0,
             swap_margin: None,
+            unpack_cost: 0.0,
             pending: None,
             keep_alternatives: false,
             alternatives: Vec::new(),
@@ -164,6 +167,16 @@ impl SearchAgent {
     /// than the best direct placement.
     pub fn with_swaps(mut self, margin: f32) -> Self {
         self.swap_margin = Some(margin);
+        self
+    }
+
+    /// Charges every unpack a plan takes `cost` (in the plans' score units: the room for the
+    /// next item is about 1): the chain planner's plans and the proactive swaps (on top of
+    /// the swap margin) lose `cost` per unpack, so of two plans that pack about as well the
+    /// one with fewer arm moves wins. 0 (the default) leaves the search as it
+    /// was; the knob moves the cell along utilization against robot time.
+    pub fn with_unpack_cost(mut self, cost: f32) -> Self {
+        self.unpack_cost = cost;
         self
     }
 

@@ -46,8 +46,9 @@ impl SearchAgent {
             }
             let mut path = Swap::new();
             let _ = path.push(u);
-            if v > bar && best.as_ref().is_none_or(|b| v > b.0) {
-                best = Some((v, path.clone()));
+            let net = v - self.unpacks_cost(1);
+            if net > bar && best.as_ref().is_none_or(|b| net > b.0) {
+                best = Some((net, path.clone()));
             }
             if let Some(c) = child.filter(|c| depth >= 2 && !c.unpack_mask().is_empty()) {
                 frontier.push((v, path, c));
@@ -78,8 +79,9 @@ impl SearchAgent {
                             f.0 = f.0.max(v);
                         }
                     }
-                    if v > bar && best.as_ref().is_none_or(|b| v > b.0) {
-                        best = Some((v, longer.clone()));
+                    let net = v - self.unpacks_cost(level);
+                    if net > bar && best.as_ref().is_none_or(|b| net > b.0) {
+                        best = Some((net, longer.clone()));
                     }
                     if level < depth && !g.unpack_mask().is_empty() {
                         next.push((v, longer, g));
@@ -89,6 +91,11 @@ impl SearchAgent {
             frontier = next;
         }
         best.map(|(_, path)| path)
+    }
+
+    /// The unpack cost of a swap of `n` unpacks (on top of the swap margin).
+    fn unpacks_cost(&self, n: usize) -> f32 {
+        self.unpack_cost * n as f32
     }
 
     /// The best plan that packs every known item of `env` (a [`PackUnpackEnv::fork_known`]

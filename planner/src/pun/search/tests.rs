@@ -463,3 +463,46 @@ fn a_constant_value_changes_nothing_and_recording_writes_the_chosen_states() {
     }
     assert!(rows > 10, "{rows} rows");
 }
+
+/// The unpack cost moves the search along utilization against arm moves: over the same bins a
+/// cost per unpack (swaps of two and the chain planner's plans) takes fewer unpacks than none,
+/// and a larger cost fewer still, every action within the masks.
+#[test]
+fn an_unpack_cost_takes_fewer_unpacks() {
+    let cfg = EnvConfig {
+        swap_unpacks: 2,
+        ..stuck_only(2)
+    };
+    let seqs = generate_many(DatasetKind::Data2, cfg.dims, 930, 12);
+    let prior = ItemPrior::generated(DatasetKind::Data2, cfg.dims, 100, 64);
+    let play = |cost: f32| {
+        let mut agent = room_search(&cfg, &prior)
+            .with_waste(WASTE_WEIGHT)
+            .with_swaps(SWAP_MARGIN)
+            .with_chain(Chain {
+                nodes: 200,
+                search: ChainSearch::Lds,
+            })
+            .with_unpack_cost(cost);
+        let mut env = PackUnpackEnv::new(cfg);
+        let (mut uti, mut unpacks) = (0.0, 0);
+        for s in &seqs {
+            env.reset(s.clone());
+            agent.reset(&env);
+            while !env.is_done() {
+                let Some(a) = agent.act(&env) else { break };
+                env.step(a).expect("the agent acts within the masks");
+            }
+            uti += env.result().uti;
+            unpacks += env.unpacks();
+        }
+        (uti / seqs.len() as f64, unpacks)
+    };
+    let (uti0, u0) = play(0.0);
+    let (uti1, u1) = play(0.05);
+    let (uti2, u2) = play(0.5);
+    println!("cost 0: Uti {uti0:.3}, {u0} unpacks; 0.05: {uti1:.3}, {u1}; 0.5: {uti2:.3}, {u2}");
+    assert!(u0 > 0, "the bins need unpacking");
+    assert!(u1 < u0, "{u1} vs {u0}");
+    assert!(u2 < u1, "{u2} vs {u1}");
+}
