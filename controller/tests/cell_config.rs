@@ -101,18 +101,25 @@ fn the_planner_policy_may_be_pun_with_a_model() {
         error_of("policy = \"pun\"", "policy = \"pun\"\nunpack_cost = 0.1")
             .contains("`planner.unpack_cost`")
     );
-    // Views of the network for a PUN policy, a count the bin has.
-    let views =
-        |v: &str| EXAMPLE.replacen("policy = \"pun\"", &format!("policy = \"pun\"\n{v}"), 1);
-    let c = CellConfig::from_toml_str(&views("views = 4"), "cell.toml").unwrap();
+    // Views of the network for a PUN policy (the example takes 4), a count the bin has.
+    let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
     assert_eq!(c.planner.views, Some(4));
     for bad in ["views = 3", "views = 0", "views = -1"] {
-        let e = CellConfig::from_toml_str(&views(bad), "cell.toml")
+        let s = EXAMPLE.replacen("views = 4", bad, 1);
+        let e = CellConfig::from_toml_str(&s, "cell.toml")
             .map(|_| ())
             .unwrap_err()
             .to_string();
         assert!(e.contains("views"), "{bad}: {e}");
     }
+    let heuristic = EXAMPLE
+        .replacen("policy = \"pun\"", "policy = \"floor\"", 1)
+        .replacen("\nquantized = true\n", "\n", 1);
+    let e = CellConfig::from_toml_str(&heuristic, "cell.toml")
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`planner.views`"), "{e}");
     // `quantized` names PUN's int8 model: with a heuristic it is a mistake, said so.
     assert!(error_of("policy = \"pun\"", "policy = \"floor\"").contains("`planner.model`"));
 }
