@@ -42,6 +42,9 @@ pub struct SearchSpec {
     pub unpack_cost: f32,
     /// The chain planner's budget and search.
     pub chain: Chain,
+    /// The most work the chain planner spends in one decision
+    /// ([`crate::pun::search::CHAIN_WORK`]'s units).
+    pub chain_work: usize,
     /// Heuristics whose placements the lookahead also tries (names of
     /// [`heuristics::by_name`]).
     pub helpers: Vec<String>,
@@ -64,7 +67,8 @@ impl SearchSpec {
         let mut a = SearchAgent::new(pun, self.scoring, self.prior.clone(), self.k, helpers)
             .with_waste(self.waste)
             .with_chain(self.chain)
-            .with_unpack_cost(self.unpack_cost);
+            .with_unpack_cost(self.unpack_cost)
+            .with_chain_work(self.chain_work);
         if let Some(m) = self.swap_margin {
             a = a.with_swaps(m);
         }

@@ -84,7 +84,7 @@ pub fn load_sequences(
                 s
             }
             None => {
-                if kind.released_file().is_some() {
+                if kind.released_file().is_some() && !force_generated {
                     log::info!(
                         "{}: released file not found, generating sequences",
                         kind.name()

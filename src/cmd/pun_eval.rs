@@ -110,6 +110,11 @@ pub struct PunArgs {
     /// DATA-2, DATA-3 and RS).
     #[arg(long)]
     pub chain_nodes: Option<usize>,
+    /// pun-search: the most work the chain planner spends in one decision, in placements
+    /// scored (2 units against the item prior, 1 against one known item); 0: no limit but
+    /// the node budget.
+    #[arg(long, default_value_t = planner::pun::search::CHAIN_WORK)]
+    pub chain_work: usize,
     /// pun-search: how the chain planner spends its budget: dfs (one depth-first pass) or lds
     /// (limited-discrepancy passes). Default: the dataset's (dfs on DATA-1, lds on DATA-2,
     /// DATA-3 and RS).
@@ -177,6 +182,7 @@ impl Default for PunArgs {
             no_swaps: false,
             swap_depth: planner::pun::search::SWAP_DEPTH,
             chain_nodes: None,
+            chain_work: planner::pun::search::CHAIN_WORK,
             chain_search: None,
             rollout_k: 4,
             rollout_futures: 2,
@@ -212,6 +218,10 @@ pub fn search_spec(
         swap_margin: (!args.no_swaps)
             .then_some(args.swap_margin.unwrap_or(default_swap_margin(kind))),
         unpack_cost: args.unpack_cost,
+        chain_work: match args.chain_work {
+            0 => usize::MAX,
+            n => n,
+        },
         chain: {
             let d = default_chain(kind);
             Chain {

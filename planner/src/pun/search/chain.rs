@@ -10,6 +10,18 @@ impl SearchAgent {
         self
     }
 
+    /// Sets how much work ([`CHAIN_WORK`]'s units) the chain planner may spend in one
+    /// decision; `usize::MAX`: no limit but the node budget.
+    pub fn with_chain_work(mut self, cap: usize) -> Self {
+        self.work_cap = cap;
+        self
+    }
+
+    /// The work ([`CHAIN_WORK`]'s units) the last decision spent scoring placements.
+    pub fn last_work(&self) -> usize {
+        self.work
+    }
+
     /// Sets the node budget of the chain planner (0: off, PUN decides chains).
     pub fn with_chain_nodes(mut self, nodes: usize) -> Self {
         self.chain.nodes = nodes;
@@ -63,7 +75,7 @@ impl SearchAgent {
             if env.is_done() {
                 return (uti, None);
             }
-            if *budget == 0 || depth == 0 {
+            if *budget == 0 || depth == 0 || self.work >= self.work_cap {
                 return (1.0 + uti, None);
             }
             *budget -= 1;
@@ -211,6 +223,15 @@ impl std::str::FromStr for ChainSearch {
         }
     }
 }
+
+/// How much work one decision's chain planner may spend, over its node budget: a placement
+/// scored against the item prior counts 2 units (its fit counts over every prior item), one
+/// scored against a single known item 1. Where a decision reaches it, the plans still open end
+/// as if their budget were spent. On 200 held-back DATA-3 sequences (the cut sets' budget of 400
+/// nodes) the slowest decisions were all the chain planner's, their time about 0.007-0.009 ms
+/// a unit on one AVX2 core; 12 000 units is about 0.1 s, and 0.14 % of the decisions spent more
+/// (models/MODEL_CARD.md).
+pub const CHAIN_WORK: usize = 12_000;
 
 /// Depth limit of the chain planner (actions).
 pub const CHAIN_DEPTH: usize = 24;

@@ -59,6 +59,10 @@ pub struct SearchAgent {
     chain_memo: HashMap<Vec<u8>, chain::Expansion>,
     /// The path of child indices from the root to the node being planned.
     chain_path: Vec<u8>,
+    /// Placements scored in the current decision, in work units ([`CHAIN_WORK`]).
+    work: usize,
+    /// The chain planner stops expanding once the decision has spent this much work.
+    work_cap: usize,
     /// A learned value of the state after a placement, and its weight next to the room score.
     value: Option<(ValueModel, f32)>,
     /// Features of the state after each placement the room lookahead chose (training data).
@@ -129,6 +133,8 @@ impl SearchAgent {
             },
             chain_memo: HashMap::new(),
             chain_path: Vec::new(),
+            work: 0,
+            work_cap: CHAIN_WORK,
             value: None,
             record: None,
             vx: Vec::new(),
@@ -209,6 +215,7 @@ impl Agent for SearchAgent {
     /// helpers' proposals, a swap already under way, the chain planner, then the lookahead over
     /// placements and the proactive swaps against its best (`decide.rs`).
     fn act(&mut self, env: &PackUnpackEnv) -> Option<Action> {
+        self.work = 0;
         self.last_room.clear();
         self.alternatives.clear();
         let d = self.network_decision(env)?;

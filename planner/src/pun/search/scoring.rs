@@ -147,6 +147,7 @@ impl SearchAgent {
         };
         let mut total = 0.0f32;
         let prior = matches!(next, Next::Prior);
+        self.work += if prior { 2 } else { 1 };
         let weights = self.prior.weights_for(env);
         if prior {
             self.fits.clear();

@@ -506,3 +506,42 @@ fn an_unpack_cost_takes_fewer_unpacks() {
     assert!(u1 < u0, "{u1} vs {u0}");
     assert!(u2 < u1, "{u2} vs {u1}");
 }
+
+/// The chain planner's work cap bounds a decision: with a small cap no decision spends more
+/// than the cap plus one node's expansion and the lookahead's candidates, while without it
+/// some do; every action stays within the masks.
+#[test]
+fn the_work_cap_bounds_a_decision() {
+    let cfg = stuck_only(2);
+    let seqs = generate_many(DatasetKind::Data3, cfg.dims, 950, 6);
+    let prior = ItemPrior::generated(DatasetKind::Data3, cfg.dims, 100, 64);
+    let most = |cap: usize| {
+        let mut agent = room_search(&cfg, &prior)
+            .with_waste(WASTE_WEIGHT)
+            .with_chain(Chain {
+                nodes: 400,
+                search: ChainSearch::Lds,
+            })
+            .with_chain_work(cap);
+        let mut env = PackUnpackEnv::new(cfg);
+        let mut most = 0;
+        for s in &seqs {
+            env.reset(s.clone());
+            agent.reset(&env);
+            while !env.is_done() {
+                let Some(a) = agent.act(&env) else { break };
+                most = most.max(agent.last_work());
+                env.step(a).expect("the agent acts within the masks");
+            }
+        }
+        most
+    };
+    let cap = 300;
+    // One expansion scores at most every placement of an item (2 units each against the
+    // prior), and the lookahead its 32 candidates.
+    let bound = cap + 2 * 2 * cfg.dims.cells() + 2 * 32;
+    let (capped, free) = (most(cap), most(usize::MAX));
+    println!("most work in a decision: {capped} with a cap of {cap}, {free} without");
+    assert!(capped <= bound, "{capped} > {bound}");
+    assert!(free > bound, "the bins need more than the cap ({free})");
+}
