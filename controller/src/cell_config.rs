@@ -348,8 +348,11 @@ impl CellConfig {
             if ![1, 2, 4, 8].contains(&v) {
                 return Err(field("planner.views", "1, 2, 4 or 8"));
             }
-            if !pun {
-                return Err(field("planner.views", "is for a PUN policy"));
+            if planner::pun::UnpackMode::of_policy(&cfg.planner.policy).is_none() {
+                return Err(field(
+                    "planner.views",
+                    "is for the network alone (pun, pun-random-unpack, pun-pack-only)",
+                ));
             }
         }
         if cfg.orders.bins == 0 {

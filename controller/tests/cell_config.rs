@@ -71,7 +71,8 @@ fn the_planner_policy_may_be_pun_with_a_model() {
             "policy = \"pun-search\"\nswap_margin = 0.8",
             1,
         )
-        .replacen("quantized = true", "", 1);
+        .replacen("quantized = true", "", 1)
+        .replacen("\nviews = 4\n", "\n", 1);
     let c = CellConfig::from_toml_str(&search, "cell.toml").unwrap();
     assert_eq!(c.planner.swap_margin, Some(0.8));
     for bad in ["-0.1", "nan", "inf"] {
@@ -104,14 +105,32 @@ fn the_planner_policy_may_be_pun_with_a_model() {
     // Views of the network for a PUN policy (the example takes 4), a count the bin has.
     let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
     assert_eq!(c.planner.views, Some(4));
-    for bad in ["views = 3", "views = 0", "views = -1"] {
+    for bad in ["views = 3", "views = 0"] {
         let s = EXAMPLE.replacen("views = 4", bad, 1);
         let e = CellConfig::from_toml_str(&s, "cell.toml")
             .map(|_| ())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("views"), "{bad}: {e}");
+        assert!(e.contains("`planner.views`"), "{bad}: {e}");
     }
+    let e = CellConfig::from_toml_str(&EXAMPLE.replacen("views = 4", "views = -1", 1), "cell.toml")
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("views"), "{e}");
+    // Views are the network alone's: pun-search refuses them.
+    let e = CellConfig::from_toml_str(&format!("{search}\n"), "cell.toml").map(|_| ());
+    assert!(e.is_ok());
+    let with_views = search.replacen(
+        "policy = \"pun-search\"",
+        "policy = \"pun-search\"\nviews = 2",
+        1,
+    );
+    let e = CellConfig::from_toml_str(&with_views, "cell.toml")
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`planner.views`"), "{e}");
     let heuristic = EXAMPLE
         .replacen("policy = \"pun\"", "policy = \"floor\"", 1)
         .replacen("\nquantized = true\n", "\n", 1);
@@ -144,11 +163,13 @@ fn a_missing_calibration_is_refused() {
 fn swaps_are_on_unless_the_config_says_no() {
     let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
     assert!(c.planner.swaps);
-    let off = EXAMPLE.replacen(
-        "policy = \"pun\"",
-        "policy = \"pun-search\"\nswaps = false",
-        1,
-    );
+    let off = EXAMPLE
+        .replacen(
+            "policy = \"pun\"",
+            "policy = \"pun-search\"\nswaps = false",
+            1,
+        )
+        .replacen("\nviews = 4\n", "\n", 1);
     let c = CellConfig::from_toml_str(&off, "cell.toml").unwrap();
     assert!(!c.planner.swaps);
     assert!(CellConfig::from_toml_str(

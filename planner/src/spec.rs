@@ -43,7 +43,8 @@ pub struct SearchSpec {
     /// The chain planner's budget and search.
     pub chain: Chain,
     /// The most work the chain planner spends in one decision
-    /// ([`crate::pun::search::CHAIN_WORK`]'s units).
+    /// ([`crate::pun::search::CHAIN_WORK`]'s units; `usize::MAX`: no cap; 0 stops it at
+    /// its root).
     pub chain_work: usize,
     /// Heuristics whose placements the lookahead also tries (names of
     /// [`heuristics::by_name`]).

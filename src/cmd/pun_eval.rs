@@ -52,7 +52,7 @@ pub struct PunArgs {
     #[arg(long)]
     pub unpack_depth: Option<u8>,
     /// pun (the network alone): how many views of each state it decides over, their
-    /// log-probabilities and values averaged: 1, 2 (the half turn), 4 (the bin's mirrors) or 8
+    /// log-probabilities summed and values averaged: 1, 2 (the half turn), 4 (the bin's mirrors) or 8
     /// (and its transposes, square bins). Default: the dataset's
     /// (`planner::pun::symmetry::default_views`: 4 on DATA-1, else 1).
     #[arg(long)]
@@ -96,6 +96,7 @@ pub struct PunArgs {
     /// pun-search: what every unpack costs a plan, in the plans' score units (the room left
     /// for the next item, about 1): the chain planner's plans and the proactive swaps lose this
     /// much per unpack, trading utilization for fewer arm moves (models/pareto-unpacks.png).
+    /// (Not `cell train --unpack-cost`, the training reward's.)
     #[arg(long, default_value_t = 0.0)]
     pub unpack_cost: f32,
     /// pun-search: no proactive swaps (unpack only when the item is stuck).
@@ -217,7 +218,11 @@ pub fn search_spec(
         waste: args.waste_weight.unwrap_or(default_waste(kind)),
         swap_margin: (!args.no_swaps)
             .then_some(args.swap_margin.unwrap_or(default_swap_margin(kind))),
-        unpack_cost: args.unpack_cost,
+        unpack_cost: if args.unpack_cost.is_finite() && args.unpack_cost >= 0.0 {
+            args.unpack_cost
+        } else {
+            bail!("--unpack-cost {}: a finite number ≥ 0", args.unpack_cost)
+        },
         chain_work: match args.chain_work {
             0 => usize::MAX,
             n => n,

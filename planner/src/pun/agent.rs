@@ -280,9 +280,9 @@ impl PunAgent {
     }
 
     /// Plays the network over `n` views of each state (1, 2, 4, or 8 on a square bin; see
-    /// [`super::symmetry`]) when it takes the arg-max: the views' masked log-probabilities and
-    /// values are averaged. Sampling agents (training) and networks with unpack planes keep
-    /// one view.
+    /// [`super::symmetry`]) when it takes the arg-max: the views' masked log-probabilities are
+    /// summed and their values averaged. Sampling agents (training) and networks with unpack
+    /// planes play one view whatever `n` is.
     pub fn with_symmetries(mut self, n: usize) -> Result<PunAgent, AgentError> {
         self.frames = Frame::ensemble(n, self.dims).ok_or(AgentError::Symmetries {
             n,
@@ -290,11 +290,6 @@ impl PunAgent {
             w: self.dims.w,
         })?;
         Ok(self)
-    }
-
-    /// How many views of a state a decision takes.
-    pub fn symmetries(&self) -> usize {
-        self.frames.len()
     }
 
     /// Loads an exported ONNX model into tract.
@@ -548,7 +543,7 @@ impl PunAgent {
                     mapped.push(
                         pl.get(space.logit(Branch::Pack, fb))
                             .copied()
-                            .unwrap_or(0.0),
+                            .unwrap_or(f32::MIN),
                     );
                 }
             }
@@ -564,7 +559,7 @@ impl PunAgent {
                     .unwrap_or((1, 1));
                 let (fx, fy, _, _) = f.corner(dims, x, y, fl, fw);
                 let fb = f.dims(dims).index(fx as usize, fy as usize);
-                mapped.push(ul.get(fb).copied().unwrap_or(0.0));
+                mapped.push(ul.get(fb).copied().unwrap_or(f32::MIN));
             }
             for range in [0..n_pack, n_pack..n_all] {
                 let part = &mapped[range.clone()];

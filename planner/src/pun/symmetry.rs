@@ -8,8 +8,9 @@
 //! an ensemble of policies at the price of one forward pass each, and still the network alone:
 //! no state is simulated ahead. (The feasibility masks are the same in every frame; the
 //! paper's heuristic masks are not, as first fit and the others favour one corner, so under
-//! them each view is scored over the original state's valid actions.) The agent averages the views' masked log-probabilities and
-//! values (a product of experts) and maps the chosen action back.
+//! them each view is scored over the original state's valid actions.) The agent sums the views'
+//! masked log-probabilities (a product of experts), averages their values and maps the chosen
+//! action back.
 
 use crate::mdp::{obs_len, EnvConfig};
 use crate::world::dataset::DatasetKind;
@@ -76,8 +77,18 @@ impl Frame {
     /// The corner of a footprint of `fl × fw` at `(x, y)` seen in this frame, with the
     /// footprint's sides in the frame.
     pub fn corner(self, dims: BinDims, x: u8, y: u8, fl: u8, fw: u8) -> (u8, u8, u8, u8) {
-        let x1 = if self.flip_x { dims.l - fl - x } else { x };
-        let y1 = if self.flip_y { dims.w - fw - y } else { y };
+        // A footprint that sticks out of the bin (never a mask's) is mirrored as if it ended
+        // at the wall.
+        let x1 = if self.flip_x {
+            dims.l.saturating_sub(fl).saturating_sub(x)
+        } else {
+            x
+        };
+        let y1 = if self.flip_y {
+            dims.w.saturating_sub(fw).saturating_sub(y)
+        } else {
+            y
+        };
         if self.transpose {
             (y1, x1, fw, fl)
         } else {
@@ -191,7 +202,7 @@ mod tests {
     /// state always following the original's action. Returns the largest difference between
     /// corresponding actions' summed log-probabilities (the pack scores the agents keep, and
     /// the values), and the steps played.
-    fn largest_gap(views: usize, g: Frame, kind: DatasetKind, seed: u64) -> (f32, usize) {
+    fn largest_gap(views: usize, g: Frame, kind: DatasetKind, seed: u64) -> (f32, usize, usize) {
         // The heuristic masks (first fit and the others) prefer one corner of the bin: only
         // the feasibility masks are the same in every frame.
         let cfg = EnvConfig {
@@ -211,7 +222,7 @@ mod tests {
         // In a transposed frame the items turn with the bin.
         m.reset(seq.iter().map(|&it| g.item(it)).collect());
         e.reset(seq);
-        let (mut gap, mut steps) = (0.0f32, 0);
+        let (mut gap, mut steps, mut unpacks) = (0.0f32, 0, 0);
         while !e.is_done() && steps < 60 {
             assert_eq!(e.pack_mask().count(), m.pack_mask().count(), "masks mirror");
             assert_eq!(e.unpack_mask().count(), m.unpack_mask().count());
@@ -241,11 +252,19 @@ mod tests {
                 gap = gap.max((pa - pb).abs());
             }
             let want = action_in(g, &e, da.action);
+            if views > 1 && matches!(da.action, Action::Unpack { .. }) {
+                // The unpack branch's mapping: the same item in the frame.
+                assert_eq!(
+                    db.action, want,
+                    "{g:?}: the frame's agent unpacks the same item"
+                );
+                unpacks += 1;
+            }
             m.step(want).expect("the mirrored action is valid");
             e.step(da.action).expect("valid");
             steps += 1;
         }
-        (gap, steps)
+        (gap, steps, unpacks)
     }
 
     #[test]
@@ -282,15 +301,17 @@ mod tests {
     fn the_eight_view_ensemble_scores_alike_in_every_frame() {
         let d = BinDims::STANDARD;
         let frames = Frame::ensemble(8, d).expect("square");
-        let mut one_view = 0.0f32;
+        let (mut one_view, mut unpacks) = (0.0f32, 0);
         for (k, &g) in frames.iter().enumerate().skip(1) {
             let kind = [DatasetKind::Data1, DatasetKind::Data2, DatasetKind::Data3][k % 3];
-            let (gap, steps) = largest_gap(8, g, kind, 40 + k as u64);
+            let (gap, steps, u) = largest_gap(8, g, kind, 40 + k as u64);
+            unpacks += u;
             assert!(steps >= 10, "{g:?}: the episode plays ({steps} steps)");
             // The same terms summed in another order.
             assert!(gap < 1e-4, "{g:?}: 8 views differ by {gap} between frames");
             one_view = one_view.max(largest_gap(1, g, kind, 40 + k as u64).0);
         }
+        assert!(unpacks > 0, "the episodes unpack");
         // A single view is not equivariant: the test can tell.
         assert!(one_view > 1e-2, "one view differs by only {one_view}");
     }

@@ -40,6 +40,7 @@ impl SearchAgent {
         depth: usize,
     ) -> (f32, Option<Action>) {
         self.chain_root = depth;
+        self.work = 0;
         self.chain_memo.clear();
         self.chain_path.clear();
         if self.chain.search == ChainSearch::Dfs {
@@ -52,7 +53,7 @@ impl SearchAgent {
             if r.0 > best.0 {
                 best = r;
             }
-            if !limited || *budget == 0 {
+            if !limited || *budget == 0 || self.work >= self.work_cap {
                 break;
             }
         }
@@ -102,7 +103,7 @@ impl SearchAgent {
             self.chain_path.push(i as u8);
             let (v, _) = self.chain_from(&child, budget, depth - 1, d, limited);
             let v = match a {
-                Action::Unpack { .. } => v - self.unpack_cost,
+                Action::Unpack { .. } => charged(v, self.unpack_cost),
                 Action::Pack { .. } => v,
             };
             self.chain_path.pop();
@@ -180,6 +181,18 @@ impl SearchAgent {
             }
         }
         Expansion::Children(children)
+    }
+}
+
+/// A plan's score `v` after one more unpack at `cost`: a plan that packs every known item or
+/// was cut by the budget (scores ≥ 1) loses `cost` but stays ≥ 1, so the cost never makes it
+/// read as a dead end (below 1, where [`SearchAgent::chain_step`] may close the bin); a dead
+/// end's score is its utilization and is not charged.
+fn charged(v: f32, cost: f32) -> f32 {
+    if v >= 1.0 {
+        (v - cost).max(1.0)
+    } else {
+        v
     }
 }
 

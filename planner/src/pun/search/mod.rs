@@ -177,9 +177,11 @@ impl SearchAgent {
     }
 
     /// Charges every unpack a plan takes `cost` (in the plans' score units: the room for the
-    /// next item is about 1): the chain planner's plans and the proactive swaps (on top of
+    /// next item is about 1): the chain planner's plans (never below 1, so a plan is not made
+    /// a dead end by its cost; dead ends are not charged) and the proactive swaps (on top of
     /// the swap margin) lose `cost` per unpack, so of two plans that pack about as well the
-    /// one with fewer arm moves wins. 0 (the default) leaves the search as it
+    /// one with fewer arm moves wins. (Not the training reward's unpack cost of
+    /// `EnvConfig::unpack_cost`.) 0 (the default) leaves the search as it
     /// was; the knob moves the cell along utilization against robot time.
     pub fn with_unpack_cost(mut self, cost: f32) -> Self {
         self.unpack_cost = cost;

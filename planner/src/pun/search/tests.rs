@@ -504,6 +504,8 @@ fn an_unpack_cost_takes_fewer_unpacks() {
     println!("cost 0: Uti {uti0:.3}, {u0} unpacks; 0.05: {uti1:.3}, {u1}; 0.5: {uti2:.3}, {u2}");
     assert!(u0 > 0, "the bins need unpacking");
     assert!(u1 < u0, "{u1} vs {u0}");
+    // A small cost packs about as well (it never turns a plan into a dead end).
+    assert!(uti1 > uti0 - 0.02, "{uti1} vs {uti0}");
     assert!(u2 < u1, "{u2} vs {u1}");
 }
 
