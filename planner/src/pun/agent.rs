@@ -199,6 +199,8 @@ pub struct PunAgent {
     frame_obs: Vec<f32>,
     acc: Vec<f32>,
     mapped: Vec<f32>,
+    /// Scratch of the views: each unpackable item's corner and footprint.
+    footprints: Vec<(u8, u8, u8, u8)>,
 }
 
 /// Errors of building an agent.
@@ -276,6 +278,7 @@ impl PunAgent {
             frame_obs: Vec::new(),
             acc: Vec::new(),
             mapped: Vec::new(),
+            footprints: Vec::new(),
         })
     }
 
@@ -526,6 +529,15 @@ impl PunAgent {
         self.acc.clear();
         self.acc.resize(n_all, 0.0);
         let (mut vp, mut vu) = (0.0f32, 0.0f32);
+        // Each unpackable item's corner and footprint, the same in every view.
+        let mut footprints = std::mem::take(&mut self.footprints);
+        footprints.clear();
+        for bit in unpack_mask.iter() {
+            let (x, y) = ((bit / dims.w as usize) as u8, (bit % dims.w as usize) as u8);
+            let b = env.bin();
+            let s = b.item_at_corner(x, y).map(|i| b.items()[i].placement.size);
+            footprints.push((x, y, s.map_or(1, |s| s.l), s.map_or(1, |s| s.w)));
+        }
         for &f in self.frames {
             let mut mapped = std::mem::take(&mut self.mapped);
             mapped.clear();
@@ -547,16 +559,7 @@ impl PunAgent {
                     );
                 }
             }
-            for bit in unpack_mask.iter() {
-                let (x, y) = ((bit / dims.w as usize) as u8, (bit % dims.w as usize) as u8);
-                let (fl, fw) = env
-                    .bin()
-                    .item_at_corner(x, y)
-                    .map(|i| {
-                        let s = env.bin().items()[i].placement.size;
-                        (s.l, s.w)
-                    })
-                    .unwrap_or((1, 1));
+            for &(x, y, fl, fw) in &footprints {
                 let (fx, fy, _, _) = f.corner(dims, x, y, fl, fw);
                 let fb = f.dims(dims).index(fx as usize, fy as usize);
                 mapped.push(ul.get(fb).copied().unwrap_or(f32::MIN));
@@ -571,6 +574,7 @@ impl PunAgent {
             }
             self.mapped = mapped;
         }
+        self.footprints = footprints;
         let k = self.frames.len() as f32;
         let (vp, vu) = (vp / k, vu / k);
         self.pack_logits.clear();

@@ -114,15 +114,20 @@ pub fn mirrored(l: &Label, layout: &LabelLayout, fx: bool, fy: bool) -> Option<L
         return None;
     }
     let cell = |x: usize, y: usize| x * bw + y;
+    let frame = super::symmetry::Frame {
+        flip_x: fx,
+        flip_y: fy,
+        transpose: false,
+    };
     // The mirrored cell of a footprint's corner, given the footprint.
     let corner = |bit: usize, fl: usize, fw: usize| -> Option<usize> {
         if bit >= cells || fl == 0 || fw == 0 {
             return None;
         }
-        let (x, y) = (bit / bw, bit % bw);
-        let x2 = if fx { bl.checked_sub(x + fl)? } else { x };
-        let y2 = if fy { bw.checked_sub(y + fw)? } else { y };
-        Some(cell(x2, y2))
+        let small = |v: usize| u8::try_from(v).ok();
+        let (x, y) = (small(bit / bw)?, small(bit % bw)?);
+        let (x2, y2, _, _) = frame.checked_corner(d, x, y, small(fl)?, small(fw)?)?;
+        Some(cell(x2 as usize, y2 as usize))
     };
     let item = (l.item[0] as usize, l.item[1] as usize);
     let pack = |bit: usize| corner(bit, item.0, item.1);

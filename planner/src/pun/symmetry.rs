@@ -77,23 +77,38 @@ impl Frame {
     /// The corner of a footprint of `fl × fw` at `(x, y)` seen in this frame, with the
     /// footprint's sides in the frame.
     pub fn corner(self, dims: BinDims, x: u8, y: u8, fl: u8, fw: u8) -> (u8, u8, u8, u8) {
-        // A footprint that sticks out of the bin (never a mask's) is mirrored as if it ended
+        // A footprint that sticks out of the bin (never a mask's) is first moved back to end
         // at the wall.
+        let (fl, fw) = (fl.min(dims.l), fw.min(dims.w));
+        let (x, y) = (x.min(dims.l - fl), y.min(dims.w - fw));
+        self.checked_corner(dims, x, y, fl, fw)
+            .unwrap_or((x, y, fl, fw))
+    }
+
+    /// [`Self::corner`], `None` where a mirrored side of the footprint would leave the bin.
+    pub fn checked_corner(
+        self,
+        dims: BinDims,
+        x: u8,
+        y: u8,
+        fl: u8,
+        fw: u8,
+    ) -> Option<(u8, u8, u8, u8)> {
         let x1 = if self.flip_x {
-            dims.l.saturating_sub(fl).saturating_sub(x)
+            dims.l.checked_sub(fl)?.checked_sub(x)?
         } else {
             x
         };
         let y1 = if self.flip_y {
-            dims.w.saturating_sub(fw).saturating_sub(y)
+            dims.w.checked_sub(fw)?.checked_sub(y)?
         } else {
             y
         };
-        if self.transpose {
+        Some(if self.transpose {
             (y1, x1, fw, fl)
         } else {
             (x1, y1, fl, fw)
-        }
+        })
     }
 
     /// The bin's dims in this frame.

@@ -484,19 +484,7 @@ fn an_unpack_cost_takes_fewer_unpacks() {
                 search: ChainSearch::Lds,
             })
             .with_unpack_cost(cost);
-        let mut env = PackUnpackEnv::new(cfg);
-        let (mut uti, mut unpacks) = (0.0, 0);
-        for s in &seqs {
-            env.reset(s.clone());
-            agent.reset(&env);
-            while !env.is_done() {
-                let Some(a) = agent.act(&env) else { break };
-                env.step(a).expect("the agent acts within the masks");
-            }
-            uti += env.result().uti;
-            unpacks += env.unpacks();
-        }
-        (uti / seqs.len() as f64, unpacks)
+        play_all(cfg, &mut agent, &seqs, |_| {})
     };
     let (uti0, u0) = play(0.0);
     let (uti1, u1) = play(0.05);
@@ -525,17 +513,8 @@ fn the_work_cap_bounds_a_decision() {
                 search: ChainSearch::Lds,
             })
             .with_chain_work(cap);
-        let mut env = PackUnpackEnv::new(cfg);
         let mut most = 0;
-        for s in &seqs {
-            env.reset(s.clone());
-            agent.reset(&env);
-            while !env.is_done() {
-                let Some(a) = agent.act(&env) else { break };
-                most = most.max(agent.last_work());
-                env.step(a).expect("the agent acts within the masks");
-            }
-        }
+        play_all(cfg, &mut agent, &seqs, |a| most = most.max(a.last_work()));
         most
     };
     let cap = 300;
@@ -546,4 +525,28 @@ fn the_work_cap_bounds_a_decision() {
     println!("most work in a decision: {capped} with a cap of {cap}, {free} without");
     assert!(capped <= bound, "{capped} > {bound}");
     assert!(free > bound, "the bins need more than the cap ({free})");
+}
+
+/// Plays `agent` on `seqs`, every action checked by the env, `each` shown the agent after
+/// every decision; the mean utilization and the unpacks in all.
+fn play_all(
+    cfg: EnvConfig,
+    agent: &mut SearchAgent,
+    seqs: &[Sequence],
+    mut each: impl FnMut(&SearchAgent),
+) -> (f64, u32) {
+    let mut env = PackUnpackEnv::new(cfg);
+    let (mut uti, mut unpacks) = (0.0, 0);
+    for s in seqs {
+        env.reset(s.clone());
+        agent.reset(&env);
+        while !env.is_done() {
+            let Some(a) = agent.act(&env) else { break };
+            each(agent);
+            env.step(a).expect("the agent acts within the masks");
+        }
+        uti += env.result().uti;
+        unpacks += env.unpacks();
+    }
+    (uti / seqs.len() as f64, unpacks)
 }
