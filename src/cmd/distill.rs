@@ -194,7 +194,7 @@ fn shares(s: &str) -> anyhow::Result<Vec<f32>> {
 /// pun-search's swaps.
 pub fn distill_env(kind: DatasetKind, buffer: usize, args: &PunArgs) -> anyhow::Result<EnvConfig> {
     let base = EnvConfig::dataset(kind, buffer);
-    let bytes = pun_eval::model_bytes(args, Some(kind))?;
+    let bytes = pun_eval::model_bytes(args, Some(kind), base.rule)?;
     let env = pun_eval::env_for_model(&bytes, args, planner::pun::SEARCH_POLICY, base);
     Ok(pun_eval::search_env(args, env))
 }
@@ -234,6 +234,7 @@ fn export(net: &Net, env: &EnvConfig) -> anyhow::Result<Vec<u8>> {
         unpack_when_stuck: env.unpack_when_stuck,
         swap_unpacks: env.swap_unpacks,
         unpack_depth: 0,
+        rule: onnx::ModelEnv::rule_field(env.rule),
     };
     onnx::with_env(&onnx::export_f32(net), menv).ok_or_else(|| anyhow!("export does not decode"))
 }
@@ -330,7 +331,7 @@ fn initial_net(
     };
     let net = match args.init.as_str() {
         "shipped" if args.hidden.is_none() => {
-            let bytes = pun_eval::model_bytes(&args.pun, Some(kind))?;
+            let bytes = pun_eval::model_bytes(&args.pun, Some(kind), planner::Rule::Code)?;
             let mlp = onnx::import_f32(&bytes).map_err(|e| anyhow!("the shipped model: {e}"))?;
             let net = if conv.is_some() && mlp.cfg.conv.is_none() {
                 let mut cfg = mlp.cfg.clone();

@@ -24,6 +24,7 @@ use planner::pun::value::{ValueFile, ValueModel};
 use planner::pun::{ItemPrior, PunAgent, SearchAgent, UnpackMode};
 use planner::pun::{RolloutSpec, ROLLOUT_POLICY};
 use planner::spec::{ModelBytes, PolicySpec, SearchSpec};
+use planner::world::feasibility::Rule;
 use rayon::prelude::*;
 use std::path::PathBuf;
 
@@ -327,10 +328,19 @@ pub fn embedded_models() -> &'static [(&'static str, &'static [u8])] {
 }
 
 /// Bytes of the default model for a dataset.
-pub fn default_model(kind: Option<DatasetKind>, quantized: bool) -> Option<&'static [u8]> {
+pub fn default_model(
+    kind: Option<DatasetKind>,
+    quantized: bool,
+    rule: Rule,
+) -> Option<&'static [u8]> {
     let suffix = if quantized { "-int8" } else { "" };
     let mut names = Vec::new();
     if let Some(k) = kind {
+        // Under another rule than `code`, the network trained under that rule first
+        // (`pun-data2-support-0.3.onnx` for `--rule support:0.3`), if one is embedded.
+        if rule != Rule::Code {
+            names.push(format!("pun-{}-{}{suffix}", k.name(), rule_tag(rule)));
+        }
         names.push(format!("pun-{}{suffix}", k.name()));
     }
     // Without a dataset (a file of sequences, the real cell): the DATA-1 model, which records
@@ -345,13 +355,18 @@ pub fn default_model(kind: Option<DatasetKind>, quantized: bool) -> Option<&'sta
     })
 }
 
+/// `rule` as it appears in a model file's name: `support:0.3` is `support-0.3`.
+pub fn rule_tag(rule: Rule) -> String {
+    rule.to_string().replace(':', "-")
+}
+
 /// Loads the model `args` name as an agent.
 pub fn load_agent(
     args: &PunArgs,
     kind: Option<DatasetKind>,
     env: &EnvConfig,
 ) -> anyhow::Result<PunAgent> {
-    let bytes = model_bytes(args, kind)?;
+    let bytes = model_bytes(args, kind, env.rule)?;
     let agent = PunAgent::from_onnx(&bytes, env.dims, env.rotation)?;
     if args.quantized && agent.name() != "pun-int8" {
         bail!("--quantized: the model is not an int8 export");
@@ -371,16 +386,17 @@ fn views_of(args: &PunArgs, kind: Option<DatasetKind>, dims: BinDims) -> anyhow:
     Ok(n)
 }
 
-/// The bytes of the model `args` name (or the embedded default for `kind`).
+/// The bytes of the model `args` name (or the embedded default for `kind` under `rule`).
 pub fn model_bytes(
     args: &PunArgs,
     kind: Option<DatasetKind>,
+    rule: Rule,
 ) -> anyhow::Result<std::borrow::Cow<'static, [u8]>> {
     Ok(match &args.model {
         Some(p) => std::fs::read(p)
             .map_err(|e| anyhow!("cannot read --model {}: {e}", p.display()))?
             .into(),
-        None => default_model(kind, args.quantized)
+        None => default_model(kind, args.quantized, rule)
             .ok_or_else(|| {
                 anyhow!("no PUN model was embedded in this build (models/ is empty); pass --model")
             })?
@@ -414,6 +430,14 @@ pub fn env_for_model(bytes: &[u8], args: &PunArgs, policy: &str, base: EnvConfig
             env.unpack_when_stuck
         );
     }
+    let trained_rule = trained.map_or(Rule::Code, |t| t.trained_rule());
+    if trained_rule != env.rule {
+        log::warn!(
+            "the model was trained under rule {trained_rule} and plays under rule {}: its masks \
+             and placements were learned for the other rule",
+            env.rule
+        );
+    }
     env
 }
 
@@ -440,7 +464,7 @@ pub fn cell_model(
     kind: Option<DatasetKind>,
     base: EnvConfig,
 ) -> anyhow::Result<(ModelBytes, EnvConfig)> {
-    let bytes = model_bytes(args, kind)?;
+    let bytes = model_bytes(args, kind, base.rule)?;
     let env = env_for_model(&bytes, args, policy, base);
     let agent = PunAgent::from_onnx(&bytes, env.dims, env.rotation)?;
     if args.quantized && agent.name() != "pun-int8" {
@@ -491,7 +515,7 @@ fn eval_spec(
 ) -> anyhow::Result<PolicySpec> {
     // Fail early on a bad model (or a --quantized one that is not int8), before any worker.
     load_agent(args, kind, env)?;
-    let model = ModelBytes::from(model_bytes(args, kind)?.as_ref());
+    let model = ModelBytes::from(model_bytes(args, kind, env.rule)?.as_ref());
     let search = (name == planner::pun::SEARCH_POLICY)
         .then(|| search_spec(args, kind, env.dims))
         .transpose()?;
@@ -680,7 +704,7 @@ fn variant_env(
         rotation: s.pack.rotation,
         ..EnvConfig::bins(s.pack.dims, s.buffer, s.min_side)
     };
-    let env = match model_bytes(args, kind) {
+    let env = match model_bytes(args, kind, base.rule) {
         Ok(b) => env_for_model(&b, args, name, base),
         Err(_) => base,
     };
@@ -746,13 +770,14 @@ mod tests {
             for q in [false, true] {
                 // The models are committed: a build that embeds none is broken (a stale or
                 // foreign build-script output), not a checkout without models.
-                let bytes = default_model(Some(k), q).expect("the default model is embedded");
+                let bytes =
+                    default_model(Some(k), q, Rule::Code).expect("the default model is embedded");
                 let agent = PunAgent::from_onnx(bytes, planner::geometry::BinDims::STANDARD, false)
                     .expect("the default model loads");
                 assert_eq!(agent.name() == "pun-int8", q, "{k:?} quantized={q}");
             }
         }
-        let real = default_model(None, false).expect("a default without a dataset");
+        let real = default_model(None, false, Rule::Code).expect("a default without a dataset");
         assert!(planner::pun::onnx::env_of(real).is_some());
     }
 
@@ -766,6 +791,7 @@ mod tests {
             unpack_when_stuck: true,
             swap_unpacks: 2,
             unpack_depth: 1,
+            rule: None,
         };
         let none = ModelEnv {
             unpack_depth: 0,
@@ -788,7 +814,7 @@ mod tests {
         assert_eq!(given.depth_of_model(search, None), 3);
         let base = EnvConfig::dataset(DatasetKind::Data2, 12);
         for q in [false, true] {
-            let bytes = default_model(Some(DatasetKind::Data2), q).expect("embedded");
+            let bytes = default_model(Some(DatasetKind::Data2), q, Rule::Code).expect("embedded");
             assert_eq!(
                 env_for_model(bytes, &d, NETWORK_POLICY, base).unpack_depth,
                 1

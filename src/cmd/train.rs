@@ -208,7 +208,7 @@ fn init_net(
     depth: Option<u8>,
 ) -> anyhow::Result<(planner::pun::Net, EnvConfig)> {
     let bytes: std::borrow::Cow<'static, [u8]> = if init == "shipped" {
-        super::pun_eval::default_model(Some(kind), false)
+        super::pun_eval::default_model(Some(kind), false, base.rule)
             .ok_or_else(|| {
                 anyhow::anyhow!("--init shipped: no model embedded for {}", kind.name())
             })?
@@ -365,6 +365,7 @@ fn export(t: &Trainer, kind: DatasetKind, out: &Path) -> anyhow::Result<()> {
         unpack_when_stuck: t.cfg.env.unpack_when_stuck,
         swap_unpacks: t.cfg.env.swap_unpacks,
         unpack_depth: t.cfg.env.unpack_depth,
+        rule: onnx::ModelEnv::rule_field(t.cfg.env.rule),
     };
     let tag = |bytes: Vec<u8>| {
         onnx::with_env(&bytes, env).ok_or_else(|| anyhow::anyhow!("exported model does not decode"))

@@ -71,7 +71,7 @@ pub fn run(args: ValueArgs) -> anyhow::Result<()> {
     let dims = BinDims::STANDARD;
     let seqs = dataset::generate_many(kind, dims, args.seed, args.episodes);
     let base = EnvConfig::dataset(kind, args.buffer);
-    let bytes = super::pun_eval::model_bytes(&args.pun, Some(kind))?;
+    let bytes = super::pun_eval::model_bytes(&args.pun, Some(kind), base.rule)?;
     let env = super::pun_eval::env_for_model(&bytes, &args.pun, planner::pun::SEARCH_POLICY, base);
     super::pun_eval::search_agent(&args.pun, Some(kind), &env, 0)?;
     let cells = dims.cells();

@@ -43,6 +43,7 @@ use tract_onnx::pb::{
 };
 
 use super::net::{Dense, Net, NetConfig, Workspace, CONV_LAYERS, N_TRUNK};
+use crate::world::feasibility::Rule;
 
 /// Names of the graph's tensors (see the module documentation).
 pub const INPUT: &str = "obs";
@@ -713,7 +714,7 @@ pub fn import_f32(bytes: &[u8]) -> Result<Net, ImportError> {
 
 /// The MDP settings a model was trained under, recorded in its metadata as `pun.env`, so that
 /// evaluation and the cell act under the same masks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ModelEnv {
     pub heuristic_masks: bool,
     pub unpack_when_stuck: bool,
@@ -726,10 +727,48 @@ pub struct ModelEnv {
     /// and selected at; 0 (not written): none recorded, the player's default.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub unpack_depth: u8,
+    /// The feasibility rule the network was trained under, when it is not the headline `code`
+    /// rule (`None`, not written: so the files made before it existed are made again byte for
+    /// byte). Written as `cell eval --rule` reads it, e.g. `"support:0.3"`.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "rule_text")]
+    pub rule: Option<Rule>,
+}
+
+impl ModelEnv {
+    /// The field [`ModelEnv::rule`] for a network trained under `rule`.
+    pub fn rule_field(rule: Rule) -> Option<Rule> {
+        (rule != Rule::Code).then_some(rule)
+    }
+
+    /// The rule the network was trained under (`code` when none is recorded).
+    pub fn trained_rule(&self) -> Rule {
+        self.rule.unwrap_or(Rule::Code)
+    }
 }
 
 fn is_zero(v: &u8) -> bool {
     *v == 0
+}
+
+/// A rule in `pun.env` as its text (`support:0.3`), read back through [`Rule`]'s parser so a
+/// file naming an unknown rule is refused like a bad `--rule`.
+mod rule_text {
+    use crate::world::feasibility::Rule;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(r: &Option<Rule>, s: S) -> Result<S::Ok, S::Error> {
+        match r {
+            Some(r) => s.serialize_str(&r.to_string()),
+            None => s.serialize_none(),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Rule>, D::Error> {
+        match Option::<String>::deserialize(d)? {
+            Some(t) => t.parse().map(Some).map_err(serde::de::Error::custom),
+            None => Ok(None),
+        }
+    }
 }
 
 /// `bytes` (an exported model) with `env` recorded in its metadata; `None` if `bytes` is not a
@@ -909,9 +948,29 @@ mod tests {
             unpack_when_stuck: true,
             swap_unpacks: 2,
             unpack_depth: 1,
+            rule: None,
         };
         let tagged = with_env(&plain, env).expect("a model");
         assert_eq!(env_of(&tagged), Some(env));
+        // A rule other than `code` is written as `--rule` reads it and read back; `code` is
+        // not written at all.
+        let support = ModelEnv {
+            rule: ModelEnv::rule_field(Rule::Support(0.3)),
+            ..env
+        };
+        assert_eq!(ModelEnv::rule_field(Rule::Code), None);
+        let json = serde_json::to_string(&support).expect("json");
+        assert!(json.contains(r#""rule":"support:0.3""#), "{json}");
+        assert!(!serde_json::to_string(&env).expect("json").contains("rule"));
+        let tagged = with_env(&plain, support).expect("a model");
+        assert_eq!(env_of(&tagged), Some(support));
+        assert_eq!(support.trained_rule(), Rule::Support(0.3));
+        assert_eq!(env.trained_rule(), Rule::Code);
+        // An unknown rule makes the record unreadable, not a silent `code`.
+        let bad: Result<ModelEnv, _> = serde_json::from_str(
+            r#"{"heuristic_masks":false,"unpack_when_stuck":true,"rule":"support:7"}"#,
+        );
+        assert!(bad.is_err());
         assert_eq!(config_of(&tagged), Some(net.cfg.clone()));
         assert_eq!(with_env(b"not a model", env), None);
     }
