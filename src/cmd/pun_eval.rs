@@ -781,6 +781,43 @@ mod tests {
         assert!(planner::pun::onnx::env_of(real).is_some());
     }
 
+    /// Under `--rule support:0.3` each dataset picks the network fine-tuned under that rule
+    /// (`pun-dataN-support-0.3[-int8].onnx`), which records the rule; under `code` the code-rule
+    /// network, which records none; under a rule no network was trained for, the code-rule one.
+    #[test]
+    fn a_rule_picks_the_network_trained_under_it() {
+        let support = Rule::Support(0.3);
+        let mut named = 0;
+        for (stem, bytes) in embedded_models() {
+            let Some(base) = stem
+                .strip_suffix("-support-0.3")
+                .or_else(|| stem.strip_suffix("-support-0.3-int8"))
+            else {
+                continue;
+            };
+            named += 1;
+            let rec = planner::pun::onnx::env_of(bytes).expect("records its masks");
+            assert_eq!(rec.trained_rule(), support, "{stem}");
+            let k = DatasetKind::parse(base.trim_start_matches("pun-")).expect("a dataset");
+            let q = stem.ends_with("-int8");
+            let picked = default_model(Some(k), q, support).expect("embedded");
+            assert!(std::ptr::eq(picked, *bytes), "{stem} is not picked");
+            let code = default_model(Some(k), q, Rule::Code).expect("embedded");
+            assert!(!std::ptr::eq(code, *bytes));
+            let code_env = planner::pun::onnx::env_of(code).expect("records its masks");
+            assert_eq!(code_env.trained_rule(), Rule::Code, "{stem}'s code twin");
+            let other = default_model(Some(k), q, Rule::Support(0.9)).expect("embedded");
+            assert!(
+                std::ptr::eq(other, code),
+                "{stem}: support:0.9 falls back to code"
+            );
+        }
+        assert!(
+            named > 0,
+            "no network trained under support:0.3 is embedded"
+        );
+    }
+
     /// The network alone plays at the unpack depth its model records unless told otherwise;
     /// the search, and a model that records none, keep the default; the shipped DATA-2 network
     /// records depth 1 (chosen on held-back sequences), so `cell eval --policy pun` plays it so.
