@@ -344,7 +344,11 @@ pub fn default_model(
         names.push(format!("pun-{}{suffix}", k.name()));
     }
     // Without a dataset (a file of sequences, the real cell): the DATA-1 model, which records
-    // its training masks, before the first-generation `pun.onnx`.
+    // its training masks (the one trained under `rule` first), before the first-generation
+    // `pun.onnx`.
+    if rule != Rule::Code {
+        names.push(format!("pun-data1-{}{suffix}", rule_tag(rule)));
+    }
     names.push(format!("pun-data1{suffix}"));
     names.push(format!("pun{suffix}"));
     names.iter().find_map(|n| {
@@ -812,10 +816,14 @@ mod tests {
                 "{stem}: support:0.9 falls back to code"
             );
         }
-        assert!(
-            named > 0,
-            "no network trained under support:0.3 is embedded"
-        );
+        // DATA-1, DATA-2 and DATA-3, f32 and int8.
+        assert_eq!(named, 6, "networks trained under support:0.3 embedded");
+        // A file of sequences (no dataset) under the rule: DATA-1's network trained under it.
+        let d1 = default_model(Some(DatasetKind::Data1), false, support).expect("embedded");
+        assert!(std::ptr::eq(
+            default_model(None, false, support).expect("embedded"),
+            d1
+        ));
     }
 
     /// The network alone plays at the unpack depth its model records unless told otherwise;

@@ -44,6 +44,8 @@ pub fn run(args: QuantizeArgs) -> anyhow::Result<()> {
     let env_cfg = EnvConfig {
         heuristic_masks: trained.is_none_or(|t| t.heuristic_masks),
         unpack_when_stuck: trained.is_some_and(|t| t.unpack_when_stuck),
+        // Calibrated in the rule's MDP it was trained in, as its own export was.
+        rule: trained.map_or(planner::Rule::Code, |t| t.trained_rule()),
         ..EnvConfig::dataset(kind, args.buffer)
     };
     let want = planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer)

@@ -783,11 +783,22 @@ pub fn with_env(bytes: &[u8], env: ModelEnv) -> Option<Vec<u8>> {
     Some(m.encode_to_vec())
 }
 
-/// The MDP settings recorded by [`with_env`], if any (older models carry none).
+/// The MDP settings recorded by [`with_env`], if any (older models carry none). A record that
+/// is present but unreadable (a rule this build does not know, say) counts as none and is
+/// logged, so the model is not played under its recorded masks silently.
 pub fn env_of(bytes: &[u8]) -> Option<ModelEnv> {
     let m = ModelProto::decode(bytes).ok()?;
     let v = m.metadata_props.iter().find(|p| p.key == "pun.env")?;
-    serde_json::from_str(&v.value).ok()
+    match serde_json::from_str(&v.value) {
+        Ok(e) => Some(e),
+        Err(e) => {
+            log::warn!(
+                "the model's pun.env record {:?} is unreadable ({e}): treated as a model without one",
+                v.value
+            );
+            None
+        }
+    }
 }
 
 /// The network configuration recorded in an exported model's metadata, if present.
