@@ -333,30 +333,35 @@ pub fn default_model(
     quantized: bool,
     rule: Rule,
 ) -> Option<&'static [u8]> {
+    default_entry(kind, quantized, rule).map(|(_, b)| b)
+}
+
+/// The default model for a dataset under `rule`, as (file stem, bytes): the dataset's network,
+/// then (a file of sequences, the real cell) the DATA-1 one, which records its training masks,
+/// then the first-generation `pun.onnx`; each under another rule than `code` first as the
+/// network trained under that rule (`pun-data2-support-0.3.onnx` for `--rule support:0.3`), if
+/// one is embedded.
+pub fn default_entry(
+    kind: Option<DatasetKind>,
+    quantized: bool,
+    rule: Rule,
+) -> Option<(&'static str, &'static [u8])> {
     let suffix = if quantized { "-int8" } else { "" };
+    let stems = kind
+        .map(|k| format!("pun-{}", k.name()))
+        .into_iter()
+        .chain(std::iter::once("pun-data1".to_string()));
     let mut names = Vec::new();
-    if let Some(k) = kind {
-        // Under another rule than `code`, the network trained under that rule first
-        // (`pun-data2-support-0.3.onnx` for `--rule support:0.3`), if one is embedded.
+    for stem in stems {
         if rule != Rule::Code {
-            names.push(format!("pun-{}-{}{suffix}", k.name(), rule_tag(rule)));
+            names.push(format!("{stem}-{}{suffix}", rule_tag(rule)));
         }
-        names.push(format!("pun-{}{suffix}", k.name()));
+        names.push(format!("{stem}{suffix}"));
     }
-    // Without a dataset (a file of sequences, the real cell): the DATA-1 model, which records
-    // its training masks (the one trained under `rule` first), before the first-generation
-    // `pun.onnx`.
-    if rule != Rule::Code {
-        names.push(format!("pun-data1-{}{suffix}", rule_tag(rule)));
-    }
-    names.push(format!("pun-data1{suffix}"));
     names.push(format!("pun{suffix}"));
-    names.iter().find_map(|n| {
-        embedded_models()
-            .iter()
-            .find(|(s, _)| s == n)
-            .map(|(_, b)| *b)
-    })
+    names
+        .iter()
+        .find_map(|n| embedded_models().iter().find(|(s, _)| s == n).copied())
 }
 
 /// `rule` as it appears in a model file's name: `support:0.3` is `support-0.3`.

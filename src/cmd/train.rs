@@ -208,16 +208,12 @@ fn init_net(
     depth: Option<u8>,
 ) -> anyhow::Result<(planner::pun::Net, EnvConfig)> {
     let bytes: std::borrow::Cow<'static, [u8]> = if init == "shipped" {
-        let b = super::pun_eval::default_model(Some(kind), false, base.rule).ok_or_else(|| {
-            anyhow::anyhow!("--init shipped: no model embedded for {}", kind.name())
-        })?;
         // Under a rule with a network of its own that network, else the code-rule one.
-        if let Some((stem, _)) = super::pun_eval::embedded_models()
-            .iter()
-            .find(|(_, e)| std::ptr::eq(*e, b))
-        {
-            log::info!("--init shipped: the embedded {stem}.onnx");
-        }
+        let (stem, b) =
+            super::pun_eval::default_entry(Some(kind), false, base.rule).ok_or_else(|| {
+                anyhow::anyhow!("--init shipped: no model embedded for {}", kind.name())
+            })?;
+        log::info!("--init shipped: the embedded {stem}.onnx");
         b.into()
     } else {
         std::fs::read(init)
