@@ -245,18 +245,22 @@ fn quantize_makes_the_shipped_int8_model_again_and_refuses_an_int8_input() {
     };
     let run = |model: &str, out: &std::path::Path| run_on("data3", model, out);
     // Provenance, not correctness: the shipped int8 files are exactly what the command writes
-    // from the shipped f32 ones (the three placement-plane networks). That the int8 arithmetic is
-    // right is checked against an independent runtime, onnxruntime, on these files
+    // from the shipped f32 ones (the three code-rule networks and the three trained under
+    // `support:0.3`, each calibrated in the MDP its `pun.env` records: a depth-2 network at
+    // depth 2, a support network under its rule). That the int8 arithmetic is right is checked
+    // against an independent runtime, onnxruntime, on these files
     // (`planner/tests/pun_onnxruntime.rs`: largest difference 0).
     for d in ["data1", "data2", "data3"] {
-        let r = run_on(d, &format!("{models}/pun-{d}.onnx"), &out);
-        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-        let made = std::fs::read(&out).expect("written");
-        let shipped = std::fs::read(format!("{models}/pun-{d}-int8.onnx")).expect("shipped");
-        assert!(
-            made == shipped,
-            "models/pun-{d}-int8.onnx is not cell quantize's output"
-        );
+        for stem in [format!("pun-{d}"), format!("pun-{d}-support-0.3")] {
+            let r = run_on(d, &format!("{models}/{stem}.onnx"), &out);
+            assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+            let made = std::fs::read(&out).expect("written");
+            let shipped = std::fs::read(format!("{models}/{stem}-int8.onnx")).expect("shipped");
+            assert!(
+                made == shipped,
+                "models/{stem}-int8.onnx is not cell quantize's output"
+            );
+        }
     }
     // An int8 file is not an f32 export: a clear error, nothing written.
     let again = dir.join("again.onnx");

@@ -38,16 +38,21 @@ pub fn run(args: QuantizeArgs) -> anyhow::Result<()> {
     let bytes = std::fs::read(&args.model)
         .with_context(|| format!("cannot read --model {}", args.model.display()))?;
     let net = onnx::import_f32(&bytes).map_err(|e| anyhow!("{}: {e}", args.model.display()))?;
-    // The masks it was trained under (a model without them is a first-generation one, trained
-    // with the heuristic masks), as its own export was calibrated.
+    // Calibrated in the MDP the network alone is played in (`cell eval`), which is the one
+    // `cell train` fine-tuned and calibrated it in: the masks, swaps and unpack depth its
+    // `pun.env` records (a model without it is a first-generation one, trained with the
+    // heuristic masks), under the rule it was trained in.
     let trained = onnx::env_of(&bytes);
-    let env_cfg = EnvConfig {
-        heuristic_masks: trained.is_none_or(|t| t.heuristic_masks),
-        unpack_when_stuck: trained.is_some_and(|t| t.unpack_when_stuck),
-        // Calibrated in the rule's MDP it was trained in, as its own export was.
+    let base = EnvConfig {
         rule: trained.map_or(planner::Rule::Code, |t| t.trained_rule()),
         ..EnvConfig::dataset(kind, args.buffer)
     };
+    let env_cfg = super::pun_eval::env_for_model(
+        &bytes,
+        &super::pun_eval::PunArgs::default(),
+        super::pun_eval::NETWORK_POLICY,
+        base,
+    );
     let want = planner::mdp::obs_len(env_cfg.dims, env_cfg.buffer)
         + net.cfg.derived * env_cfg.dims.cells();
     if net.cfg.obs_len != want {
