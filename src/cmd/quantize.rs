@@ -1,6 +1,9 @@
 //! `cell quantize`: makes the int8 model of an f32 export again, calibrated as `cell train`
 //! calibrates its own export (the arg-max policy's states on 50 generated sequences of the
-//! dataset, seeds 2 000 000..), with the exporter's current weight range.
+//! dataset, seeds 2 000 000..), with the exporter's current weight range, in the MDP `cell eval`
+//! plays the network alone in. For a fine-tuned network (`--init`) that is the MDP it was trained
+//! and calibrated in, so the file is the same; a run from scratch with no per-item unpack limit
+//! is calibrated at `cell eval`'s limit (2), which `pun.env` does not record.
 
 use anyhow::{anyhow, bail, Context};
 use clap::Args;
