@@ -88,16 +88,18 @@ fn int8_runs_integer_products_and_agrees_with_f32() {
     let bytes = export_int8(&net, &calib);
     let q = TractNet::from_bytes(&bytes).expect("tract loads int8 export");
     assert!(q.is_quantized());
-    // The default plan: every dense layer (five trunk layers, four head outputs) on one fused
-    // int8 op, nothing left of the chains.
+    // The default plan: every int8 dense layer (five trunk layers, the two actor heads) on one
+    // fused int8 op, nothing left of the chains; the two critic heads are f32 products.
     let ops = describe_ops(q.model());
     let fused = ops.iter().filter(|(op, _)| op == "PunQDense").count();
-    assert_eq!(fused, N_TRUNK + 4, "fused layers in {ops:?}");
+    assert_eq!(fused, N_TRUNK + 2, "fused layers in {ops:?}");
     assert!(
         !ops.iter()
-            .any(|(op, _)| op.contains("Quantize") || op.contains("MatMul")),
+            .any(|(op, t)| op.contains("Quantize") || t.contains("I32")),
         "a chain was left unfused: {ops:?}"
     );
+    let f32_products = ops.iter().filter(|(op, _)| op == "OptMatMul").count();
+    assert_eq!(f32_products, 2, "the critics' f32 products in {ops:?}");
     // tract's own integer kernels, for comparison: integer products in the plan.
     let qt = TractNet::from_bytes_with(&bytes, Int8Path::Tract).expect("tract's int8 path");
     assert!(qt.is_quantized());
@@ -259,7 +261,7 @@ fn a_chain_the_fused_op_cannot_compute_is_left_to_tract() {
     let bytes = export_int8(&net, &Calibration::from_states(&net, &states));
     let proto = ModelProto::decode(bytes.as_slice()).expect("decode");
     let mut g = proto.graph.clone().expect("graph");
-    assert_eq!(fuse_int8(&mut g), N_TRUNK + 4);
+    assert_eq!(fuse_int8(&mut g), N_TRUNK + 2);
     // trunk1's weights with one entry of 64.
     let mut wide = proto.clone();
     let g = wide.graph.as_mut().expect("graph");
@@ -269,13 +271,13 @@ fn a_chain_the_fused_op_cannot_compute_is_left_to_tract() {
         .find(|t| t.name == "trunk1.wq")
         .expect("trunk1 weights");
     w.raw_data[3] = 64;
-    assert_eq!(fuse_int8(&mut g.clone()), N_TRUNK + 3);
+    assert_eq!(fuse_int8(&mut g.clone()), N_TRUNK + 1);
     let wide = wide.encode_to_vec();
     let mut a = TractNet::from_bytes(&wide).expect("partly fused");
     let ops = describe_ops(a.model());
     assert_eq!(
         ops.iter().filter(|(op, _)| op == "PunQDense").count(),
-        N_TRUNK + 3
+        N_TRUNK + 1
     );
     let mut b = TractNet::from_bytes_with(&wide, Int8Path::Tract).expect("tract's");
     for obs in states.chunks(net.cfg.obs_len).take(10) {

@@ -13,7 +13,9 @@
 //! Masks are applied outside the graph (the caller holds them as bitsets): invalid logits are
 //! replaced by −10⁸ before the softmax or the arg-max; see [`super::agent`].
 //!
-//! The int8 graph quantizes every dense layer: the layer input goes through `QuantizeLinear` to
+//! The int8 graph quantizes every dense layer but the two critic heads (each `inputs → 1`, kept
+//! f32 because the branch is chosen by comparing them; with them in int8 the DATA-3 network
+//! unpacked 9.5 times a bin against f32's 7.3): the layer input goes through `QuantizeLinear` to
 //! uint8 (scale calibrated as the largest value seen on recorded states / 255, zero point 0; every
 //! layer input is non-negative: the observation is normalised to [0, 1] and the rest are ReLU
 //! outputs), the weights are stored as int8, symmetric per output column (zero point 0) in the
@@ -449,6 +451,36 @@ fn io(cfg: &NetConfig) -> (Vec<ValueInfoProto>, Vec<ValueInfoProto>) {
     (inputs, outputs)
 }
 
+/// Whether `l` is one of the two critic heads (one output each).
+fn is_critic(l: &Layer) -> bool {
+    l.name == OUTPUTS[1] || l.name == OUTPUTS[3]
+}
+
+/// One dense layer in f32: `MatMul → Add [→ Relu]`.
+fn push_f32_layer(g: &mut GraphProto, l: &Layer) {
+    let (wn, bn) = (format!("{}.w", l.name), format!("{}.b", l.name));
+    g.initializer
+        .push(tensor_f32(&wn, &[l.inputs, l.outputs], &l.w));
+    g.initializer.push(tensor_f32(&bn, &[l.outputs], &l.b));
+    let mm = format!("{}.mm", l.name);
+    g.node
+        .push(node("MatMul", &mm, &[l.input.as_str(), wn.as_str()], &mm));
+    if l.relu {
+        let z = format!("{}.z", l.name);
+        g.node
+            .push(node("Add", &z, &[mm.as_str(), bn.as_str()], &z));
+        g.node
+            .push(node("Relu", &format!("{}.relu", l.name), &[&z], &l.output));
+    } else {
+        g.node.push(node(
+            "Add",
+            &format!("{}.add", l.name),
+            &[mm.as_str(), bn.as_str()],
+            &l.output,
+        ));
+    }
+}
+
 /// The f32 model as ONNX bytes.
 pub fn export_f32(net: &Net) -> Vec<u8> {
     let mut g = GraphProto {
@@ -456,27 +488,7 @@ pub fn export_f32(net: &Net) -> Vec<u8> {
         ..Default::default()
     };
     for l in layers(net) {
-        let (wn, bn) = (format!("{}.w", l.name), format!("{}.b", l.name));
-        g.initializer
-            .push(tensor_f32(&wn, &[l.inputs, l.outputs], &l.w));
-        g.initializer.push(tensor_f32(&bn, &[l.outputs], &l.b));
-        let mm = format!("{}.mm", l.name);
-        g.node
-            .push(node("MatMul", &mm, &[l.input.as_str(), wn.as_str()], &mm));
-        if l.relu {
-            let z = format!("{}.z", l.name);
-            g.node
-                .push(node("Add", &z, &[mm.as_str(), bn.as_str()], &z));
-            g.node
-                .push(node("Relu", &format!("{}.relu", l.name), &[&z], &l.output));
-        } else {
-            g.node.push(node(
-                "Add",
-                &format!("{}.add", l.name),
-                &[mm.as_str(), bn.as_str()],
-                &l.output,
-            ));
-        }
+        push_f32_layer(&mut g, &l);
     }
     add_cell_conv(net, &mut g, None);
     (g.input, g.output) = io(&net.cfg);
@@ -521,8 +533,14 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
     g.initializer.push(tensor_i8("zp_i8", &[], &[0]));
     let mut quantized: Vec<String> = Vec::new();
     for l in layers(net) {
+        // The two critics stay f32: PUN picks its branch by comparing them, the decision most
+        // sensitive to rounding, and they are 2 · (inputs + 1) of the weights.
+        if is_critic(&l) {
+            push_f32_layer(&mut g, &l);
+            continue;
+        }
         let sx = calib.max_input[l.calib] / 255.0;
-        // One QuantizeLinear per distinct layer input (the four heads share theirs).
+        // One QuantizeLinear per distinct layer input (the two actor heads share theirs).
         let xq = format!("{}.q", l.input);
         if !quantized.contains(&xq) {
             let sn = format!("{}.scale", l.input);
