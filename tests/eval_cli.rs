@@ -459,3 +459,55 @@ fn train_init_fine_tunes_the_shipped_network_and_keeps_its_layout_and_masks() {
     assert!(err.contains("--init"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--unpack-margin`: the network alone (DATA-2's network, offered swaps by its `pun.env`)
+/// unpacks less with a margin, and a bad margin is refused.
+#[test]
+fn an_unpack_margin_makes_the_network_alone_unpack_less() {
+    let run = |policy: &str, margin: &str| {
+        let (ok, out, err) = eval(
+            &[
+                "--policy",
+                policy,
+                "--dataset",
+                "data2",
+                "--generated",
+                "--limit",
+                "40",
+                "--buffer",
+                "12",
+                "--json",
+                "--unpack-margin",
+                margin,
+            ],
+            "2",
+        );
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON line");
+        (
+            v["unpacks"].as_f64().expect("unpacks"),
+            v["uti"].as_f64().expect("uti"),
+        )
+    };
+    let (u0, _) = run("pun", "0");
+    let (u1, uti1) = run("pun", "0.05");
+    assert!(u1 < u0, "unpacks a bin {u1} with the margin against {u0}");
+    assert!(uti1 > 0.5, "{uti1}");
+    for bad in ["-0.1", "nan"] {
+        let (ok, _, err) = eval(
+            &[
+                "--policy",
+                "pun",
+                "--dataset",
+                "data2",
+                "--generated",
+                "--limit",
+                "2",
+                &format!("--unpack-margin={bad}"),
+            ],
+            "1",
+        );
+        assert!(!ok, "{bad} accepted");
+        assert!(err.contains("--unpack-margin"), "{bad}: {err}");
+    }
+}

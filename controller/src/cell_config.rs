@@ -92,6 +92,12 @@ pub struct PlannerSection {
     /// (1, 2, 4 or 8; the bin's mirrors and, for a square bin, its transposes). Default 1.
     #[serde(default)]
     pub views: Option<usize>,
+    /// For `pun` (the network alone): how much its unpack critic must beat its pack critic for
+    /// it to unpack an item it could pack around (default 0, the paper's rule). Larger: fewer
+    /// arm moves per item at some utilization (`models/MODEL_CARD.md`, "An unpack margin for the
+    /// network alone").
+    #[serde(default)]
+    pub unpack_margin: Option<f32>,
 }
 
 fn default_swaps() -> bool {
@@ -118,6 +124,7 @@ impl Default for PlannerSection {
             swap_margin: None,
             unpack_cost: None,
             views: None,
+            unpack_margin: None,
         }
     }
 }
@@ -352,6 +359,19 @@ impl CellConfig {
                 return Err(field(
                     "planner.views",
                     "is for the network alone (pun, pun-random-unpack, pun-pack-only)",
+                ));
+            }
+        }
+        if let Some(m) = cfg.planner.unpack_margin {
+            if !(m.is_finite() && m >= 0.0) {
+                return Err(field("planner.unpack_margin", "a finite number ≥ 0"));
+            }
+            if planner::pun::UnpackMode::of_policy(&cfg.planner.policy)
+                != Some(planner::pun::UnpackMode::Learned)
+            {
+                return Err(field(
+                    "planner.unpack_margin",
+                    "is for the network alone with its unpack branch (pun)",
                 ));
             }
         }

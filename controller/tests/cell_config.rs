@@ -139,6 +139,52 @@ fn the_planner_policy_may_be_pun_with_a_model() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("`planner.views`"), "{e}");
+    // An unpack margin for the network alone with its unpack branch, finite and ≥ 0.
+    let bare: String = EXAMPLE
+        .lines()
+        .filter(|l| !l.starts_with("unpack_margin"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let with_margin = |v: &str| {
+        bare.replacen(
+            "\nviews = 4\n",
+            &format!("\nviews = 4\nunpack_margin = {v}\n"),
+            1,
+        )
+    };
+    let c = CellConfig::from_toml_str(&with_margin("0.01"), "cell.toml").unwrap();
+    assert_eq!(c.planner.unpack_margin, Some(0.01));
+    assert_eq!(
+        CellConfig::from_toml_str(&bare, "cell.toml")
+            .unwrap()
+            .planner
+            .unpack_margin,
+        None
+    );
+    for bad in ["-0.01", "nan", "inf"] {
+        let e = CellConfig::from_toml_str(&with_margin(bad), "cell.toml")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`planner.unpack_margin`"), "{bad}: {e}");
+    }
+    for other in ["pun-pack-only", "pun-random-unpack"] {
+        let s =
+            with_margin("0.01").replacen("policy = \"pun\"", &format!("policy = \"{other}\""), 1);
+        let e = CellConfig::from_toml_str(&s, "cell.toml")
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`planner.unpack_margin`"), "{other}: {e}");
+    }
+    let e = CellConfig::from_toml_str(
+        &search.replacen("swap_margin = 0.8", "unpack_margin = 0.01", 1),
+        "cell.toml",
+    )
+    .map(|_| ())
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("`planner.unpack_margin`"), "{e}");
     // `quantized` names PUN's int8 model: with a heuristic it is a mistake, said so.
     assert!(error_of("policy = \"pun\"", "policy = \"floor\"").contains("`planner.model`"));
 }

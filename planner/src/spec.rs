@@ -118,6 +118,9 @@ pub enum PolicySpec {
         mode: UnpackMode,
         /// Views of each state the network decides over ([`PunAgent::with_symmetries`]).
         views: usize,
+        /// How much its unpack critic must beat its pack critic for it to unpack an item it
+        /// could pack around ([`PunAgent::with_unpack_margin`]; 0: the paper's rule).
+        unpack_margin: f32,
     },
     /// The PUN network with the lookahead.
     Search {
@@ -184,6 +187,7 @@ impl PolicySpec {
                 model: need_model()?,
                 mode,
                 views: 1,
+                unpack_margin: 0.0,
             },
             PolicyKind::Search => PolicySpec::Search {
                 model: need_model()?,
@@ -201,6 +205,15 @@ impl PolicySpec {
     pub fn with_views(mut self, n: usize) -> Self {
         if let PolicySpec::Pun { views, .. } = &mut self {
             *views = n;
+        }
+        self
+    }
+
+    /// The network alone with an unpack margin (see [`PunAgent::with_unpack_margin`]; checked
+    /// when the agent is built); other policies are unchanged.
+    pub fn with_unpack_margin(mut self, m: f32) -> Self {
+        if let PolicySpec::Pun { unpack_margin, .. } = &mut self {
+            *unpack_margin = m;
         }
         self
     }
@@ -231,16 +244,22 @@ impl PolicySpec {
 
     /// The network alone, as this spec runs it (the search's own network for `pun-search`).
     pub fn pun_agent(&self, env: &EnvConfig, seed: u64) -> Result<Option<PunAgent>, SpecError> {
-        let (model, mode, views) = match self {
+        let (model, mode, views, margin) = match self {
             PolicySpec::Heuristic { .. } => return Ok(None),
-            PolicySpec::Pun { model, mode, views } => (model, *mode, *views),
+            PolicySpec::Pun {
+                model,
+                mode,
+                views,
+                unpack_margin,
+            } => (model, *mode, *views, *unpack_margin),
             PolicySpec::Search { model, .. } | PolicySpec::Rollout { model, .. } => {
-                (model, UnpackMode::Learned, 1)
+                (model, UnpackMode::Learned, 1, 0.0)
             }
         };
         let a = PunAgent::from_onnx(&model.0, env.dims, env.rotation)
             .map_err(|e| SpecError::Model(e.to_string()))?
             .with_symmetries(views)
+            .and_then(|a| a.with_unpack_margin(margin))
             .map_err(|e| SpecError::Model(e.to_string()))?;
         Ok(Some(a.with_unpack_mode(mode, seed)))
     }

@@ -58,6 +58,12 @@ pub struct PunArgs {
     /// (`planner::pun::symmetry::default_views`: 4 on DATA-1, else 1).
     #[arg(long)]
     pub views: Option<usize>,
+    /// pun (the network alone): unpack an item it could pack around only when the unpack critic
+    /// beats the pack critic by more than this (final utilization; 0: the paper's rule). Each
+    /// unpack is two arm moves: 0.005-0.01 saves a third to a half of them for about 0.001-0.005
+    /// of utilization (`models/MODEL_CARD.md`, "An unpack margin for the network alone").
+    #[arg(long, default_value_t = 0.0)]
+    pub unpack_margin: f32,
     /// pun-search: placements from PUN's actor tried per packing decision.
     #[arg(long, default_value_t = 32)]
     pub search_k: usize,
@@ -171,6 +177,7 @@ impl Default for PunArgs {
             max_unpacks_per_item: 2,
             unpack_depth: None,
             views: None,
+            unpack_margin: 0.0,
             search_k: 32,
             search_score: "room".into(),
             search_with: String::new(),
@@ -383,6 +390,22 @@ pub fn load_agent(
     Ok(agent)
 }
 
+/// The unpack margin of the network alone (`--unpack-margin`): a finite number ≥ 0, and only
+/// for the learned unpack branch (`pun`); the other policies play it at 0.
+fn unpack_margin_of(args: &PunArgs, policy: &str) -> anyhow::Result<f32> {
+    let m = args.unpack_margin;
+    if !(m.is_finite() && m >= 0.0) {
+        bail!("--unpack-margin {m}: a finite number ≥ 0");
+    }
+    Ok(
+        if planner::pun::UnpackMode::of_policy(policy) == Some(planner::pun::UnpackMode::Learned) {
+            m
+        } else {
+            0.0
+        },
+    )
+}
+
 /// The views the network alone decides over: `--views` (checked against the bin) or the
 /// dataset's default.
 fn views_of(args: &PunArgs, kind: Option<DatasetKind>, dims: BinDims) -> anyhow::Result<usize> {
@@ -509,7 +532,9 @@ pub fn cell_planner(
     let rollout = (policy == ROLLOUT_POLICY).then(|| rollout_spec(args, kind, env.dims));
     let views = views_of(args, kind, env.dims)?;
     Ok((
-        PolicySpec::parse_with(policy, unpack, Some(model), search, rollout)?.with_views(views),
+        PolicySpec::parse_with(policy, unpack, Some(model), search, rollout)?
+            .with_views(views)
+            .with_unpack_margin(unpack_margin_of(args, policy)?),
         env,
     ))
 }
@@ -532,7 +557,8 @@ fn eval_spec(
     let views = views_of(args, kind, env.dims)?;
     Ok(
         PolicySpec::parse_with(name, UnpackRule::None, Some(model), search, rollout)?
-            .with_views(views),
+            .with_views(views)
+            .with_unpack_margin(unpack_margin_of(args, name)?),
     )
 }
 

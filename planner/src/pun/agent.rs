@@ -1,7 +1,8 @@
 //! The PUN agent: observation and masks of the MDP in, an [`Action`] out.
 //!
 //! Decision rule (paper §3.1): both branches are evaluated; the behaviour is the branch with the
-//! higher value (pack on ties); a branch with no valid action is never chosen, and with neither
+//! higher value (pack on ties; an agent given an unpack margin unpacks only when the unpack
+//! critic is higher by more than it, [`PunAgent::with_unpack_margin`]); a branch with no valid action is never chosen, and with neither
 //! valid the episode is over. Within the branch the position is the arg-max of the masked logits
 //! (evaluation) or is sampled from their softmax (training). Masks are the environment's: the
 //! agent never proposes an action whose mask bit is clear.
@@ -88,8 +89,22 @@ pub struct Decision {
 
 /// The behaviour of a state: the valid branch with the higher value (pack on ties).
 pub fn choose_branch(pack_valid: bool, unpack_valid: bool, vp: f32, vu: f32) -> Option<Branch> {
+    choose_branch_with_margin(pack_valid, unpack_valid, vp, vu, 0.0)
+}
+
+/// [`choose_branch`] where unpacking must beat packing by more than `margin` (in the critics'
+/// units, final utilization) while both branches are valid: an unpack costs two arm moves, so a
+/// margin trades a little utilization for fewer of them. An item that fits nowhere is still
+/// unpacked for.
+pub fn choose_branch_with_margin(
+    pack_valid: bool,
+    unpack_valid: bool,
+    vp: f32,
+    vu: f32,
+    margin: f32,
+) -> Option<Branch> {
     match (pack_valid, unpack_valid) {
-        (true, true) => Some(if vu > vp {
+        (true, true) => Some(if vu > vp + margin {
             Branch::Unpack
         } else {
             Branch::Pack
@@ -201,6 +216,9 @@ pub struct PunAgent {
     mapped: Vec<f32>,
     /// Scratch of the views: each unpackable item's corner and footprint.
     footprints: Vec<(u8, u8, u8, u8)>,
+    /// How much higher the unpack critic must be than the pack critic for the agent to unpack
+    /// while it could pack ([`choose_branch_with_margin`]; 0: the paper's rule).
+    unpack_margin: f32,
 }
 
 /// Errors of building an agent.
@@ -226,6 +244,8 @@ pub enum AgentError {
         "model has {got} derived planes, not a count of placement (and unpack) planes for {orientations} orientation(s)"
     )]
     Derived { got: usize, orientations: usize },
+    #[error("an unpack margin must be a finite number ≥ 0, not {0}")]
+    UnpackMargin(f32),
 }
 
 impl PunAgent {
@@ -279,6 +299,7 @@ impl PunAgent {
             acc: Vec::new(),
             mapped: Vec::new(),
             footprints: Vec::new(),
+            unpack_margin: 0.0,
         })
     }
 
@@ -292,6 +313,18 @@ impl PunAgent {
             l: self.dims.l,
             w: self.dims.w,
         })?;
+        Ok(self)
+    }
+
+    /// An agent that unpacks, while the current item could be packed, only when its unpack
+    /// critic beats its pack critic by more than `margin` (a finite number ≥ 0; 0 is the paper's
+    /// rule). Each unpack is two arm moves; `models/MODEL_CARD.md` ("An unpack margin for the
+    /// network alone") has the curve of utilization against unpacks it gives.
+    pub fn with_unpack_margin(mut self, margin: f32) -> Result<PunAgent, AgentError> {
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err(AgentError::UnpackMargin(margin));
+        }
+        self.unpack_margin = margin;
         Ok(self)
     }
 
@@ -450,7 +483,9 @@ impl PunAgent {
         let (pack_logits, vp, unpack_logits, vu) = (h.pack, h.pack_value, h.unpack, h.unpack_value);
         self.pack_logits.clear();
         self.pack_logits.extend_from_slice(pack_logits);
-        let Some(branch) = choose_branch(pack_valid, unpack_valid, vp, vu) else {
+        let Some(branch) =
+            choose_branch_with_margin(pack_valid, unpack_valid, vp, vu, self.unpack_margin)
+        else {
             return Ok(None);
         };
         let (logits, mask): (&[f32], &CellMask) = match branch {
@@ -584,7 +619,13 @@ impl PunAgent {
                 *l = a;
             }
         }
-        let Some(branch) = choose_branch(pack_valid && n_pack > 0, unpack_valid, vp, vu) else {
+        let Some(branch) = choose_branch_with_margin(
+            pack_valid && n_pack > 0,
+            unpack_valid,
+            vp,
+            vu,
+            self.unpack_margin,
+        ) else {
             return Ok(None);
         };
         let (mask, acc): (&CellMask, &[f32]) = match branch {
