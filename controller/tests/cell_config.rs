@@ -11,6 +11,15 @@ fn the_example_config_is_valid() {
     assert_eq!(c.controller.buffer, 2);
 }
 
+/// `s` without the settings that are the network alone's (`views`, `unpack_margin`), for a
+/// config of another policy.
+fn without_network_alone_settings(s: &str) -> String {
+    s.lines()
+        .filter(|l| !l.starts_with("views =") && !l.starts_with("unpack_margin ="))
+        .map(|l| format!("{l}\n"))
+        .collect()
+}
+
 fn error_of(from: &str, to: &str) -> String {
     assert!(EXAMPLE.contains(from), "{from}");
     CellConfig::from_toml_str(&EXAMPLE.replacen(from, to, 1), "cell.toml")
@@ -65,14 +74,13 @@ fn the_planner_policy_may_be_pun_with_a_model() {
     )
     .contains("`planner.model`"));
     // A swap margin for pun-search with swaps only, finite and ≥ 0.
-    let search = EXAMPLE
+    let search = without_network_alone_settings(EXAMPLE)
         .replacen(
             "policy = \"pun\"",
             "policy = \"pun-search\"\nswap_margin = 0.8",
             1,
         )
-        .replacen("quantized = true", "", 1)
-        .replacen("\nviews = 4\n", "\n", 1);
+        .replacen("quantized = true", "", 1);
     let c = CellConfig::from_toml_str(&search, "cell.toml").unwrap();
     assert_eq!(c.planner.swap_margin, Some(0.8));
     for bad in ["-0.1", "nan", "inf"] {
@@ -209,13 +217,11 @@ fn a_missing_calibration_is_refused() {
 fn swaps_are_on_unless_the_config_says_no() {
     let c = CellConfig::from_toml_str(EXAMPLE, "cell.toml").unwrap();
     assert!(c.planner.swaps);
-    let off = EXAMPLE
-        .replacen(
-            "policy = \"pun\"",
-            "policy = \"pun-search\"\nswaps = false",
-            1,
-        )
-        .replacen("\nviews = 4\n", "\n", 1);
+    let off = without_network_alone_settings(EXAMPLE).replacen(
+        "policy = \"pun\"",
+        "policy = \"pun-search\"\nswaps = false",
+        1,
+    );
     let c = CellConfig::from_toml_str(&off, "cell.toml").unwrap();
     assert!(!c.planner.swaps);
     assert!(CellConfig::from_toml_str(

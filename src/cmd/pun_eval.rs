@@ -60,10 +60,11 @@ pub struct PunArgs {
     pub views: Option<usize>,
     /// pun (the network alone): unpack an item it could pack around only when the unpack critic
     /// beats the pack critic by more than this (final utilization; 0: the paper's rule). Each
-    /// unpack is two arm moves: 0.005-0.01 saves a third to a half of them for about 0.001-0.005
-    /// of utilization (`models/MODEL_CARD.md`, "An unpack margin for the network alone").
-    #[arg(long, default_value_t = 0.0)]
-    pub unpack_margin: f32,
+    /// unpack is two arm moves (`models/MODEL_CARD.md`, "An unpack margin for the network
+    /// alone"). Default: the dataset's (`planner::pun::agent::default_unpack_margin`: 0.01 on
+    /// DATA-1 and DATA-2 under the code rule, else 0).
+    #[arg(long)]
+    pub unpack_margin: Option<f32>,
     /// pun-search: placements from PUN's actor tried per packing decision.
     #[arg(long, default_value_t = 32)]
     pub search_k: usize,
@@ -177,7 +178,7 @@ impl Default for PunArgs {
             max_unpacks_per_item: 2,
             unpack_depth: None,
             views: None,
-            unpack_margin: 0.0,
+            unpack_margin: None,
             search_k: 32,
             search_score: "room".into(),
             search_with: String::new(),
@@ -390,10 +391,18 @@ pub fn load_agent(
     Ok(agent)
 }
 
-/// The unpack margin of the network alone (`--unpack-margin`): a finite number ≥ 0, and only
-/// for the learned unpack branch (`pun`); the other policies play it at 0.
-fn unpack_margin_of(args: &PunArgs, policy: &str) -> anyhow::Result<f32> {
-    let m = args.unpack_margin;
+/// The unpack margin of the network alone (`--unpack-margin`, else the dataset's default under
+/// `rule`): a finite number ≥ 0, and only for the learned unpack branch (`pun`); the other
+/// policies play it at 0.
+fn unpack_margin_of(
+    args: &PunArgs,
+    policy: &str,
+    kind: Option<DatasetKind>,
+    rule: Rule,
+) -> anyhow::Result<f32> {
+    let m = args
+        .unpack_margin
+        .unwrap_or(planner::pun::agent::default_unpack_margin(kind, rule));
     if !(m.is_finite() && m >= 0.0) {
         bail!("--unpack-margin {m}: a finite number ≥ 0");
     }
@@ -534,7 +543,7 @@ pub fn cell_planner(
     Ok((
         PolicySpec::parse_with(policy, unpack, Some(model), search, rollout)?
             .with_views(views)
-            .with_unpack_margin(unpack_margin_of(args, policy)?),
+            .with_unpack_margin(unpack_margin_of(args, policy, kind, env.rule)?),
         env,
     ))
 }
@@ -558,7 +567,7 @@ fn eval_spec(
     Ok(
         PolicySpec::parse_with(name, UnpackRule::None, Some(model), search, rollout)?
             .with_views(views)
-            .with_unpack_margin(unpack_margin_of(args, name)?),
+            .with_unpack_margin(unpack_margin_of(args, name, kind, env.rule)?),
     )
 }
 

@@ -67,7 +67,7 @@ pub fn run(path: &Path, record: Option<&Path>) -> anyhow::Result<()> {
         swap_margin: cfg.planner.swap_margin,
         unpack_cost: cfg.planner.unpack_cost.unwrap_or(0.0),
         views: cfg.planner.views,
-        unpack_margin: cfg.planner.unpack_margin.unwrap_or(0.0),
+        unpack_margin: cfg.planner.unpack_margin,
         ..Default::default()
     };
     let (policy, env) =

@@ -16,6 +16,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::mdp::{pack_action_of_bit, unpack_action_of_bit, Action, Agent, PackUnpackEnv};
+use crate::world::dataset::DatasetKind;
+use crate::world::feasibility::Rule;
 use crate::world::geometry::{BinDims, MAX_CELLS};
 use crate::world::heightmap::CellMask;
 
@@ -86,6 +88,22 @@ pub struct Decision {
     pub pack_value: f32,
     pub unpack_value: f32,
 }
+
+/// The unpack margin the network alone (`pun`) plays with by default, by dataset and rule
+/// ([`PunAgent::with_unpack_margin`]); chosen on two held-back sets of 1000 generated
+/// sequences each (models/MODEL_CARD.md, "An unpack margin for the network alone"). Under the
+/// code rule, 0.01 packs DATA-1 0.005 better with 15 % fewer unpacks and DATA-2 as well
+/// (within 0.001) with 38 % fewer; it costs DATA-3 0.005 and the `support:0.3` networks
+/// 0.002-0.004, so they keep 0. A file of sequences or the cell (no dataset) keeps 0.
+pub fn default_unpack_margin(kind: Option<DatasetKind>, rule: Rule) -> f32 {
+    match (kind, rule) {
+        (Some(DatasetKind::Data1 | DatasetKind::Data2), Rule::Code) => UNPACK_MARGIN_CODE,
+        _ => 0.0,
+    }
+}
+
+/// [`default_unpack_margin`] on DATA-1 and DATA-2 under the code rule.
+pub const UNPACK_MARGIN_CODE: f32 = 0.01;
 
 /// The behaviour of a state: the valid branch with the higher value (pack on ties).
 pub fn choose_branch(pack_valid: bool, unpack_valid: bool, vp: f32, vu: f32) -> Option<Branch> {
