@@ -11,29 +11,24 @@ use planner::pun::train::TrainConfig;
 
 #[test]
 fn the_margin_is_a_threshold_on_the_critics_difference() {
-    // Both branches valid: unpack only above the margin; ties and below pack.
-    assert_eq!(
-        choose_branch_with_margin(true, true, 0.70, 0.72, 0.01),
-        Some(Branch::Unpack)
-    );
-    assert_eq!(
-        choose_branch_with_margin(true, true, 0.70, 0.705, 0.01),
-        Some(Branch::Pack)
-    );
-    assert_eq!(
-        choose_branch_with_margin(true, true, 0.70, 0.71, 0.01),
-        Some(Branch::Pack)
-    );
-    // One branch valid: the margin does not matter.
-    assert_eq!(
-        choose_branch_with_margin(false, true, 0.9, 0.1, 0.5),
-        Some(Branch::Unpack)
-    );
-    assert_eq!(
-        choose_branch_with_margin(true, false, 0.1, 0.9, 0.0),
-        Some(Branch::Pack)
-    );
-    assert_eq!(choose_branch_with_margin(false, false, 0.0, 0.0, 0.0), None);
+    // (pack valid, unpack valid, V_p, V_u, margin, branch): with both valid, unpack only above
+    // the margin (below it, pack); with one valid, the margin does not matter.
+    let cases = [
+        (true, true, 0.70, 0.72, 0.01, Some(Branch::Unpack)),
+        (true, true, 0.70, 0.705, 0.01, Some(Branch::Pack)),
+        (true, true, 0.70, 0.70, 0.0, Some(Branch::Pack)),
+        (true, true, 0.70, 0.709, 0.01, Some(Branch::Pack)),
+        (false, true, 0.9, 0.1, 0.5, Some(Branch::Unpack)),
+        (true, false, 0.1, 0.9, 0.0, Some(Branch::Pack)),
+        (false, false, 0.0, 0.0, 0.0, None),
+    ];
+    for (pv, uv, vp, vu, m, want) in cases {
+        assert_eq!(
+            choose_branch_with_margin(pv, uv, vp, vu, m),
+            want,
+            "{pv} {uv} {vp} {vu} {m}"
+        );
+    }
 }
 
 /// Plays `n` DATA-1 sequences; returns (unpacks while the pack mask was not empty, unpacks

@@ -465,17 +465,21 @@ fn push_f32_layer(g: &mut GraphProto, l: &Layer) {
     let mm = format!("{}.mm", l.name);
     g.node
         .push(node("MatMul", &mm, &[l.input.as_str(), wn.as_str()], &mm));
+    push_bias_relu(g, l, &mm, &bn);
+}
+
+/// The end of dense layer `l`: `x + bias` into its output, through a `Relu` where it has one.
+fn push_bias_relu(g: &mut GraphProto, l: &Layer, x: &str, bias: &str) {
     if l.relu {
         let z = format!("{}.z", l.name);
-        g.node
-            .push(node("Add", &z, &[mm.as_str(), bn.as_str()], &z));
+        g.node.push(node("Add", &z, &[x, bias], &z));
         g.node
             .push(node("Relu", &format!("{}.relu", l.name), &[&z], &l.output));
     } else {
         g.node.push(node(
             "Add",
             &format!("{}.add", l.name),
-            &[mm.as_str(), bn.as_str()],
+            &[x, bias],
             &l.output,
         ));
     }
@@ -576,20 +580,7 @@ pub fn export_int8(net: &Net, calib: &Calibration) -> Vec<u8> {
         let scaled = format!("{}.s", l.name);
         g.node
             .push(node("Mul", &scaled, &[cast.as_str(), dn.as_str()], &scaled));
-        if l.relu {
-            let z = format!("{}.z", l.name);
-            g.node
-                .push(node("Add", &z, &[scaled.as_str(), bn.as_str()], &z));
-            g.node
-                .push(node("Relu", &format!("{}.relu", l.name), &[&z], &l.output));
-        } else {
-            g.node.push(node(
-                "Add",
-                &format!("{}.add", l.name),
-                &[scaled.as_str(), bn.as_str()],
-                &l.output,
-            ));
-        }
+        push_bias_relu(&mut g, &l, &scaled, &bn);
     }
     // The cell convolution, where there is one, in int8 too.
     add_cell_conv(net, &mut g, Some(calib));
