@@ -11,13 +11,18 @@ fn the_example_config_is_valid() {
     assert_eq!(c.controller.buffer, 2);
 }
 
+/// `s` without its lines that set one of `keys`.
+fn without_settings(s: &str, keys: &[&str]) -> String {
+    s.lines()
+        .filter(|l| !keys.iter().any(|k| l.starts_with(&format!("{k} ="))))
+        .map(|l| format!("{l}\n"))
+        .collect()
+}
+
 /// `s` without the settings that are the network alone's (`views`, `unpack_margin`), for a
 /// config of another policy.
 fn without_network_alone_settings(s: &str) -> String {
-    s.lines()
-        .filter(|l| !l.starts_with("views =") && !l.starts_with("unpack_margin ="))
-        .map(|l| format!("{l}\n"))
-        .collect()
+    without_settings(s, &["views", "unpack_margin"])
 }
 
 fn error_of(from: &str, to: &str) -> String {
@@ -148,11 +153,7 @@ fn the_planner_policy_may_be_pun_with_a_model() {
         .to_string();
     assert!(e.contains("`planner.views`"), "{e}");
     // An unpack margin for the network alone with its unpack branch, finite and ≥ 0.
-    let bare: String = EXAMPLE
-        .lines()
-        .filter(|l| !l.starts_with("unpack_margin"))
-        .map(|l| format!("{l}\n"))
-        .collect();
+    let bare = without_settings(EXAMPLE, &["unpack_margin"]);
     let with_margin = |v: &str| {
         bare.replacen(
             "\nviews = 4\n",

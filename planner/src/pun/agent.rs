@@ -2,8 +2,8 @@
 //!
 //! Decision rule (paper §3.1): both branches are evaluated; the behaviour is the branch with the
 //! higher value (pack on ties; an agent given an unpack margin unpacks only when the unpack
-//! critic is higher by more than it, [`PunAgent::with_unpack_margin`]); a branch with no valid action is never chosen, and with neither
-//! valid the episode is over. Within the branch the position is the arg-max of the masked logits
+//! critic is higher by more than it, [`PunAgent::with_unpack_margin`]); a branch with no valid
+//! action is never chosen, and with neither valid the episode is over. Within the branch the position is the arg-max of the masked logits
 //! (evaluation) or is sampled from their softmax (training). Masks are the environment's: the
 //! agent never proposes an action whose mask bit is clear.
 //!
